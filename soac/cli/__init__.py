@@ -1,0 +1,1 @@
+"""The ``soac`` command line."""
