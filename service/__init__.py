@@ -1,0 +1,1 @@
+"""The FastAPI calibration service (uploads, jobs, results, previews); not built yet."""

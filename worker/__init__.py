@@ -1,0 +1,1 @@
+"""The RQ worker layer that runs ``soac.calibrate()``; not built yet."""

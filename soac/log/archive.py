@@ -144,7 +144,9 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):
                     raise ArchiveError(f"{archive.name}: member {info.filename!r} is a link")
-                if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                # Writers often leave the file-type bits unset (plain files then).
+                ftype = stat.S_IFMT(mode)
+                if ftype and ftype not in (stat.S_IFREG, stat.S_IFDIR):
                     raise ArchiveError(
                         f"{archive.name}: member {info.filename!r} is not a regular file or folder"
                     )

@@ -73,7 +73,7 @@ class LogWriter:
         mask: np.ndarray | None = None,
         fmt: str = "png",
     ) -> Frame:
-        """``image``: ``(H, W, 3)`` or ``(H, W)`` uint8; ``mask``: ``(H, W)`` bool, True = ignore."""
+        """``image``: ``(H, W, 3)`` or ``(H, W)`` uint8; ``mask``: ``(H, W)``, True = ignore."""
         cam = self.manifest.sensor(sensor_id)
         if not isinstance(cam, CameraSensor):
             raise KeyError(f"{sensor_id!r} is not a camera of this log")

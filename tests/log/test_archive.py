@@ -1,0 +1,180 @@
+"""Archives are unpacked safely: no escape, no links or devices, bombs refused."""
+
+from __future__ import annotations
+
+import io
+import stat
+import tarfile
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from soac.log import ArchiveError, ArchiveLimits, pack_directory, read_log, unpack_archive
+
+
+def _tar(path: Path, members: list[tuple[tarfile.TarInfo, bytes | None]], mode: str = "w") -> Path:
+    with tarfile.open(path, mode) as tf:
+        for info, data in members:
+            if data is not None:
+                info.size = len(data)
+                tf.addfile(info, io.BytesIO(data))
+            else:
+                tf.addfile(info)
+    return path
+
+
+def _info(name: str, kind: bytes = tarfile.REGTYPE, link: str = "") -> tarfile.TarInfo:
+    info = tarfile.TarInfo(name)
+    info.type = kind
+    info.linkname = link
+    return info
+
+
+@pytest.mark.parametrize("suffix", [".tar", ".tar.gz", ".tgz", ".zip"])
+def test_round_trip_through_each_archive_kind(tiny_log: Path, tmp_path: Path, suffix: str) -> None:
+    archive = pack_directory(tiny_log, tmp_path / f"log{suffix}")
+    log = read_log(archive)
+    try:
+        assert log.name == "tiny-log"
+        assert log.load_image("cam_left", 1).shape == (24, 32, 3)
+        unpacked = log.root
+        assert unpacked.is_dir()
+    finally:
+        log.close()
+    assert not unpacked.exists()
+
+
+def test_manifest_inside_single_top_level_folder(tiny_log: Path, tmp_path: Path) -> None:
+    archive = tmp_path / "nested.tar.gz"
+    with tarfile.open(archive, "w:gz") as tf:
+        tf.add(tiny_log, arcname="urban-loop-0007")
+    root = unpack_archive(archive, tmp_path / "out")
+    assert root.name == "urban-loop-0007"
+    assert (root / "manifest.json").is_file()
+
+
+def test_manifest_two_levels_down_is_refused(tiny_log: Path, tmp_path: Path) -> None:
+    archive = tmp_path / "deep.tar"
+    with tarfile.open(archive, "w") as tf:
+        tf.add(tiny_log, arcname="a/b")
+    with pytest.raises(ArchiveError, match=r"manifest\.json is neither"):
+        unpack_archive(archive, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("member", "text"),
+    [
+        ((_info("../evil.txt"), b"x"), "escapes"),
+        ((_info("a/../../evil.txt"), b"x"), "escapes"),
+        ((_info("/etc/evil.txt"), b"x"), "absolute"),
+        ((_info("link", tarfile.SYMTYPE, "/etc/passwd"), None), "is a link"),
+        ((_info("hard", tarfile.LNKTYPE, "manifest.json"), None), "is a link"),
+        ((_info("dev", tarfile.CHRTYPE), None), "not a regular file"),
+        ((_info("blk", tarfile.BLKTYPE), None), "not a regular file"),
+        ((_info("fifo", tarfile.FIFOTYPE), None), "not a regular file"),
+    ],
+)
+def test_hostile_tar_members(
+    tmp_path: Path, member: tuple[tarfile.TarInfo, bytes | None], text: str
+) -> None:
+    archive = _tar(tmp_path / "bad.tar", [(_info("manifest.json"), b"{}"), member])
+    with pytest.raises(ArchiveError, match=text):
+        unpack_archive(archive, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "evil.txt").exists()
+
+
+def test_hostile_zip_members(tmp_path: Path) -> None:
+    for name, text in [
+        ("../evil.txt", "escapes"),
+        ("/abs.txt", "absolute"),
+        ("C:/win.txt", "absolute"),
+    ]:
+        archive = tmp_path / "bad.zip"
+        with zipfile.ZipFile(archive, "w") as zf:
+            zf.writestr("manifest.json", "{}")
+            zf.writestr(zipfile.ZipInfo(name), b"x")
+        with pytest.raises(ArchiveError, match=text):
+            unpack_archive(archive, tmp_path / "out")
+        assert not (tmp_path / "out").exists()
+
+
+def test_zip_symlink_is_refused(tmp_path: Path) -> None:
+    archive = tmp_path / "link.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        info = zipfile.ZipInfo("link")
+        info.external_attr = (stat.S_IFLNK | 0o777) << 16
+        zf.writestr(info, "/etc/passwd")
+    with pytest.raises(ArchiveError, match="is a link"):
+        unpack_archive(archive, tmp_path / "out")
+
+
+def test_zip_bomb_is_refused_by_bytes_written(tmp_path: Path) -> None:
+    archive = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("manifest.json", "{}")
+        zf.writestr("sensors/a/blob.bin", b"\0" * (8 << 20))
+    assert archive.stat().st_size < 64 << 10
+    limits = ArchiveLimits(max_total_bytes=4 << 20, max_members=100, max_file_bytes=16 << 20)
+    with pytest.raises(ArchiveError, match="more than 4194304 bytes in all"):
+        unpack_archive(archive, tmp_path / "out", limits)
+    limits = ArchiveLimits(max_total_bytes=64 << 20, max_members=100, max_file_bytes=1 << 20)
+    with pytest.raises(ArchiveError, match="over the 1048576-byte cap"):
+        unpack_archive(archive, tmp_path / "out", limits)
+    assert not (tmp_path / "out").exists()
+
+
+def test_tar_bomb_is_refused_while_streaming(tmp_path: Path) -> None:
+    archive = _tar(
+        tmp_path / "bomb.tar.gz",
+        [(_info("manifest.json"), b"{}"), (_info("big.bin"), b"\0" * (8 << 20))],
+        "w:gz",
+    )
+    limits = ArchiveLimits(max_total_bytes=1 << 30, max_members=100, max_file_bytes=1 << 20)
+    with pytest.raises(ArchiveError, match=r"big\.bin"):
+        unpack_archive(archive, tmp_path / "out", limits)
+
+
+def test_member_count_cap(tmp_path: Path) -> None:
+    members = [(_info(f"f{i}"), b"") for i in range(50)]
+    archive = _tar(tmp_path / "many.tar", members)
+    with pytest.raises(ArchiveError, match="more than 10 members"):
+        unpack_archive(archive, tmp_path / "out", ArchiveLimits(max_members=10))
+
+
+def test_duplicate_member_is_refused(tmp_path: Path) -> None:
+    archive = _tar(
+        tmp_path / "dup.tar", [(_info("manifest.json"), b"{}"), (_info("manifest.json"), b"{}")]
+    )
+    with pytest.raises(ArchiveError, match="appears twice"):
+        unpack_archive(archive, tmp_path / "out")
+
+
+def test_truncated_and_mislabelled_archives(tiny_log: Path, tmp_path: Path) -> None:
+    good = pack_directory(tiny_log, tmp_path / "log.tar.gz")
+    cut = tmp_path / "cut.tar.gz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ArchiveError, match=r"truncated or corrupt|not a readable"):
+        unpack_archive(cut, tmp_path / "out1")
+    assert not (tmp_path / "out1").exists()
+    fake = tmp_path / "fake.zip"
+    fake.write_bytes(b"this is not an archive at all" * 10)
+    with pytest.raises(ArchiveError, match="not a readable"):
+        unpack_archive(fake, tmp_path / "out2")
+    zipped = pack_directory(tiny_log, tmp_path / "log.zip")
+    cutzip = tmp_path / "cut.zip"
+    cutzip.write_bytes(zipped.read_bytes()[:-200])
+    with pytest.raises(ArchiveError):
+        unpack_archive(cutzip, tmp_path / "out3")
+
+
+def test_target_must_be_empty(tiny_log: Path, tmp_path: Path) -> None:
+    archive = pack_directory(tiny_log, tmp_path / "log.tar")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(ArchiveError, match="not empty"):
+        unpack_archive(archive, out)
+    assert (out / "keep.txt").read_text() == "mine"
