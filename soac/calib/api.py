@@ -1,0 +1,38 @@
+"""``soac.calibrate()``: the one call the CLI and the workers make."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from soac.calib.config import CalibConfig, make_config
+from soac.calib.moisst import MoisstCalibrator
+from soac.calib.progress import ProgressCallback, StopCallback
+from soac.calib.soac_method import SoacCalibrator
+from soac.calibration import build_result
+from soac.log.drivelog import DriveLog
+from soac.log.schema import CalibrationResult, SensorPose
+
+
+def calibrate(log: DriveLog, config: CalibConfig | None = None, *,
+              priors: dict[str, SensorPose] | None = None,
+              progress: ProgressCallback | None = None,
+              should_stop: StopCallback | None = None,
+              checkpoint_dir: Path | None = None, resume: bool = False) -> CalibrationResult:
+    """Calibrate every sensor of ``log`` against its reference camera.
+
+    ``priors`` overrides the log's priors; ``progress`` receives a :class:`ProgressEvent`
+    about once a second and at every epoch; ``should_stop`` is asked before every step, and
+    a ``True`` raises :class:`CalibrationStopped` after saving a checkpoint; with
+    ``checkpoint_dir`` a checkpoint is written every epoch, and ``resume`` continues from
+    the one there if it belongs to the same log, config and priors.
+    """
+    config = config or make_config("cpu")
+    cls = SoacCalibrator if config.method == "soac" else MoisstCalibrator
+    start = time.perf_counter()
+    calibrator = cls(log, config, priors)
+    estimate = calibrator.run(progress, should_stop, checkpoint_dir, resume)
+    return build_result(
+        log, estimate, method=config.method, runtime_s=time.perf_counter() - start,
+        device=str(calibrator.device), prior=calibrator.priors,
+        delays=calibrator.delays, overlaps=calibrator.overlaps, steps=config.total_steps)

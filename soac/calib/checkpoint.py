@@ -1,0 +1,47 @@
+"""Checkpoints: the whole optimizer state once an epoch, written atomically.
+
+Saved with ``torch.save`` and read back with ``weights_only=True``: a checkpoint holds only
+tensors, numbers and strings, and loading it never runs code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+def run_key(log_name: str, config_json: str, priors_json: str) -> str:
+    """Identifies a run: a checkpoint only resumes the same log, config and priors."""
+    return hashlib.sha256(f"{log_name}\n{config_json}\n{priors_json}".encode()).hexdigest()[:16]
+
+
+def save_checkpoint(directory: Path, state: dict[str, Any]) -> Path:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / CHECKPOINT_NAME
+    tmp = directory / f".{CHECKPOINT_NAME}.tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(directory: Path, key: str) -> dict[str, Any] | None:
+    """The checkpoint in ``directory`` if it belongs to the run ``key``, else ``None``."""
+    path = Path(directory) / CHECKPOINT_NAME
+    if not path.is_file():
+        return None
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("key") != key:
+        return None
+    return state
+
+
+def describe(state: dict[str, Any]) -> str:
+    return json.dumps({"step": state.get("step"), "epoch": state.get("epoch")})

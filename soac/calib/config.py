@@ -1,0 +1,157 @@
+"""The calibration configuration: one pydantic model, a docstring per field, three presets.
+
+``paper`` holds the supplementary material's values (Tab. 5: 20 epochs, calibration lr 1e-3
+to 1e-4, visibility grid 20, batches of 100 patches of 15x15, loss weights 1 / 1 / 0.1 / 1 /
+1e-4, bounds 2 m and 500 ms); ``cpu`` is sized for a 2-core machine and ``gpu`` for a CUDA
+worker. Any field can be overridden from a JSON file or a job request.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class CalibConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True, frozen=True)
+
+    method: Literal["soac", "moisst"] = "soac"
+    """SOAC (one NeRF per camera, alternating) or the MOISST baseline (one NeRF, joint)."""
+    epochs: int = Field(20, ge=1)
+    """Epochs of training; schedules (delays, grid rebuilds, lr decay) count in epochs."""
+    steps_per_epoch: int = Field(200, ge=1)
+    """Mini-batches per epoch."""
+    patch_size: int = Field(15, ge=3)
+    """Side of the square pixel patches (DSSIM and depth smoothness need patches)."""
+    patches_per_camera: int = Field(100, ge=1)
+    """Patches drawn from each camera per mini-batch."""
+    lidar_rays: int = Field(4096, ge=0)
+    """LiDAR rays drawn per LiDAR per mini-batch."""
+    downscale: int = Field(1, ge=1)
+    """Integer image downscale factor (area average); the paper uses 4 on KITTI-360."""
+
+    encoding: Literal["triplane", "hashgrid"] = "triplane"
+    """Spatial encoding of the radiance fields."""
+    resolutions: tuple[int, ...] = (64, 128, 256, 512)
+    """Tri-plane cells along the longest axis of the inner box, per level."""
+    features: int = Field(8, ge=1)
+    """Channels per tri-plane level."""
+    hidden: int = Field(64, ge=8)
+    """Width of the field MLPs."""
+    proposal_resolutions: tuple[int, ...] = (64, 128)
+    """Resolutions of the proposal field's tri-plane."""
+    proposal_samples: int = Field(64, ge=4)
+    """Samples per ray of the proposal field."""
+    fine_samples: int = Field(48, ge=4)
+    """Samples per ray of the radiance field (the paper's nerfacto setting is 48)."""
+    near_m: float = Field(0.3, gt=0)
+    """Nearest sample distance."""
+    far_m: float = Field(1000.0, gt=0)
+    """Farthest sample distance; the contraction maps it close to the box boundary."""
+    unit_m: float = Field(10.0, gt=0)
+    """Samples are linear in distance up to here and linear in disparity beyond."""
+    box_margin_m: tuple[float, float, float] = (30.0, 30.0, 12.0)
+    """The inner box is the trajectory's bounding box grown by this much per axis."""
+
+    lr_field: float = Field(1e-2, gt=0)
+    """Adam learning rate of the fields, decayed tenfold over the run."""
+    lr_calib_start: float = Field(1e-3, gt=0)
+    """Calibration learning rate at the start."""
+    lr_calib_end: float = Field(1e-4, gt=0)
+    """Calibration learning rate at the end (exponential decay)."""
+    w_photo: float = 1.0
+    """Weight of the photometric L2 loss (L_C and L_Cam)."""
+    w_dssim: float = 0.1
+    """Weight of the patch DSSIM loss."""
+    w_depth: float = 1.0
+    """Weight of the LiDAR depth L1 loss (L_D), in metres."""
+    w_smooth: float = 1e-4
+    """Weight of the depth smoothness loss."""
+    w_interlevel: float = 1.0
+    """Weight of the proposal (interlevel) loss."""
+
+    translation_bound_m: float = Field(2.0, gt=0)
+    """Translation corrections are bounded by a scaled sigmoid to this (per axis)."""
+    time_bound_s: float = Field(0.5, gt=0)
+    """Time-offset corrections are bounded to this."""
+    learn_time: bool = True
+    """Learn time offsets; off, the prior's offsets are kept."""
+    visibility_resolution: int = Field(20, ge=2)
+    """Cells per axis of each NeRF's boolean visibility grid (contracted space)."""
+    visibility_rebuild_epochs: int = Field(2, ge=1)
+    """Visibility grids are emptied and refilled this often, as the calibration moves."""
+    visibility_min_fraction: float = Field(0.5, ge=0, le=1)
+    """A registration ray is kept when this share of its weight lies in seen space."""
+    delay_epochs: dict[str, int] | None = None
+    """Per-sensor NeRF delay (cameras: when their NeRF joins registration; LiDARs: when they
+    are first used). Sensors not named get a delay derived from measured overlap."""
+    lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
+    """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360)."""
+    seed: int = 0
+    """Seeds ray sampling and field initialisation."""
+    device: str = "auto"
+    """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
+
+    @property
+    def total_steps(self) -> int:
+        return self.epochs * self.steps_per_epoch
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "cpu": {
+        "epochs": 12,
+        "steps_per_epoch": 60,
+        "patch_size": 8,
+        "patches_per_camera": 6,
+        "lidar_rays": 384,
+        "resolutions": (64, 128, 256),
+        "features": 8,
+        "hidden": 32,
+        "proposal_resolutions": (48, 96),
+        "proposal_samples": 40,
+        "fine_samples": 24,
+        "lr_calib_start": 4e-3,
+        "lr_calib_end": 4e-4,
+        "visibility_resolution": 32,
+    },
+    "gpu": {
+        "epochs": 20,
+        "steps_per_epoch": 300,
+        "patch_size": 15,
+        "patches_per_camera": 40,
+        "lidar_rays": 4096,
+        "lr_calib_start": 2e-3,
+        "lr_calib_end": 2e-4,
+    },
+}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def make_config(preset: str = "cpu", overrides: dict[str, Any] | None = None) -> CalibConfig:
+    """A preset with ``overrides`` applied; errors name the offending field."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    values = {**PRESETS[preset], **(overrides or {})}
+    try:
+        return CalibConfig(**values)
+    except ValidationError as exc:
+        lines = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise ConfigError(f"calibration config: {lines}") from exc
+
+
+def load_config_file(path: Path, preset: str = "cpu") -> CalibConfig:
+    """A JSON file of overrides on top of ``preset`` (``"preset"`` inside the file wins)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not a readable JSON file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: must hold a JSON object")
+    return make_config(data.pop("preset", preset), data)

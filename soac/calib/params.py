@@ -1,0 +1,89 @@
+"""The learned calibration: bounded corrections to each sensor's prior (Sec. 3.6).
+
+``R = exp(ω) · R_prior``, ``t = t_prior + b_t · (2σ(u) - 1)``, ``δ = δ_prior + b_δ · (2σ(v) - 1)``:
+the offset, scaled sigmoid keeps translation and time corrections within the bounds, and is
+zero at initialisation. The reference sensor has no parameters.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from soac.geometry.se3 import make_transform, matrix_to_pose, pose_to_matrix, rotvec_to_rotmat
+from soac.geometry.trajectory import Trajectory
+from soac.log.schema import SensorPose
+
+
+class SensorCorrection(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.rotvec = nn.Parameter(torch.zeros(3))
+        self.u_translation = nn.Parameter(torch.zeros(3))
+        self.v_time = nn.Parameter(torch.zeros(1))
+
+
+class CalibrationModel(nn.Module):
+    """``T_ref_s`` and ``δ_s`` of every sensor as differentiable functions of parameters."""
+
+    def __init__(self, priors: dict[str, SensorPose], reference: str, trajectory: Trajectory,
+                 translation_bound_m: float, time_bound_s: float, learn_time: bool = True
+                 ) -> None:
+        super().__init__()
+        self.reference = reference
+        self.sensor_ids = list(priors)
+        self.trajectory = trajectory
+        self.translation_bound_m = translation_bound_m
+        self.time_bound_s = time_bound_s
+        self.learn_time = learn_time
+        self.corrections = nn.ModuleDict(
+            {sid: SensorCorrection() for sid in priors if sid != reference})
+        dtype = trajectory.dtype
+        for sid, pose in priors.items():
+            T = pose_to_matrix(pose).to(dtype)
+            self.register_buffer(f"prior_R_{sid}", T[:3, :3].clone())
+            self.register_buffer(f"prior_t_{sid}", T[:3, 3].clone())
+            self.register_buffer(f"prior_dt_{sid}", torch.tensor(pose.time_offset_s, dtype=dtype))
+        if not learn_time:
+            for c in self.corrections.values():
+                c.v_time.requires_grad_(False)
+
+    def _prior(self, sid: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return (getattr(self, f"prior_R_{sid}"), getattr(self, f"prior_t_{sid}"),
+                getattr(self, f"prior_dt_{sid}"))
+
+    def extrinsic(self, sid: str) -> torch.Tensor:
+        """``T_ref_s`` as ``(4, 4)``."""
+        R0, t0, _ = self._prior(sid)
+        if sid == self.reference:
+            return make_transform(R0, t0)
+        c = self.corrections[sid]
+        R = rotvec_to_rotmat(c.rotvec.to(R0.dtype)) @ R0
+        t = t0 + self.translation_bound_m * (2 * torch.sigmoid(c.u_translation.to(t0.dtype)) - 1)
+        return make_transform(R, t)
+
+    def time_offset(self, sid: str) -> torch.Tensor:
+        _, _, d0 = self._prior(sid)
+        if sid == self.reference:
+            return d0
+        v = self.corrections[sid].v_time[0].to(d0.dtype)
+        return d0 + self.time_bound_s * (2 * torch.sigmoid(v) - 1)
+
+    def poses(self, sid: str, t_rel: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``(N, 4, 4)`` ``T_world_s`` of frames stamped ``t_rel`` (trajectory seconds)."""
+        T_ref_s = self.extrinsic(sid)
+        dt = self.time_offset(sid)
+        if detach:
+            T_ref_s, dt = T_ref_s.detach(), dt.detach()
+        return self.trajectory(t_rel + dt) @ T_ref_s
+
+    def calibration_parameters(self, sensor_ids: list[str] | None = None) -> list[nn.Parameter]:
+        ids = sensor_ids if sensor_ids is not None else list(self.corrections)
+        return [p for sid in ids if sid in self.corrections
+                for p in self.corrections[sid].parameters() if p.requires_grad]
+
+    def estimate(self) -> dict[str, SensorPose]:
+        with torch.no_grad():
+            return {sid: matrix_to_pose(self.extrinsic(sid).double().cpu(),
+                                        float(self.time_offset(sid)))
+                    for sid in self.sensor_ids}

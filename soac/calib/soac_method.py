@@ -1,0 +1,131 @@
+"""SOAC (Sec. 3): one NeRF per camera, alternating scene training and registration.
+
+Each mini-batch first trains every camera's NeRF on that camera's own patches and on the
+LiDAR rays that fall in its seen space, while the LiDAR calibration learns from the depth
+loss (Eq. 2, 3, 5); then the same mini-batch registers each non-reference camera against
+every NeRF but its own, and each LiDAR against every NeRF, moving only the calibration
+(Eq. 4, 6, 7). Visibility grids keep registration to space a NeRF was trained on; NeRFs of
+cameras with little overlap join registration late.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
+from soac.calib.trainer import Calibrator
+from soac.calib.visibility import VisibilityGrid
+from soac.nerf import losses
+from soac.nerf.renderer import VolumeRenderer
+
+
+class SoacCalibrator(Calibrator):
+    method = "soac"
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.renderers = {cid: self.make_renderer() for cid in self.cameras}
+        self.field_opt = self.field_optimizer(list(self.renderers.values()))
+        self.grids = {cid: VisibilityGrid(self.cfg.visibility_resolution, self.device)
+                      for cid in self.cameras}
+
+    def field_optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.field_opt]
+
+    def field_state(self) -> dict[str, Any]:
+        return {"renderers": {k: r.state_dict() for k, r in self.renderers.items()},
+                "opt": self.field_opt.state_dict(),
+                "grids": {k: g.state() for k, g in self.grids.items()}}
+
+    def load_field_state(self, state: dict[str, Any]) -> None:
+        for k, r in self.renderers.items():
+            r.load_state_dict(state["renderers"][k])
+        self.field_opt.load_state_dict(state["opt"])
+        for k, g in self.grids.items():
+            g.load(state["grids"][k])
+
+    def _set_fields_trainable(self, on: bool) -> None:
+        for r in self.renderers.values():
+            r.requires_grad_(on)
+
+    def _lidar_through(self, renderer: VolumeRenderer, grid: VisibilityGrid, lid: str,
+                       batch: Any, detach_pose: bool) -> torch.Tensor | None:
+        poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
+        o, d, rng, end = lidar_rays(poses, batch)
+        keep = grid.query(self.box.contract(end.detach()))
+        if int(keep.sum()) < 8:
+            return None
+        out = renderer(o[keep], d[keep], train=True)
+        return (self.cfg.w_depth * losses.depth_l1(out.depth, rng[keep])
+                + self.cfg.w_interlevel * out.interlevel)
+
+    def train_step(self, step: int) -> dict[str, float]:
+        cfg = self.cfg
+        epoch = self.epoch_of(step)
+        if epoch > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
+            for g in self.grids.values():
+                g.reset()
+        patches = {cid: sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
+                   for cid, cam in self.cameras.items()}
+        active_lidars = [lid for lid in self.lidars if epoch >= self.delays[lid]]
+        lidar_batches = {lid: sample_lidar(self.lidars[lid], cfg.lidar_rays, self.gen)
+                         for lid in active_lidars}
+        log: dict[str, float] = {}
+
+        # Scene representation training (Sec. 3.2, 3.4).
+        self._set_fields_trainable(True)
+        self.field_opt.zero_grad(set_to_none=True)
+        self.calib_opt.zero_grad(set_to_none=True)
+        total = torch.zeros((), device=self.device)
+        for cid, renderer in self.renderers.items():
+            out = self.render_patches(renderer, cid, patches[cid], detach_pose=True)
+            loss, l2 = self.patch_loss(out, patches[cid])
+            total = total + loss + cfg.w_interlevel * out.interlevel
+            self.grids[cid].mark(out.points, out.transmittance)
+            log[f"nerf/{cid}"] = l2
+            for lid, batch in lidar_batches.items():
+                ld = self._lidar_through(renderer, self.grids[cid], lid, batch, detach_pose=False)
+                if ld is not None:
+                    total = total + ld
+        total.backward()
+        self.field_opt.step()
+        self.calib_opt.step()
+
+        # Extrinsic and temporal optimisation (Sec. 3.3, 3.4), fields frozen.
+        self._set_fields_trainable(False)
+        self.calib_opt.zero_grad(set_to_none=True)
+        usable = [cid for cid in self.renderers if epoch >= self.delays[cid]]
+        total = torch.zeros((), device=self.device)
+        any_term = False
+        for cid in self.cameras:
+            if cid == self.reference:
+                continue
+            for nid in usable:
+                if nid == cid:
+                    continue
+                out = self.render_patches(self.renderers[nid], cid, patches[cid],
+                                          detach_pose=False, interlevel=False)
+                seen = self.grids[nid].weight_fraction(out.points, out.weights)
+                valid = patches[cid].valid & (seen >= cfg.visibility_min_fraction).view_as(
+                    patches[cid].valid)
+                if int(valid.sum()) == 0:
+                    continue
+                loss, l2 = self.patch_loss(out, patches[cid], valid)
+                total = total + loss
+                any_term = True
+                log[f"reg/{cid}@{nid}"] = l2
+        for lid, batch in lidar_batches.items():
+            for nid in usable:
+                ld = self._lidar_through(self.renderers[nid], self.grids[nid], lid, batch,
+                                         detach_pose=False)
+                if ld is not None:
+                    total = total + ld
+                    any_term = True
+                    log[f"reg/{lid}@{nid}"] = float(ld)
+        if any_term:
+            total.backward()
+            self.calib_opt.step()
+        self._set_fields_trainable(True)
+        return log

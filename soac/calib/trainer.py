@@ -1,0 +1,222 @@
+"""What SOAC and MOISST share: data, calibration model, schedules, checkpoints, the loop."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from soac.calib import checkpoint as ckpt
+from soac.calib.config import CalibConfig
+from soac.calib.dataset import (
+    CameraData,
+    LidarData,
+    PatchBatch,
+    camera_rays,
+    load_camera,
+    load_lidar,
+)
+from soac.calib.overlap import camera_overlap, default_delay
+from soac.calib.params import CalibrationModel
+from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
+from soac.geometry.trajectory import Trajectory
+from soac.log.drivelog import DriveLog
+from soac.log.schema import SensorPose
+from soac.nerf import losses
+from soac.nerf.field import DensityField, RadianceField, make_encoding
+from soac.nerf.renderer import RenderOutput, VolumeRenderer
+from soac.nerf.sampler import Spacing
+from soac.nerf.scenebox import SceneBox
+
+PROGRESS_EVERY_S = 1.0
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(f"device {name!r} asked for, but CUDA is not available")
+    return dev
+
+
+def _lr(start: float, end: float, step: int, total: int) -> float:
+    return start * (end / start) ** (step / max(total - 1, 1))
+
+
+class Calibrator:
+    """Holds one calibration run; subclasses define a training step."""
+
+    method = "base"
+
+    def __init__(self, log: DriveLog, config: CalibConfig,
+                 priors: dict[str, SensorPose] | None = None) -> None:
+        self.log = log
+        self.cfg = config
+        self.device = resolve_device(config.device)
+        torch.manual_seed(config.seed)
+        self.gen = torch.Generator().manual_seed(config.seed)
+        self.priors = dict(priors or log.priors())
+        s = log.trajectory_samples
+        self.trajectory = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32,
+                                     device=self.device)
+        self.reference = log.reference
+        self.calib = CalibrationModel(self.priors, self.reference, self.trajectory,
+                                      config.translation_bound_m, config.time_bound_s,
+                                      config.learn_time).to(self.device)
+        self.cameras: dict[str, CameraData] = {
+            c.id: load_camera(log, c.id, config.downscale, self.device)
+            for c in log.manifest.cameras}
+        self.lidars: dict[str, LidarData] = {
+            lid.id: load_lidar(log, lid.id, self.device) for lid in log.manifest.lidars}
+        self.box = SceneBox.around(torch.from_numpy(s.translations), config.box_margin_m)
+        self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
+        self.calib_opt = torch.optim.Adam(self.calib.calibration_parameters(),
+                                          lr=config.lr_calib_start)
+        self.delays = self._delays()
+        self.step = 0
+        self.losses: dict[str, float] = {}
+
+    # --- building blocks ------------------------------------------------------------------
+
+    def _delays(self) -> dict[str, int]:
+        cfg = self.cfg
+        given = cfg.delay_epochs or {}
+        unknown = set(given) - set(self.priors)
+        if unknown:
+            raise ValueError(f"delay_epochs names unknown sensors: {', '.join(sorted(unknown))}")
+        out: dict[str, int] = {}
+        ref = self.cameras[self.reference]
+        self.overlaps: dict[str, float] = {}
+        for sid, cam in self.cameras.items():
+            self.overlaps[sid] = camera_overlap(self.calib, cam, ref)
+            out[sid] = 0 if sid == self.reference else given.get(
+                sid, default_delay(self.overlaps[sid], cfg.epochs))
+        for sid in self.lidars:
+            out[sid] = given.get(sid, int(round(cfg.lidar_delay_fraction * cfg.epochs)))
+        return out
+
+    def make_renderer(self) -> VolumeRenderer:
+        cfg = self.cfg
+        aspect = self.box.half_extent
+        field = RadianceField(make_encoding(cfg.encoding, cfg.resolutions, cfg.features, aspect),
+                              hidden=cfg.hidden)
+        proposal = DensityField(make_encoding("triplane", cfg.proposal_resolutions, 4, aspect))
+        return VolumeRenderer(field, proposal, self.box, self.spacing, cfg.proposal_samples,
+                              cfg.fine_samples).to(self.device)
+
+    def field_optimizer(self, renderers: list[VolumeRenderer]) -> torch.optim.Optimizer:
+        params = [p for r in renderers for p in r.parameters()]
+        return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15)
+
+    def epoch_of(self, step: int) -> int:
+        return step // self.cfg.steps_per_epoch
+
+    def render_patches(self, renderer: VolumeRenderer, sensor_id: str, batch: PatchBatch,
+                       detach_pose: bool, interlevel: bool = True) -> RenderOutput:
+        cam = self.cameras[sensor_id]
+        poses = self.calib.poses(sensor_id, cam.t_rel, detach=detach_pose)
+        o, d = camera_rays(poses, cam, batch)
+        return renderer(o, d, train=True, interlevel=interlevel)
+
+    def patch_loss(self, out: RenderOutput, batch: PatchBatch, valid: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, float]:
+        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2)."""
+        cfg = self.cfg
+        b, p = batch.v.shape[:2]
+        valid = batch.valid if valid is None else valid
+        l2 = losses.photometric(out.rgb, batch.rgb.reshape(-1, 3), valid.reshape(-1))
+        ds = losses.dssim(out.rgb.view(b, p, p, 3), batch.rgb, valid)
+        sm = losses.depth_smoothness(out.depth.view(b, p, p))
+        return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2)
+
+    # --- the loop -------------------------------------------------------------------------
+
+    def train_step(self, step: int) -> dict[str, float]:
+        raise NotImplementedError
+
+    def field_state(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_field_state(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def set_lr(self, step: int) -> None:
+        cfg = self.cfg
+        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
+        for g in self.calib_opt.param_groups:
+            g["lr"] = lr_c
+        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
+        for opt in self.field_optimizers():
+            for g in opt.param_groups:
+                g["lr"] = lr_f
+
+    def field_optimizers(self) -> list[torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    def estimates_json(self) -> dict[str, dict[str, Any]]:
+        return {sid: p.model_dump() for sid, p in self.calib.estimate().items()
+                if sid != self.reference}
+
+    def run_key(self) -> str:
+        priors = json.dumps({k: v.model_dump() for k, v in sorted(self.priors.items())})
+        return ckpt.run_key(self.log.name, self.cfg.model_dump_json(), priors)
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "key": self.run_key(), "method": self.method, "step": self.step,
+            "epoch": self.epoch_of(self.step), "calib": self.calib.state_dict(),
+            "calib_opt": self.calib_opt.state_dict(), "fields": self.field_state(),
+            "generator": self.gen.get_state(), "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.step = int(state["step"])
+        self.calib.load_state_dict(state["calib"])
+        self.calib_opt.load_state_dict(state["calib_opt"])
+        self.load_field_state(state["fields"])
+        self.gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+
+    def run(self, progress: ProgressCallback | None = None,
+            should_stop: StopCallback | None = None, checkpoint_dir: Path | None = None,
+            resume: bool = False) -> dict[str, SensorPose]:
+        cfg = self.cfg
+        total = cfg.total_steps
+        start = time.perf_counter()
+        if resume and checkpoint_dir is not None:
+            state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
+            if state is not None:
+                self.load_state(state)
+        elapsed0 = 0.0
+
+        def emit(phase: str, message: str = "") -> None:
+            if progress is not None:
+                progress(ProgressEvent(
+                    phase, self.epoch_of(self.step), cfg.epochs, self.step, total,
+                    elapsed0 + time.perf_counter() - start, dict(self.losses),
+                    self.estimates_json(), message))
+
+        emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
+        last = time.perf_counter()
+        while self.step < total:
+            if should_stop is not None and should_stop():
+                if checkpoint_dir is not None:
+                    ckpt.save_checkpoint(checkpoint_dir, self.state())
+                raise CalibrationStopped(self.step)
+            self.set_lr(self.step)
+            self.losses = self.train_step(self.step)
+            self.step += 1
+            if self.step % cfg.steps_per_epoch == 0:
+                if checkpoint_dir is not None:
+                    ckpt.save_checkpoint(checkpoint_dir, self.state())
+                emit("checkpoint" if checkpoint_dir is not None else "train")
+                last = time.perf_counter()
+            elif time.perf_counter() - last >= PROGRESS_EVERY_S:
+                emit("train")
+                last = time.perf_counter()
+        emit("done")
+        return self.calib.estimate()

@@ -1,0 +1,110 @@
+"""Spatial encodings (field components): a multi-resolution tri-plane and a hash grid.
+
+The tri-plane (K-Planes style: three axis-aligned feature planes per level, combined by
+product) is the default: on a CPU it is bilinear lookups in three small images, which
+``grid_sample`` does fast, forward and backward, including the gradient with respect to the
+sample coordinates. The hash grid (Instant-NGP) is a straightforward pure-PyTorch version of
+the nerfstudio kind, kept as an option and as the throughput baseline.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+_PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+class TriPlaneEncoding(nn.Module):
+    """``(N, 3)`` points in ``[-1, 1]^3`` to ``(N, levels * features)`` features.
+
+    Args:
+        resolutions: cells along the longest axis of each level.
+        features: channels per plane.
+        aspect: relative extent of the three axes (scales each plane's resolution so cells
+            are roughly square in the world).
+    """
+
+    def __init__(self, resolutions: tuple[int, ...], features: int,
+                 aspect: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> None:
+        super().__init__()
+        top = max(aspect)
+        self.resolutions = resolutions
+        self.features = features
+        self.planes = nn.ParameterList()
+        for r in resolutions:
+            sizes = [max(8, round(r * a / top)) for a in aspect]
+            for a, b in _PAIRS:
+                # (1, F, H=axis b, W=axis a): grid_sample's x indexes W and y indexes H.
+                init = torch.empty(1, features, sizes[b], sizes[a]).uniform_(0.1, 0.5)
+                self.planes.append(nn.Parameter(init))
+
+    @property
+    def out_dim(self) -> int:
+        return len(self.resolutions) * self.features
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] != 3:
+            raise ValueError(f"TriPlaneEncoding: expected (N, 3) points, got {tuple(x.shape)}")
+        n = x.shape[0]
+        outs = []
+        for level in range(len(self.resolutions)):
+            feat = None
+            for k, (a, b) in enumerate(_PAIRS):
+                plane = self.planes[level * 3 + k]
+                grid = torch.stack([x[:, a], x[:, b]], dim=-1).view(1, n, 1, 2)
+                f = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border",
+                                  align_corners=True).view(self.features, n)
+                feat = f if feat is None else feat * f
+            assert feat is not None
+            outs.append(feat)
+        return torch.cat(outs, dim=0).t()
+
+
+class HashGridEncoding(nn.Module):
+    """Multi-resolution hash encoding (Instant-NGP) in pure PyTorch, trilinear.
+
+    Args:
+        levels: number of resolutions, geometrically spaced from ``min_res`` to ``max_res``.
+        log2_table: log2 of the entries per level's table.
+        features: channels per entry.
+    """
+
+    _PRIMES = (1, 2654435761, 805459861)
+
+    def __init__(self, levels: int = 16, log2_table: int = 19, features: int = 2,
+                 min_res: int = 16, max_res: int = 2048) -> None:
+        super().__init__()
+        self.levels = levels
+        self.features = features
+        self.table_size = 1 << log2_table
+        growth = (max_res / min_res) ** (1.0 / max(levels - 1, 1))
+        self.register_buffer("res", torch.tensor([int(min_res * growth**i) for i in range(levels)]),
+                             persistent=False)
+        self.tables = nn.Parameter(torch.empty(levels, self.table_size, features).uniform_(-1e-4,
+                                                                                          1e-4))
+        corners = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
+        self.register_buffer("corners", corners, persistent=False)
+
+    @property
+    def out_dim(self) -> int:
+        return self.levels * self.features
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] != 3:
+            raise ValueError(f"HashGridEncoding: expected (N, 3) points, got {tuple(x.shape)}")
+        u = (x + 1.0) / 2.0
+        scaled = u[None] * self.res[:, None, None].to(x.dtype)  # (L, N, 3)
+        base = torch.floor(scaled)
+        frac = scaled - base
+        idx = base.long()[:, :, None, :] + self.corners[None, None]  # (L, N, 8, 3)
+        h = idx[..., 0] * self._PRIMES[0] ^ idx[..., 1] * self._PRIMES[1] ^ idx[..., 2] * \
+            self._PRIMES[2]
+        h = h % self.table_size
+        level = torch.arange(self.levels, device=x.device)[:, None, None]
+        feats = self.tables[level, h]  # (L, N, 8, F)
+        c = self.corners[None, None].to(x.dtype)
+        w = (c * frac[:, :, None, :] + (1 - c) * (1 - frac[:, :, None, :])).prod(-1)
+        out = (feats * w[..., None]).sum(2)  # (L, N, F)
+        return out.permute(1, 0, 2).reshape(x.shape[0], -1)

@@ -1,0 +1,58 @@
+"""Losses: photometric L2, patch DSSIM, LiDAR depth L1, depth smoothness (RegNeRF)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+_C1 = 0.01**2
+_C2 = 0.03**2
+
+
+def photometric(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
+                ) -> torch.Tensor:
+    """Mean squared error over ``(R, 3)`` colours, counting only ``valid`` rays."""
+    err = ((pred - target) ** 2).sum(-1)
+    if valid is None:
+        return err.mean() / 3.0
+    v = valid.to(err.dtype)
+    return (err * v).sum() / (3.0 * v.sum().clamp_min(1.0))
+
+
+def dssim(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
+          ) -> torch.Tensor:
+    """Structural dissimilarity ``(1 - SSIM) / 2`` of ``(B, P, P, 3)`` patches (3x3 windows).
+
+    Patches with any invalid pixel are left out: SSIM statistics over masked pixels would
+    compare the rendered scene with whatever the mask hides.
+    """
+    if pred.dim() != 4 or pred.shape != target.shape:
+        raise ValueError(f"dssim: expected two (B, P, P, 3) tensors, got {tuple(pred.shape)}")
+    x = pred.permute(0, 3, 1, 2)
+    y = target.permute(0, 3, 1, 2)
+    mu_x = F.avg_pool2d(x, 3, 1)
+    mu_y = F.avg_pool2d(y, 3, 1)
+    sxx = F.avg_pool2d(x * x, 3, 1) - mu_x**2
+    syy = F.avg_pool2d(y * y, 3, 1) - mu_y**2
+    sxy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    ssim = ((2 * mu_x * mu_y + _C1) * (2 * sxy + _C2)) / (
+        (mu_x**2 + mu_y**2 + _C1) * (sxx + syy + _C2))
+    per_patch = ((1.0 - ssim) / 2.0).mean(dim=(1, 2, 3))
+    if valid is None:
+        return per_patch.mean()
+    keep = valid.reshape(valid.shape[0], -1).all(-1).to(per_patch.dtype)
+    return (per_patch * keep).sum() / keep.sum().clamp_min(1.0)
+
+
+def depth_l1(pred: torch.Tensor, target: torch.Tensor, scale_m: float = 1.0) -> torch.Tensor:
+    """Mean absolute depth error in units of ``scale_m``."""
+    if pred.numel() == 0:
+        return pred.sum()
+    return (pred - target).abs().mean() / scale_m
+
+
+def depth_smoothness(depth: torch.Tensor) -> torch.Tensor:
+    """RegNeRF's smoothness of ``(B, P, P)`` rendered depth patches."""
+    dx = depth[:, :, 1:] - depth[:, :, :-1]
+    dy = depth[:, 1:, :] - depth[:, :-1, :]
+    return (dx**2).mean() + (dy**2).mean()
