@@ -14,11 +14,16 @@ from soac.log.drivelog import DriveLog
 from soac.log.schema import CalibrationResult, SensorPose
 
 
-def calibrate(log: DriveLog, config: CalibConfig | None = None, *,
-              priors: dict[str, SensorPose] | None = None,
-              progress: ProgressCallback | None = None,
-              should_stop: StopCallback | None = None,
-              checkpoint_dir: Path | None = None, resume: bool = False) -> CalibrationResult:
+def calibrate(
+    log: DriveLog,
+    config: CalibConfig | None = None,
+    *,
+    priors: dict[str, SensorPose] | None = None,
+    progress: ProgressCallback | None = None,
+    should_stop: StopCallback | None = None,
+    checkpoint_dir: Path | None = None,
+    resume: bool = False,
+) -> CalibrationResult:
     """Calibrate every sensor of ``log`` against its reference camera.
 
     ``priors`` overrides the log's priors; ``progress`` receives a :class:`ProgressEvent`
@@ -33,6 +38,13 @@ def calibrate(log: DriveLog, config: CalibConfig | None = None, *,
     calibrator = cls(log, config, priors)
     estimate = calibrator.run(progress, should_stop, checkpoint_dir, resume)
     return build_result(
-        log, estimate, method=config.method, runtime_s=time.perf_counter() - start,
-        device=str(calibrator.device), prior=calibrator.priors,
-        delays=calibrator.delays, overlaps=calibrator.overlaps, steps=config.total_steps)
+        log,
+        estimate,
+        method=config.method,
+        runtime_s=time.perf_counter() - start,
+        device=str(calibrator.device),
+        prior=calibrator.priors,
+        delays=calibrator.delays,
+        overlaps=calibrator.overlaps,
+        steps=config.total_steps,
+    )

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,7 @@ def save_checkpoint(directory: Path, state: dict[str, Any]) -> Path:
     path = directory / CHECKPOINT_NAME
     tmp = directory / f".{CHECKPOINT_NAME}.tmp"
     torch.save(state, tmp)
-    os.replace(tmp, path)
+    tmp.replace(path)
     return path
 
 

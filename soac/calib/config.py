@@ -33,7 +33,7 @@ class CalibConfig(BaseModel):
     downscale: int = Field(1, ge=1)
     """Integer image downscale factor (area average); the paper uses 4 on KITTI-360."""
 
-    encoding: Literal["triplane", "hashgrid"] = "triplane"
+    encoding: Literal["triplane", "triplane-sum", "hashgrid"] = "triplane"
     """Spatial encoding of the radiance fields."""
     resolutions: tuple[int, ...] = (64, 128, 256, 512)
     """Tri-plane cells along the longest axis of the inner box, per level."""
@@ -41,13 +41,15 @@ class CalibConfig(BaseModel):
     """Channels per tri-plane level."""
     hidden: int = Field(64, ge=8)
     """Width of the field MLPs."""
-    proposal_resolutions: tuple[int, ...] = (64, 128)
-    """Resolutions of the proposal field's tri-plane."""
-    proposal_samples: int = Field(64, ge=4)
-    """Samples per ray of the proposal field."""
+    proposal_resolutions: tuple[tuple[int, ...], ...] = ((64, 128), (128, 256))
+    """Tri-plane resolutions of each proposal stage's density field."""
+    proposal_samples: tuple[int, ...] = (256, 96)
+    """Samples per ray of each proposal stage (nerfacto: 256 then 96)."""
     fine_samples: int = Field(48, ge=4)
     """Samples per ray of the radiance field (the paper's nerfacto setting is 48)."""
-    near_m: float = Field(0.3, gt=0)
+    proposal_warmup_steps: int = Field(300, ge=0)
+    """Steps over which proposal sampling goes from uniform to fully importance-driven."""
+    near_m: float = Field(1.0, gt=0)
     """Nearest sample distance."""
     far_m: float = Field(1000.0, gt=0)
     """Farthest sample distance; the contraction maps it close to the box boundary."""
@@ -85,11 +87,19 @@ class CalibConfig(BaseModel):
     """Visibility grids are emptied and refilled this often, as the calibration moves."""
     visibility_min_fraction: float = Field(0.5, ge=0, le=1)
     """A registration ray is kept when this share of its weight lies in seen space."""
+    min_pair_overlap: float = Field(0.05, ge=0, le=1)
+    """A camera is registered against another camera's NeRF only if, at the priors, at
+    least this share of its view is seen by that camera (the visibility grids then pick
+    the rays)."""
     delay_epochs: dict[str, int] | None = None
     """Per-sensor NeRF delay (cameras: when their NeRF joins registration; LiDARs: when they
     are first used). Sensors not named get a delay derived from measured overlap."""
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
-    """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360)."""
+    """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
+    until then the LiDAR is not used at all."""
+    warmup_epochs: int = Field(0, ge=0)
+    """Epochs during which only the NeRFs train and every calibration stays at its prior:
+    registering against a NeRF that has seen a few hundred rays only adds noise."""
     seed: int = 0
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"
@@ -105,15 +115,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {
         "epochs": 12,
         "steps_per_epoch": 60,
-        "patch_size": 8,
-        "patches_per_camera": 6,
-        "lidar_rays": 384,
+        "patch_size": 4,
+        "patches_per_camera": 48,
+        "lidar_rays": 512,
+        "lr_field": 3e-2,
+        "warmup_epochs": 1,
+        "proposal_warmup_steps": 100,
         "resolutions": (64, 128, 256),
         "features": 8,
         "hidden": 32,
-        "proposal_resolutions": (48, 96),
-        "proposal_samples": 40,
-        "fine_samples": 24,
+        "proposal_resolutions": ((32, 64), (64, 128)),
+        "proposal_samples": (48, 24),
+        "fine_samples": 16,
         "lr_calib_start": 4e-3,
         "lr_calib_end": 4e-4,
         "visibility_resolution": 32,

@@ -21,8 +21,9 @@ LIDAR_MIN_RANGE_M = 1.0
 LIDAR_MAX_RANGE_M = 80.0
 
 
-def undistort_normalized(xd: torch.Tensor, yd: torch.Tensor, k: list[float], iters: int = 20
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
+def undistort_normalized(
+    xd: torch.Tensor, yd: torch.Tensor, k: list[float], iters: int = 20
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Invert OpenCV's ``[k1, k2, p1, p2, k3]`` model by fixed-point iteration."""
     k1, k2, p1, p2, k3 = k
     x, y = xd.clone(), yd.clone()
@@ -79,16 +80,16 @@ def _camera_directions(sensor: CameraSensor, cam: Pinhole, downscale: int) -> to
     return F.normalize(d, dim=-1).to(torch.float32)
 
 
-def load_camera(log: DriveLog, sensor_id: str, downscale: int, device: torch.device
-                ) -> CameraData:
+def load_camera(log: DriveLog, sensor_id: str, downscale: int, device: torch.device) -> CameraData:
     sensor = log.camera(sensor_id)
     full = Pinhole.from_sensor(sensor)
     cam = full.scaled(1.0 / downscale) if downscale > 1 else full
-    cam = Pinhole(cam.fx, cam.fy, cam.cx, cam.cy, sensor.width // downscale,
-                  sensor.height // downscale)
+    cam = Pinhole(
+        cam.fx, cam.fy, cam.cx, cam.cy, sensor.width // downscale, sensor.height // downscale
+    )
     images, valid = [], []
     for k in range(len(log.frames[sensor_id])):
-        img = torch.from_numpy(log.load_image(sensor_id, k)).float() / 255.0
+        img = torch.from_numpy(log.load_image(sensor_id, k).copy()).float() / 255.0
         mask = log.load_mask(sensor_id, k)
         ok = torch.ones(img.shape[:2]) if mask is None else torch.from_numpy(~mask).float()
         if downscale > 1:
@@ -100,10 +101,13 @@ def load_camera(log: DriveLog, sensor_id: str, downscale: int, device: torch.dev
         valid.append(ok > 0.5)
     t_us = np.array([f.t_us for f in log.frames[sensor_id]], dtype=np.int64)
     return CameraData(
-        id=sensor_id, pinhole=cam, images=torch.stack(images).to(device),
+        id=sensor_id,
+        pinhole=cam,
+        images=torch.stack(images).to(device),
         valid=torch.stack(valid).to(device),
         directions=_camera_directions(sensor, cam, downscale).to(device),
-        t_rel=log.trajectory.time_s(t_us).to(device=device, dtype=torch.float32))
+        t_rel=log.trajectory.time_s(t_us).to(device=device, dtype=torch.float32),
+    )
 
 
 def load_lidar(log: DriveLog, sensor_id: str, device: torch.device) -> LidarData:
@@ -115,8 +119,12 @@ def load_lidar(log: DriveLog, sensor_id: str, device: torch.device) -> LidarData
         pts.append(p)
         idx.append(torch.full((p.shape[0],), k, dtype=torch.int64))
     t_us = np.array([f.t_us for f in log.frames[sensor_id]], dtype=np.int64)
-    return LidarData(sensor_id, torch.cat(pts).to(device), torch.cat(idx).to(device),
-                     log.trajectory.time_s(t_us).to(device=device, dtype=torch.float32))
+    return LidarData(
+        sensor_id,
+        torch.cat(pts).to(device),
+        torch.cat(idx).to(device),
+        log.trajectory.time_s(t_us).to(device=device, dtype=torch.float32),
+    )
 
 
 @dataclass
@@ -160,8 +168,9 @@ def sample_lidar(lidar: LidarData, n: int, gen: torch.Generator) -> LidarBatch:
     return LidarBatch(lidar.frame[idx], lidar.points[idx])
 
 
-def camera_rays(poses: torch.Tensor, cam: CameraData, batch: PatchBatch
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+def camera_rays(
+    poses: torch.Tensor, cam: CameraData, batch: PatchBatch
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World origins and unit directions ``(B*P*P, 3)`` of a patch batch.
 
     ``poses`` is ``(N_frames, 4, 4)`` ``T_world_cam``; gradients flow into it.
@@ -173,8 +182,9 @@ def camera_rays(poses: torch.Tensor, cam: CameraData, batch: PatchBatch
     return o.reshape(-1, 3), d.reshape(-1, 3)
 
 
-def lidar_rays(poses: torch.Tensor, batch: LidarBatch
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def lidar_rays(
+    poses: torch.Tensor, batch: LidarBatch
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """World origins, unit directions, ranges and world endpoints ``(R, ...)``."""
     T = poses[batch.frame]
     rng = batch.points.norm(dim=-1)

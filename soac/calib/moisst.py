@@ -33,24 +33,28 @@ class MoisstCalibrator(Calibrator):
 
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
+        calibrating = self.epoch_of(step) >= cfg.warmup_epochs
+        self.renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         self.field_opt.zero_grad(set_to_none=True)
         self.calib_opt.zero_grad(set_to_none=True)
         total = torch.zeros((), device=self.device)
         log: dict[str, float] = {}
         for cid, cam in self.cameras.items():
             batch = sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
-            out = self.render_patches(self.renderer, cid, batch, detach_pose=False)
+            out = self.render_patches(self.renderer, cid, batch, detach_pose=not calibrating)
             loss, l2 = self.patch_loss(out, batch)
             total = total + loss + cfg.w_interlevel * out.interlevel
             log[f"nerf/{cid}"] = l2
         for lid, lidar in self.lidars.items():
             batch = sample_lidar(lidar, cfg.lidar_rays, self.gen)
-            o, d, rng, _ = lidar_rays(self.calib.poses(lid, lidar.t_rel), batch)
-            out = self.renderer(o, d, train=True)
+            poses = self.calib.poses(lid, lidar.t_rel, detach=not calibrating)
+            o, d, rng, _ = lidar_rays(poses, batch)
+            out = self.renderer(o, d, train=True, guide_m=rng)
             ld = losses.depth_l1(out.depth, rng)
             total = total + cfg.w_depth * ld + cfg.w_interlevel * out.interlevel
-            log[f"depth/{lid}"] = float(ld)
+            log[f"depth/{lid}"] = float(ld.detach())
         total.backward()
         self.field_opt.step()
-        self.calib_opt.step()
+        if calibrating:
+            self.calib_opt.step()
         return log

@@ -18,8 +18,9 @@ _DEPTHS_M = (6.0, 12.0, 25.0)
 
 
 @torch.no_grad()
-def camera_overlap(calib: CalibrationModel, cam: CameraData, ref: CameraData,
-                   stride: int = 16, frame_step: int = 4) -> float:
+def camera_overlap(
+    calib: CalibrationModel, cam: CameraData, ref: CameraData, stride: int = 16, frame_step: int = 4
+) -> float:
     """Share of ``cam``'s view (points at a few depths) that the reference sees at some frame."""
     if cam.id == ref.id:
         return 1.0
@@ -41,4 +42,4 @@ def camera_overlap(calib: CalibrationModel, cam: CameraData, ref: CameraData,
 
 def default_delay(overlap: float, epochs: int) -> int:
     """No delay at half overlap or more; up to 45% of the epochs with none."""
-    return int(math.ceil(epochs * 0.45 * (1.0 - min(overlap / 0.5, 1.0)) - 1e-9))
+    return math.ceil(epochs * 0.45 * (1.0 - min(overlap / 0.5, 1.0)) - 1e-9)

@@ -26,9 +26,15 @@ class SensorCorrection(nn.Module):
 class CalibrationModel(nn.Module):
     """``T_ref_s`` and ``δ_s`` of every sensor as differentiable functions of parameters."""
 
-    def __init__(self, priors: dict[str, SensorPose], reference: str, trajectory: Trajectory,
-                 translation_bound_m: float, time_bound_s: float, learn_time: bool = True
-                 ) -> None:
+    def __init__(
+        self,
+        priors: dict[str, SensorPose],
+        reference: str,
+        trajectory: Trajectory,
+        translation_bound_m: float,
+        time_bound_s: float,
+        learn_time: bool = True,
+    ) -> None:
         super().__init__()
         self.reference = reference
         self.sensor_ids = list(priors)
@@ -37,7 +43,8 @@ class CalibrationModel(nn.Module):
         self.time_bound_s = time_bound_s
         self.learn_time = learn_time
         self.corrections = nn.ModuleDict(
-            {sid: SensorCorrection() for sid in priors if sid != reference})
+            {sid: SensorCorrection() for sid in priors if sid != reference}
+        )
         dtype = trajectory.dtype
         for sid, pose in priors.items():
             T = pose_to_matrix(pose).to(dtype)
@@ -49,8 +56,11 @@ class CalibrationModel(nn.Module):
                 c.v_time.requires_grad_(False)
 
     def _prior(self, sid: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (getattr(self, f"prior_R_{sid}"), getattr(self, f"prior_t_{sid}"),
-                getattr(self, f"prior_dt_{sid}"))
+        return (
+            getattr(self, f"prior_R_{sid}"),
+            getattr(self, f"prior_t_{sid}"),
+            getattr(self, f"prior_dt_{sid}"),
+        )
 
     def extrinsic(self, sid: str) -> torch.Tensor:
         """``T_ref_s`` as ``(4, 4)``."""
@@ -79,11 +89,19 @@ class CalibrationModel(nn.Module):
 
     def calibration_parameters(self, sensor_ids: list[str] | None = None) -> list[nn.Parameter]:
         ids = sensor_ids if sensor_ids is not None else list(self.corrections)
-        return [p for sid in ids if sid in self.corrections
-                for p in self.corrections[sid].parameters() if p.requires_grad]
+        return [
+            p
+            for sid in ids
+            if sid in self.corrections
+            for p in self.corrections[sid].parameters()
+            if p.requires_grad
+        ]
 
     def estimate(self) -> dict[str, SensorPose]:
         with torch.no_grad():
-            return {sid: matrix_to_pose(self.extrinsic(sid).double().cpu(),
-                                        float(self.time_offset(sid)))
-                    for sid in self.sensor_ids}
+            return {
+                sid: matrix_to_pose(
+                    self.extrinsic(sid).double().cpu(), float(self.time_offset(sid))
+                )
+                for sid in self.sensor_ids
+            }

@@ -32,10 +32,19 @@ class ProgressEvent:
         return self.elapsed_s / self.step * (self.steps - self.step)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"phase": self.phase, "epoch": self.epoch, "epochs": self.epochs,
-                "step": self.step, "steps": self.steps, "fraction": self.fraction,
-                "elapsed_s": self.elapsed_s, "eta_s": self.eta_s, "losses": self.losses,
-                "estimates": self.estimates, "message": self.message}
+        return {
+            "phase": self.phase,
+            "epoch": self.epoch,
+            "epochs": self.epochs,
+            "step": self.step,
+            "steps": self.steps,
+            "fraction": self.fraction,
+            "elapsed_s": self.elapsed_s,
+            "eta_s": self.eta_s,
+            "losses": self.losses,
+            "estimates": self.estimates,
+            "message": self.message,
+        }
 
 
 ProgressCallback = Callable[[ProgressEvent], None]

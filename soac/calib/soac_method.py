@@ -28,16 +28,19 @@ class SoacCalibrator(Calibrator):
         super().__init__(*args, **kwargs)
         self.renderers = {cid: self.make_renderer() for cid in self.cameras}
         self.field_opt = self.field_optimizer(list(self.renderers.values()))
-        self.grids = {cid: VisibilityGrid(self.cfg.visibility_resolution, self.device)
-                      for cid in self.cameras}
+        self.grids = {
+            cid: VisibilityGrid(self.cfg.visibility_resolution, self.device) for cid in self.cameras
+        }
 
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.field_opt]
 
     def field_state(self) -> dict[str, Any]:
-        return {"renderers": {k: r.state_dict() for k, r in self.renderers.items()},
-                "opt": self.field_opt.state_dict(),
-                "grids": {k: g.state() for k, g in self.grids.items()}}
+        return {
+            "renderers": {k: r.state_dict() for k, r in self.renderers.items()},
+            "opt": self.field_opt.state_dict(),
+            "grids": {k: g.state() for k, g in self.grids.items()},
+        }
 
     def load_field_state(self, state: dict[str, Any]) -> None:
         for k, r in self.renderers.items():
@@ -50,16 +53,24 @@ class SoacCalibrator(Calibrator):
         for r in self.renderers.values():
             r.requires_grad_(on)
 
-    def _lidar_through(self, renderer: VolumeRenderer, grid: VisibilityGrid, lid: str,
-                       batch: Any, detach_pose: bool) -> torch.Tensor | None:
+    def _lidar_through(
+        self,
+        renderer: VolumeRenderer,
+        grid: VisibilityGrid,
+        lid: str,
+        batch: Any,
+        detach_pose: bool,
+    ) -> torch.Tensor | None:
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
         keep = grid.query(self.box.contract(end.detach()))
         if int(keep.sum()) < 8:
             return None
-        out = renderer(o[keep], d[keep], train=True)
-        return (self.cfg.w_depth * losses.depth_l1(out.depth, rng[keep])
-                + self.cfg.w_interlevel * out.interlevel)
+        out = renderer(o[keep], d[keep], train=True, guide_m=rng[keep])
+        return (
+            self.cfg.w_depth * losses.depth_l1(out.depth, rng[keep])
+            + self.cfg.w_interlevel * out.interlevel
+        )
 
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
@@ -67,11 +78,21 @@ class SoacCalibrator(Calibrator):
         if epoch > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
             for g in self.grids.values():
                 g.reset()
-        patches = {cid: sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
-                   for cid, cam in self.cameras.items()}
-        active_lidars = [lid for lid in self.lidars if epoch >= self.delays[lid]]
-        lidar_batches = {lid: sample_lidar(self.lidars[lid], cfg.lidar_rays, self.gen)
-                         for lid in active_lidars}
+        patches = {
+            cid: sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
+            for cid, cam in self.cameras.items()
+        }
+        calibrating = epoch >= cfg.warmup_epochs
+        # A delayed LiDAR is not used at all: its rays, cast with a wrong extrinsic, would
+        # teach every NeRF a geometry that disagrees with the cameras.
+        lidar_batches = {
+            lid: sample_lidar(self.lidars[lid], cfg.lidar_rays, self.gen)
+            for lid in self.lidars
+            if epoch >= self.delays[lid]
+        }
+        moving_lidars = set(lidar_batches) if calibrating else set()
+        for r in self.renderers.values():
+            r.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         log: dict[str, float] = {}
 
         # Scene representation training (Sec. 3.2, 3.4).
@@ -86,12 +107,17 @@ class SoacCalibrator(Calibrator):
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
             for lid, batch in lidar_batches.items():
-                ld = self._lidar_through(renderer, self.grids[cid], lid, batch, detach_pose=False)
+                ld = self._lidar_through(
+                    renderer, self.grids[cid], lid, batch, detach_pose=lid not in moving_lidars
+                )
                 if ld is not None:
                     total = total + ld
         total.backward()
         self.field_opt.step()
-        self.calib_opt.step()
+        if calibrating:
+            self.calib_opt.step()
+        if not calibrating:
+            return log
 
         # Extrinsic and temporal optimisation (Sec. 3.3, 3.4), fields frozen.
         self._set_fields_trainable(False)
@@ -103,13 +129,15 @@ class SoacCalibrator(Calibrator):
             if cid == self.reference:
                 continue
             for nid in usable:
-                if nid == cid:
+                if nid == cid or self.pair_overlap[(cid, nid)] < cfg.min_pair_overlap:
                     continue
-                out = self.render_patches(self.renderers[nid], cid, patches[cid],
-                                          detach_pose=False, interlevel=False)
+                out = self.render_patches(
+                    self.renderers[nid], cid, patches[cid], detach_pose=False, interlevel=False
+                )
                 seen = self.grids[nid].weight_fraction(out.points, out.weights)
                 valid = patches[cid].valid & (seen >= cfg.visibility_min_fraction).view_as(
-                    patches[cid].valid)
+                    patches[cid].valid
+                )
                 if int(valid.sum()) == 0:
                     continue
                 loss, l2 = self.patch_loss(out, patches[cid], valid)
@@ -117,13 +145,16 @@ class SoacCalibrator(Calibrator):
                 any_term = True
                 log[f"reg/{cid}@{nid}"] = l2
         for lid, batch in lidar_batches.items():
+            if lid not in moving_lidars:
+                continue
             for nid in usable:
-                ld = self._lidar_through(self.renderers[nid], self.grids[nid], lid, batch,
-                                         detach_pose=False)
+                ld = self._lidar_through(
+                    self.renderers[nid], self.grids[nid], lid, batch, detach_pose=False
+                )
                 if ld is not None:
                     total = total + ld
                     any_term = True
-                    log[f"reg/{lid}@{nid}"] = float(ld)
+                    log[f"reg/{lid}@{nid}"] = float(ld.detach())
         if any_term:
             total.backward()
             self.calib_opt.step()

@@ -52,8 +52,9 @@ class Calibrator:
 
     method = "base"
 
-    def __init__(self, log: DriveLog, config: CalibConfig,
-                 priors: dict[str, SensorPose] | None = None) -> None:
+    def __init__(
+        self, log: DriveLog, config: CalibConfig, priors: dict[str, SensorPose] | None = None
+    ) -> None:
         self.log = log
         self.cfg = config
         self.device = resolve_device(config.device)
@@ -61,21 +62,30 @@ class Calibrator:
         self.gen = torch.Generator().manual_seed(config.seed)
         self.priors = dict(priors or log.priors())
         s = log.trajectory_samples
-        self.trajectory = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32,
-                                     device=self.device)
+        self.trajectory = Trajectory(
+            s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32, device=self.device
+        )
         self.reference = log.reference
-        self.calib = CalibrationModel(self.priors, self.reference, self.trajectory,
-                                      config.translation_bound_m, config.time_bound_s,
-                                      config.learn_time).to(self.device)
+        self.calib = CalibrationModel(
+            self.priors,
+            self.reference,
+            self.trajectory,
+            config.translation_bound_m,
+            config.time_bound_s,
+            config.learn_time,
+        ).to(self.device)
         self.cameras: dict[str, CameraData] = {
             c.id: load_camera(log, c.id, config.downscale, self.device)
-            for c in log.manifest.cameras}
+            for c in log.manifest.cameras
+        }
         self.lidars: dict[str, LidarData] = {
-            lid.id: load_lidar(log, lid.id, self.device) for lid in log.manifest.lidars}
+            lid.id: load_lidar(log, lid.id, self.device) for lid in log.manifest.lidars
+        }
         self.box = SceneBox.around(torch.from_numpy(s.translations), config.box_margin_m)
         self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
-        self.calib_opt = torch.optim.Adam(self.calib.calibration_parameters(),
-                                          lr=config.lr_calib_start)
+        self.calib_opt = torch.optim.Adam(
+            self.calib.calibration_parameters(), lr=config.lr_calib_start
+        )
         self.delays = self._delays()
         self.step = 0
         self.losses: dict[str, float] = {}
@@ -93,20 +103,36 @@ class Calibrator:
         self.overlaps: dict[str, float] = {}
         for sid, cam in self.cameras.items():
             self.overlaps[sid] = camera_overlap(self.calib, cam, ref)
-            out[sid] = 0 if sid == self.reference else given.get(
-                sid, default_delay(self.overlaps[sid], cfg.epochs))
+            out[sid] = (
+                0
+                if sid == self.reference
+                else given.get(sid, default_delay(self.overlaps[sid], cfg.epochs))
+            )
         for sid in self.lidars:
-            out[sid] = given.get(sid, int(round(cfg.lidar_delay_fraction * cfg.epochs)))
+            out[sid] = given.get(sid, round(cfg.lidar_delay_fraction * cfg.epochs))
+        # Which camera may register against which NeRF: cameras that share no view (the
+        # two front diagonals) have nothing to register against each other's NeRF.
+        self.pair_overlap: dict[tuple[str, str], float] = {
+            (j, i): camera_overlap(self.calib, self.cameras[j], self.cameras[i])
+            for j in self.cameras
+            for i in self.cameras
+            if i != j
+        }
         return out
 
     def make_renderer(self) -> VolumeRenderer:
         cfg = self.cfg
         aspect = self.box.half_extent
-        field = RadianceField(make_encoding(cfg.encoding, cfg.resolutions, cfg.features, aspect),
-                              hidden=cfg.hidden)
-        proposal = DensityField(make_encoding("triplane", cfg.proposal_resolutions, 4, aspect))
-        return VolumeRenderer(field, proposal, self.box, self.spacing, cfg.proposal_samples,
-                              cfg.fine_samples).to(self.device)
+        field = RadianceField(
+            make_encoding(cfg.encoding, cfg.resolutions, cfg.features, aspect), hidden=cfg.hidden
+        )
+        proposals = [
+            DensityField(make_encoding("triplane", res, 4, aspect))
+            for res in cfg.proposal_resolutions
+        ]
+        return VolumeRenderer(
+            field, proposals, self.box, self.spacing, cfg.proposal_samples, cfg.fine_samples
+        ).to(self.device)
 
     def field_optimizer(self, renderers: list[VolumeRenderer]) -> torch.optim.Optimizer:
         params = [p for r in renderers for p in r.parameters()]
@@ -115,23 +141,33 @@ class Calibrator:
     def epoch_of(self, step: int) -> int:
         return step // self.cfg.steps_per_epoch
 
-    def render_patches(self, renderer: VolumeRenderer, sensor_id: str, batch: PatchBatch,
-                       detach_pose: bool, interlevel: bool = True) -> RenderOutput:
+    def render_patches(
+        self,
+        renderer: VolumeRenderer,
+        sensor_id: str,
+        batch: PatchBatch,
+        detach_pose: bool,
+        interlevel: bool = True,
+    ) -> RenderOutput:
         cam = self.cameras[sensor_id]
         poses = self.calib.poses(sensor_id, cam.t_rel, detach=detach_pose)
         o, d = camera_rays(poses, cam, batch)
         return renderer(o, d, train=True, interlevel=interlevel)
 
-    def patch_loss(self, out: RenderOutput, batch: PatchBatch, valid: torch.Tensor | None = None
-                   ) -> tuple[torch.Tensor, float]:
+    def patch_loss(
+        self, out: RenderOutput, batch: PatchBatch, valid: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, float]:
         """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2)."""
         cfg = self.cfg
         b, p = batch.v.shape[:2]
         valid = batch.valid if valid is None else valid
         l2 = losses.photometric(out.rgb, batch.rgb.reshape(-1, 3), valid.reshape(-1))
         ds = losses.dssim(out.rgb.view(b, p, p, 3), batch.rgb, valid)
-        sm = losses.depth_smoothness(out.depth.view(b, p, p))
-        return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2)
+        # On disparity in scene units: metric depth jumps by hundreds of metres at the
+        # sky line and would swamp every other loss.
+        disparity = cfg.unit_m / out.depth.clamp_min(cfg.near_m)
+        sm = losses.depth_smoothness(disparity.view(b, p, p))
+        return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
 
     # --- the loop -------------------------------------------------------------------------
 
@@ -158,8 +194,9 @@ class Calibrator:
         raise NotImplementedError
 
     def estimates_json(self) -> dict[str, dict[str, Any]]:
-        return {sid: p.model_dump() for sid, p in self.calib.estimate().items()
-                if sid != self.reference}
+        return {
+            sid: p.model_dump() for sid, p in self.calib.estimate().items() if sid != self.reference
+        }
 
     def run_key(self) -> str:
         priors = json.dumps({k: v.model_dump() for k, v in sorted(self.priors.items())})
@@ -167,10 +204,15 @@ class Calibrator:
 
     def state(self) -> dict[str, Any]:
         return {
-            "key": self.run_key(), "method": self.method, "step": self.step,
-            "epoch": self.epoch_of(self.step), "calib": self.calib.state_dict(),
-            "calib_opt": self.calib_opt.state_dict(), "fields": self.field_state(),
-            "generator": self.gen.get_state(), "torch_rng": torch.get_rng_state(),
+            "key": self.run_key(),
+            "method": self.method,
+            "step": self.step,
+            "epoch": self.epoch_of(self.step),
+            "calib": self.calib.state_dict(),
+            "calib_opt": self.calib_opt.state_dict(),
+            "fields": self.field_state(),
+            "generator": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -181,9 +223,13 @@ class Calibrator:
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
 
-    def run(self, progress: ProgressCallback | None = None,
-            should_stop: StopCallback | None = None, checkpoint_dir: Path | None = None,
-            resume: bool = False) -> dict[str, SensorPose]:
+    def run(
+        self,
+        progress: ProgressCallback | None = None,
+        should_stop: StopCallback | None = None,
+        checkpoint_dir: Path | None = None,
+        resume: bool = False,
+    ) -> dict[str, SensorPose]:
         cfg = self.cfg
         total = cfg.total_steps
         start = time.perf_counter()
@@ -195,10 +241,19 @@ class Calibrator:
 
         def emit(phase: str, message: str = "") -> None:
             if progress is not None:
-                progress(ProgressEvent(
-                    phase, self.epoch_of(self.step), cfg.epochs, self.step, total,
-                    elapsed0 + time.perf_counter() - start, dict(self.losses),
-                    self.estimates_json(), message))
+                progress(
+                    ProgressEvent(
+                        phase,
+                        self.epoch_of(self.step),
+                        cfg.epochs,
+                        self.step,
+                        total,
+                        elapsed0 + time.perf_counter() - start,
+                        dict(self.losses),
+                        self.estimates_json(),
+                        message,
+                    )
+                )
 
         emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
         last = time.perf_counter()

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from soac import __version__
-from soac.cli import data, evaluation
+from soac.cli import bench, calibrate, data, evaluation
 from soac.cli.common import CommandError, err_console
 
 
@@ -18,6 +18,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     data.add_parsers(sub)
     evaluation.add_parsers(sub)
+    calibrate.add_parsers(sub)
+    bench.add_parsers(sub)
     return parser
 
 

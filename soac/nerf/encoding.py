@@ -26,9 +26,17 @@ class TriPlaneEncoding(nn.Module):
             are roughly square in the world).
     """
 
-    def __init__(self, resolutions: tuple[int, ...], features: int,
-                 aspect: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> None:
+    def __init__(
+        self,
+        resolutions: tuple[int, ...],
+        features: int,
+        aspect: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        combine: str = "product",
+    ) -> None:
         super().__init__()
+        if combine not in ("product", "sum"):
+            raise ValueError(f"combine must be 'product' or 'sum', got {combine!r}")
+        self.combine = combine
         top = max(aspect)
         self.resolutions = resolutions
         self.features = features
@@ -37,7 +45,12 @@ class TriPlaneEncoding(nn.Module):
             sizes = [max(8, round(r * a / top)) for a in aspect]
             for a, b in _PAIRS:
                 # (1, F, H=axis b, W=axis a): grid_sample's x indexes W and y indexes H.
-                init = torch.empty(1, features, sizes[b], sizes[a]).uniform_(0.1, 0.5)
+                # Product planes start near 1 so that products neither vanish nor explode.
+                init = (
+                    torch.empty(1, features, sizes[b], sizes[a]).uniform_(0.1, 0.5)
+                    if combine == "product"
+                    else torch.empty(1, features, sizes[b], sizes[a]).normal_(0.0, 0.1)
+                )
                 self.planes.append(nn.Parameter(init))
 
     @property
@@ -54,9 +67,13 @@ class TriPlaneEncoding(nn.Module):
             for k, (a, b) in enumerate(_PAIRS):
                 plane = self.planes[level * 3 + k]
                 grid = torch.stack([x[:, a], x[:, b]], dim=-1).view(1, n, 1, 2)
-                f = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border",
-                                  align_corners=True).view(self.features, n)
-                feat = f if feat is None else feat * f
+                f = F.grid_sample(
+                    plane, grid, mode="bilinear", padding_mode="border", align_corners=True
+                ).view(self.features, n)
+                if feat is None:
+                    feat = f
+                else:
+                    feat = feat * f if self.combine == "product" else feat + f
             assert feat is not None
             outs.append(feat)
         return torch.cat(outs, dim=0).t()
@@ -73,17 +90,25 @@ class HashGridEncoding(nn.Module):
 
     _PRIMES = (1, 2654435761, 805459861)
 
-    def __init__(self, levels: int = 16, log2_table: int = 19, features: int = 2,
-                 min_res: int = 16, max_res: int = 2048) -> None:
+    def __init__(
+        self,
+        levels: int = 16,
+        log2_table: int = 19,
+        features: int = 2,
+        min_res: int = 16,
+        max_res: int = 2048,
+    ) -> None:
         super().__init__()
         self.levels = levels
         self.features = features
         self.table_size = 1 << log2_table
         growth = (max_res / min_res) ** (1.0 / max(levels - 1, 1))
-        self.register_buffer("res", torch.tensor([int(min_res * growth**i) for i in range(levels)]),
-                             persistent=False)
-        self.tables = nn.Parameter(torch.empty(levels, self.table_size, features).uniform_(-1e-4,
-                                                                                          1e-4))
+        self.register_buffer(
+            "res", torch.tensor([int(min_res * growth**i) for i in range(levels)]), persistent=False
+        )
+        self.tables = nn.Parameter(
+            torch.empty(levels, self.table_size, features).uniform_(-1e-4, 1e-4)
+        )
         corners = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
         self.register_buffer("corners", corners, persistent=False)
 
@@ -99,8 +124,11 @@ class HashGridEncoding(nn.Module):
         base = torch.floor(scaled)
         frac = scaled - base
         idx = base.long()[:, :, None, :] + self.corners[None, None]  # (L, N, 8, 3)
-        h = idx[..., 0] * self._PRIMES[0] ^ idx[..., 1] * self._PRIMES[1] ^ idx[..., 2] * \
-            self._PRIMES[2]
+        h = (
+            idx[..., 0] * self._PRIMES[0]
+            ^ idx[..., 1] * self._PRIMES[1]
+            ^ idx[..., 2] * self._PRIMES[2]
+        )
         h = h % self.table_size
         level = torch.arange(self.levels, device=x.device)[:, None, None]
         feats = self.tables[level, h]  # (L, N, 8, F)

@@ -9,13 +9,19 @@ from torch import nn
 from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding
 
 
-def make_encoding(kind: str, resolutions: tuple[int, ...], features: int,
-                  aspect: tuple[float, float, float]) -> nn.Module:
-    if kind == "triplane":
-        return TriPlaneEncoding(resolutions, features, aspect)
+def make_encoding(
+    kind: str, resolutions: tuple[int, ...], features: int, aspect: tuple[float, float, float]
+) -> nn.Module:
+    if kind in ("triplane", "triplane-sum"):
+        combine = "sum" if kind == "triplane-sum" else "product"
+        return TriPlaneEncoding(resolutions, features, aspect, combine)
     if kind == "hashgrid":
-        return HashGridEncoding(levels=max(len(resolutions) * 4, 8), features=2,
-                                min_res=16, max_res=max(resolutions) * 2)
+        return HashGridEncoding(
+            levels=max(len(resolutions) * 4, 8),
+            features=2,
+            min_res=16,
+            max_res=max(resolutions) * 2,
+        )
     raise ValueError(f"encoding must be 'triplane' or 'hashgrid', got {kind!r}")
 
 
@@ -30,15 +36,17 @@ class RadianceField(nn.Module):
         super().__init__()
         self.encoding = encoding
         enc_dim = int(encoding.out_dim)
-        self.density_net = nn.Sequential(nn.Linear(enc_dim, hidden), nn.ReLU(),
-                                         nn.Linear(hidden, 1 + geo_features))
-        self.color_net = nn.Sequential(nn.Linear(geo_features, hidden), nn.ReLU(),
-                                       nn.Linear(hidden, 3))
+        self.density_net = nn.Sequential(
+            nn.Linear(enc_dim, hidden), nn.ReLU(), nn.Linear(hidden, 1 + geo_features)
+        )
+        self.color_net = nn.Sequential(
+            nn.Linear(geo_features, hidden), nn.ReLU(), nn.Linear(hidden, 3)
+        )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N,)`` density per metre and ``(N, 3)`` colour in [0, 1]."""
         h = self.density_net(self.encoding(x))
-        sigma = F.softplus(h[:, 0] - 1.0)
+        sigma = F.softplus(h[:, 0] - 4.0)
         rgb = torch.sigmoid(self.color_net(h[:, 1:]))
         return sigma, rgb
 
@@ -49,8 +57,9 @@ class DensityField(nn.Module):
     def __init__(self, encoding: nn.Module, hidden: int = 16) -> None:
         super().__init__()
         self.encoding = encoding
-        self.net = nn.Sequential(nn.Linear(int(encoding.out_dim), hidden), nn.ReLU(),
-                                 nn.Linear(hidden, 1))
+        self.net = nn.Sequential(
+            nn.Linear(int(encoding.out_dim), hidden), nn.ReLU(), nn.Linear(hidden, 1)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.softplus(self.net(self.encoding(x))[:, 0] - 1.0)
+        return F.softplus(self.net(self.encoding(x))[:, 0] - 4.0)

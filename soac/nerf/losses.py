@@ -9,8 +9,9 @@ _C1 = 0.01**2
 _C2 = 0.03**2
 
 
-def photometric(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
-                ) -> torch.Tensor:
+def photometric(
+    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """Mean squared error over ``(R, 3)`` colours, counting only ``valid`` rays."""
     err = ((pred - target) ** 2).sum(-1)
     if valid is None:
@@ -19,8 +20,9 @@ def photometric(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | 
     return (err * v).sum() / (3.0 * v.sum().clamp_min(1.0))
 
 
-def dssim(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
-          ) -> torch.Tensor:
+def dssim(
+    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """Structural dissimilarity ``(1 - SSIM) / 2`` of ``(B, P, P, 3)`` patches (3x3 windows).
 
     Patches with any invalid pixel are left out: SSIM statistics over masked pixels would
@@ -36,7 +38,8 @@ def dssim(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None =
     syy = F.avg_pool2d(y * y, 3, 1) - mu_y**2
     sxy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
     ssim = ((2 * mu_x * mu_y + _C1) * (2 * sxy + _C2)) / (
-        (mu_x**2 + mu_y**2 + _C1) * (sxx + syy + _C2))
+        (mu_x**2 + mu_y**2 + _C1) * (sxx + syy + _C2)
+    )
     per_patch = ((1.0 - ssim) / 2.0).mean(dim=(1, 2, 3))
     if valid is None:
         return per_patch.mean()

@@ -32,43 +32,90 @@ class RenderOutput:
 def _weights(sigma: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     delta = t[:, 1:] - t[:, :-1]
     alpha = 1.0 - torch.exp(-sigma * delta)
-    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1),
-                          -1)[:, :-1]
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)[
+        :, :-1
+    ]
     return alpha * trans, trans
 
 
 class VolumeRenderer(nn.Module):
-    """Renders rays ``(o, d)`` (``d`` unit length) through ``proposal`` then ``field``."""
+    """Renders rays ``(o, d)`` (``d`` unit length) through proposal stages then ``field``.
 
-    def __init__(self, field: nn.Module, proposal: nn.Module, box: SceneBox, spacing: Spacing,
-                 proposal_samples: int, fine_samples: int) -> None:
+    Each proposal stage is a cheap density field; its weights decide where the next stage
+    samples, so the radiance field is evaluated at few, well-placed points.
+    """
+
+    def __init__(
+        self,
+        field: nn.Module,
+        proposals: list[nn.Module],
+        box: SceneBox,
+        spacing: Spacing,
+        proposal_samples: tuple[int, ...],
+        fine_samples: int,
+    ) -> None:
         super().__init__()
+        if len(proposals) != len(proposal_samples):
+            raise ValueError("one proposal field per proposal stage")
         self.field = field
-        self.proposal = proposal
+        self.proposals = nn.ModuleList(proposals)
         self.box = box
         self.spacing = spacing
         self.proposal_samples = proposal_samples
         self.fine_samples = fine_samples
+        self.anneal = 1.0
+        """Power on proposal weights when sampling; the trainer ramps it from 0 to 1."""
 
-    def forward(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool = True,
-                interlevel: bool = True) -> RenderOutput:
-        """``train`` jitters the samples; ``interlevel`` computes the proposal loss."""
+    def _points(
+        self, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        mid = 0.5 * (t[:, 1:] + t[:, :-1])
+        return self.box.contract(origins[:, None, :] + mid[..., None] * dirs[:, None, :]), mid
+
+    def forward(
+        self,
+        origins: torch.Tensor,
+        dirs: torch.Tensor,
+        train: bool = True,
+        interlevel: bool = True,
+        guide_m: torch.Tensor | None = None,
+        guide_samples: int = 8,
+    ) -> RenderOutput:
+        """``train`` jitters the samples; ``interlevel`` computes the proposal loss.
+
+        ``guide_m`` (``(R,)``, LiDAR ranges) adds ``guide_samples`` samples around each
+        ray's measured range: LiDAR-guided sampling. Without it, a field whose proposals
+        have not yet found a surface never samples it, and the depth loss can only pull
+        density towards the samples it has, near the sensor.
+        """
         if origins.shape != dirs.shape or origins.shape[-1] != 3 or origins.dim() != 2:
-            raise ValueError(f"render: origins {tuple(origins.shape)} and dirs "
-                             f"{tuple(dirs.shape)} must both be (R, 3)")
+            raise ValueError(
+                f"render: origins {tuple(origins.shape)} and dirs "
+                f"{tuple(dirs.shape)} must both be (R, 3)"
+            )
         r = origins.shape[0]
         dev = origins.device
-        s_prop = uniform_bins(r, self.proposal_samples, train, dev)
-        t_prop = self.spacing.to_t(s_prop)
-        mid = 0.5 * (t_prop[:, 1:] + t_prop[:, :-1])
-        x = self.box.contract(origins[:, None, :] + mid[..., None] * dirs[:, None, :])
-        sigma_p = self.proposal(x.reshape(-1, 3)).view(r, -1)
-        w_prop, _ = _weights(sigma_p, t_prop)
+        s_bins = uniform_bins(r, self.proposal_samples[0], train, dev)
+        history: list[tuple[torch.Tensor, torch.Tensor]] = []
+        for k, proposal in enumerate(self.proposals):
+            if k > 0:
+                s_bins = sample_pdf(
+                    s_bins, history[-1][1], self.proposal_samples[k], train, self.anneal
+                )
+            x, _ = self._points(origins, dirs, self.spacing.to_t(s_bins))
+            sigma_p = proposal(x.reshape(-1, 3)).view(r, -1)
+            w_prop, _ = _weights(sigma_p, self.spacing.to_t(s_bins))
+            history.append((s_bins, w_prop))
 
-        s_fine = sample_pdf(s_prop, w_prop, self.fine_samples, train)
+        s_fine = sample_pdf(s_bins, history[-1][1], self.fine_samples, train, self.anneal)
+        if guide_m is not None:
+            span = torch.linspace(-1.0, 1.0, guide_samples + 1, device=dev)
+            half = (0.05 * guide_m).clamp(0.3, 2.0)
+            t_g = guide_m.detach()[:, None] + span[None] * half[:, None]
+            s_g = self.spacing.to_s(t_g)
+            s_fine = torch.sort(torch.cat([s_fine, s_g], dim=-1), dim=-1).values
         t_fine = self.spacing.to_t(s_fine)
-        mid = 0.5 * (t_fine[:, 1:] + t_fine[:, :-1])
-        x = self.box.contract(origins[:, None, :] + mid[..., None] * dirs[:, None, :])
+        x, mid = self._points(origins, dirs, t_fine)
         sigma, rgb = self.field(x.reshape(-1, 3))
         sigma = sigma.view(r, -1)
         rgb = rgb.view(r, -1, 3)
@@ -76,6 +123,8 @@ class VolumeRenderer(nn.Module):
         acc = w.sum(-1)
         color = (w[..., None] * rgb).sum(1)
         depth = (w * mid).sum(-1) / acc.clamp_min(1e-6)
-        loss = (interlevel_loss(s_fine, w, s_prop, w_prop) if train and interlevel
-                else torch.zeros((), device=dev))
+        loss = torch.zeros((), device=dev)
+        if train and interlevel:
+            for s_p, w_p in history:
+                loss = loss + interlevel_loss(s_fine, w, s_p, w_p)
         return RenderOutput(color, depth, acc, w, x.detach(), trans.detach(), loss)

@@ -23,6 +23,14 @@ class Spacing:
         t = torch.as_tensor(t, dtype=torch.float32) / self.unit_m
         return torch.where(t < 1.0, t, 2.0 - 1.0 / t)
 
+    def to_s(self, t: torch.Tensor) -> torch.Tensor:
+        """Metres along the ray to ``s`` in [0, 1] (inverse of :meth:`to_t`)."""
+        f0 = float(self._f(self.near_m))
+        f1 = float(self._f(self.far_m))
+        u = (t / self.unit_m).clamp_min(1e-6)
+        f = torch.where(u < 1.0, u, 2.0 - 1.0 / u)
+        return ((f - f0) / (f1 - f0)).clamp(0.0, 1.0)
+
     def to_t(self, s: torch.Tensor) -> torch.Tensor:
         """``s`` in [0, 1] to metres along the ray."""
         f0 = float(self._f(self.near_m))
@@ -41,21 +49,35 @@ def uniform_bins(n_rays: int, n: int, train: bool, device: torch.device) -> torc
     return torch.cat([edges[:, :1], inner, edges[:, -1:]], dim=1)
 
 
-def sample_pdf(bins: torch.Tensor, weights: torch.Tensor, n: int, train: bool) -> torch.Tensor:
+def sample_pdf(
+    bins: torch.Tensor,
+    weights: torch.Tensor,
+    n: int,
+    train: bool,
+    anneal: float = 1.0,
+    uniform_mix: float = 0.02,
+) -> torch.Tensor:
     """``(R, n + 1)`` new bin edges drawn from the histogram ``(bins, weights)``.
 
     Args:
         bins: ``(R, N + 1)`` sorted edges.
-        weights: ``(R, N)`` non-negative; a little is added everywhere so that no region is
-            ever left unsampled.
+        weights: ``(R, N)`` non-negative.
+        anneal: weights are raised to this power (0 gives uniform sampling): early in
+            training the proposal has not learned where surfaces are, and sampling only
+            where it guesses locks the radiance field out of the rest of the ray.
+        uniform_mix: share of the samples' probability spread uniformly over ``s``, so no
+            part of a ray is ever left unsampled.
     """
-    w = weights.detach() + 1e-4
+    w = weights.detach().clamp_min(0) ** anneal + 1e-6
     pdf = w / w.sum(-1, keepdim=True)
+    width = (bins[:, 1:] - bins[:, :-1]).detach()
+    pdf = (1.0 - uniform_mix) * pdf + uniform_mix * width / width.sum(-1, keepdim=True)
     cdf = torch.cat([torch.zeros_like(pdf[:, :1]), torch.cumsum(pdf, -1)], -1).clamp(max=1.0)
     r = bins.shape[0]
     if train:
-        u = (torch.arange(n + 1, device=bins.device) + torch.rand(r, 1, device=bins.device)
-             * 0.999) / (n + 1)
+        u = (
+            torch.arange(n + 1, device=bins.device) + torch.rand(r, 1, device=bins.device) * 0.999
+        ) / (n + 1)
     else:
         u = torch.linspace(0.0, 1.0, n + 1, device=bins.device).expand(r, n + 1)
     u = u.contiguous()
@@ -75,15 +97,16 @@ def sample_pdf(bins: torch.Tensor, weights: torch.Tensor, n: int, train: bool) -
 def outer_weights(t0: torch.Tensor, t1: torch.Tensor, w1: torch.Tensor) -> torch.Tensor:
     """For each bin of ``t0``, the total of ``w1`` over the bins of ``t1`` that overlap it."""
     cw = torch.cat([torch.zeros_like(w1[:, :1]), torch.cumsum(w1, -1)], -1)
-    lo = (torch.searchsorted(t1[:, :-1].contiguous(), t0[:, :-1].contiguous(), right=True) - 1)
+    lo = torch.searchsorted(t1[:, :-1].contiguous(), t0[:, :-1].contiguous(), right=True) - 1
     lo = lo.clamp(0, w1.shape[-1] - 1)
     hi = torch.searchsorted(t1[:, 1:].contiguous(), t0[:, 1:].contiguous(), right=True)
     hi = hi.clamp(0, w1.shape[-1] - 1)
     return torch.gather(cw[:, 1:], 1, hi) - torch.gather(cw[:, :-1], 1, lo)
 
 
-def interlevel_loss(s_fine: torch.Tensor, w_fine: torch.Tensor, s_prop: torch.Tensor,
-                    w_prop: torch.Tensor) -> torch.Tensor:
+def interlevel_loss(
+    s_fine: torch.Tensor, w_fine: torch.Tensor, s_prop: torch.Tensor, w_prop: torch.Tensor
+) -> torch.Tensor:
     """mip-NeRF 360's proposal loss: the proposal must bound the fine weights from above."""
     bound = outer_weights(s_fine, s_prop, w_prop)
     w = w_fine.detach()

@@ -1,0 +1,1 @@
+"""``soac bench``: the paper's protocol on synthetic logs, and field throughput."""

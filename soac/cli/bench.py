@@ -1,0 +1,69 @@
+"""``soac bench``: the paper's protocol over seeds, and the field throughput comparison."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from soac.calib.config import PRESETS
+from soac.cli.common import console, parse_size
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="SOAC vs MOISST over seeds; field throughput")
+    p.add_argument("--out", type=Path, default=Path("bench-output"))
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--methods", default="soac,moisst")
+    p.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
+    p.add_argument("--cameras", type=int, choices=(3, 5), default=3)
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--size", default="320x192")
+    p.add_argument("--motion", choices=("curve", "straight"), default="curve")
+    p.add_argument("--device", default="auto")
+    p.add_argument(
+        "--throughput-only",
+        action="store_true",
+        help="only the side-by-side field throughput measurement",
+    )
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import torch
+
+    from soac.bench.plots import throughput_plot
+    from soac.bench.throughput import as_json, compare
+    from soac.calib.trainer import resolve_device
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(args.device)
+    results = compare(device)
+    (args.out / "throughput.json").write_text(json.dumps(as_json(results), indent=2))
+    throughput_plot(results, args.out / "throughput.png")
+    for r in results:
+        console.print(
+            f"{r.encoding}: {r.rays_per_s:,.0f} rays/s ({r.ms_per_step:.1f} ms per "
+            f"{r.rays_per_step}-ray step, {r.parameters:,} field parameters, "
+            f"{r.device}, {torch.get_num_threads()} threads)"
+        )
+    console.print(f"tri-plane / hash grid: {results[0].rays_per_s / results[1].rays_per_s:.1f}x")
+    if args.throughput_only:
+        return 0
+    from soac.bench.protocol import BenchSpec, run_protocol
+    from soac.synth import SynthConfig
+
+    w, h = parse_size(args.size)
+    spec = BenchSpec(
+        seeds=args.seeds,
+        methods=tuple(args.methods.split(",")),
+        preset=args.preset,
+        device=args.device,
+        synth=SynthConfig(
+            cameras=args.cameras, frames=args.frames, width=w, height=h, motion=args.motion
+        ),
+    )
+    summary = run_protocol(spec, args.out, console.print)
+    console.print((args.out / "summary.md").read_text())
+    console.print(f"wrote {args.out}/summary.md, summary.json, boxplots.png, throughput.png")
+    return 0 if summary else 1

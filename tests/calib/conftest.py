@@ -1,0 +1,41 @@
+from __future__ import annotations
+
+import pytest
+
+from soac.calib.config import CalibConfig, make_config
+from soac.log import DriveLog, copy_log, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+
+@pytest.fixture(scope="session")
+def small_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    """3 cameras + LiDAR, 6 frames of 64x40, priors perturbed by the paper's protocol."""
+    root = tmp_path_factory.mktemp("calib")
+    cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1, seed=2)
+    clean = read_log(generate(root / "clean", cfg).root)
+    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=0)
+    return read_log(copy_log(clean, root / "perturbed", manifest))
+
+
+def tiny_config(**overrides: object) -> CalibConfig:
+    """A configuration that runs in well under a second per epoch."""
+    base = {
+        "epochs": 2,
+        "steps_per_epoch": 3,
+        "patch_size": 4,
+        "patches_per_camera": 4,
+        "lidar_rays": 64,
+        "resolutions": (16, 32),
+        "features": 4,
+        "hidden": 16,
+        "proposal_resolutions": ((8, 16),),
+        "proposal_samples": (16,),
+        "fine_samples": 8,
+        "visibility_resolution": 8,
+        "device": "cpu",
+        "warmup_epochs": 0,
+        "lidar_delay_fraction": 0.0,
+    }
+    base.update(overrides)
+    return make_config("paper", base)

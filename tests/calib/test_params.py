@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+import torch
+
+from soac.calib.params import CalibrationModel
+from soac.calibration import pose_difference
+from soac.log import DriveLog
+
+
+def _model(log: DriveLog) -> CalibrationModel:
+    from soac.geometry.trajectory import Trajectory
+
+    s = log.trajectory_samples
+    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
+    return CalibrationModel(log.priors(), log.reference, traj, 2.0, 0.5)
+
+
+def test_starts_at_the_prior(small_log: DriveLog) -> None:
+    est = _model(small_log).estimate()
+    for sid, prior in small_log.priors().items():
+        rot, trans, dt = pose_difference(est[sid], prior)
+        assert rot < 1e-3 and trans < 1e-6 and dt < 1e-7
+
+
+def test_corrections_are_bounded(small_log: DriveLog) -> None:
+    m = _model(small_log)
+    with torch.no_grad():
+        for c in m.corrections.values():
+            c.u_translation.fill_(1e4)
+            c.v_time.fill_(-1e4)
+    est = m.estimate()
+    for sid, prior in small_log.priors().items():
+        if sid == small_log.reference:
+            assert est[sid].is_identity()
+            continue
+        moved = [a - b for a, b in zip(est[sid].translation, prior.translation, strict=True)]
+        assert max(abs(v) for v in moved) <= 2.0 + 1e-5
+        assert abs(est[sid].time_offset_s - prior.time_offset_s) <= 0.5 + 1e-6
+
+
+def test_reference_has_no_parameters(small_log: DriveLog) -> None:
+    m = _model(small_log)
+    assert small_log.reference not in m.corrections
+    assert len(m.calibration_parameters()) == 3 * (len(small_log.priors()) - 1)
+
+
+def test_pose_gradients_reach_every_parameter(small_log: DriveLog) -> None:
+    m = _model(small_log)
+    sid = "lidar_top"
+    t = torch.tensor([0.5, 1.0])
+    m.poses(sid, t).sum().backward()
+    c = m.corrections[sid]
+    for p in (c.rotvec, c.u_translation, c.v_time):
+        assert p.grad is not None and p.grad.abs().sum() > 0
+
+
+def test_time_can_be_frozen(small_log: DriveLog) -> None:
+    from soac.geometry.trajectory import Trajectory
+
+    s = small_log.trajectory_samples
+    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
+    m = CalibrationModel(small_log.priors(), small_log.reference, traj, 2.0, 0.5, learn_time=False)
+    assert len(m.calibration_parameters()) == 2 * (len(small_log.priors()) - 1)

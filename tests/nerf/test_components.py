@@ -1,0 +1,131 @@
+"""Encodings, sampler, renderer and losses: shapes, gradients and the maths they promise."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from soac.nerf import losses
+from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding
+from soac.nerf.field import DensityField, RadianceField
+from soac.nerf.renderer import VolumeRenderer
+from soac.nerf.sampler import Spacing, interlevel_loss, sample_pdf, uniform_bins
+from soac.nerf.scenebox import SceneBox
+
+
+@pytest.mark.parametrize(
+    "enc",
+    [
+        TriPlaneEncoding((16, 32), 4, (2.0, 1.0, 0.5)),
+        HashGridEncoding(levels=4, log2_table=12, features=2),
+    ],
+)
+def test_encodings_pass_gradients_to_coordinates(enc) -> None:
+    x = (torch.rand(50, 3) * 1.8 - 0.9).requires_grad_(True)
+    f = enc(x)
+    assert f.shape == (50, enc.out_dim)
+    f.square().sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_encoding_checks_shape() -> None:
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        TriPlaneEncoding((8,), 2)(torch.zeros(4, 2))
+
+
+def test_contraction_is_identity_inside_and_bounded_outside() -> None:
+    box = SceneBox((10.0, 0.0, 0.0), (20.0, 10.0, 5.0))
+    inside = torch.tensor([[15.0, 2.0, 1.0]])
+    assert torch.allclose(box.contract(inside) * 2, box.normalize(inside))
+    far = torch.tensor([[1e6, -1e6, 3e5]])
+    assert box.contract(far).abs().max() <= 1.0
+
+
+def test_spacing_round_trip() -> None:
+    sp = Spacing(1.0, 1000.0, 10.0)
+    s = torch.linspace(0, 1, 101)
+    t = sp.to_t(s)
+    assert float(t[0]) == pytest.approx(1.0) and float(t[-1]) == pytest.approx(1000.0, rel=1e-4)
+    assert torch.allclose(sp.to_s(t), s, atol=1e-5)
+    assert bool((t[1:] > t[:-1]).all())
+
+
+def test_sample_pdf_follows_the_weights() -> None:
+    bins = uniform_bins(2, 20, False, torch.device("cpu"))
+    w = torch.zeros(2, 20)
+    w[:, 7] = 1.0
+    s = sample_pdf(bins, w, 32, train=False, uniform_mix=0.0)
+    inner = s[:, 1:-1]
+    assert bool(((inner >= 0.35 - 1e-6) & (inner <= 0.40 + 1e-6)).float().mean() > 0.9)
+    flat = sample_pdf(bins, w, 32, train=False, anneal=0.0, uniform_mix=0.0)
+    assert float((flat[:, 1:] - flat[:, :-1]).std()) < 0.01
+
+
+def test_interlevel_loss_is_zero_when_the_proposal_bounds_the_fine_weights() -> None:
+    s = torch.linspace(0, 1, 11).expand(1, 11)
+    w = torch.zeros(1, 10)
+    w[0, 3] = 0.9
+    assert float(interlevel_loss(s, w, s, w)) == pytest.approx(0.0, abs=1e-9)
+    assert float(interlevel_loss(s, w, s, torch.zeros(1, 10))) > 0.5
+
+
+def _renderer() -> VolumeRenderer:
+    box = SceneBox((0.0, 0.0, 0.0), (20.0, 20.0, 10.0))
+    field = RadianceField(TriPlaneEncoding((16, 32), 4), hidden=16)
+    props = [DensityField(TriPlaneEncoding((8,), 2))]
+    return VolumeRenderer(field, props, box, Spacing(1.0, 500.0, 10.0), (16,), 8)
+
+
+def test_renderer_outputs_and_pose_gradient() -> None:
+    r = _renderer()
+    o = torch.zeros(5, 3, requires_grad=True)
+    d = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    out = r(o, d, train=True, guide_m=torch.full((5,), 7.0))
+    assert out.rgb.shape == (5, 3) and out.depth.shape == (5,)
+    assert bool((out.acc <= 1 + 1e-5).all())
+    (out.rgb.sum() + out.depth.sum()).backward()
+    assert o.grad is not None and o.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="must both be"):
+        r(torch.zeros(5, 3), torch.zeros(4, 3))
+
+
+def test_guided_samples_bracket_the_range() -> None:
+    r = _renderer()
+    o = torch.zeros(3, 3)
+    d = torch.tensor([[1.0, 0, 0]] * 3)
+    out = r(o, d, train=False, guide_m=torch.tensor([5.0, 12.0, 40.0]))
+    x_world = out.points * 2 * torch.tensor(r.box.half_extent)
+    for k, rng in enumerate((5.0, 12.0, 40.0)):
+        assert bool(((x_world[k, :, 0] - rng).abs() < 2.5).any())
+
+
+def test_photometric_counts_only_valid_rays() -> None:
+    pred = torch.zeros(4, 3)
+    target = torch.ones(4, 3)
+    valid = torch.tensor([True, False, False, False])
+    assert float(losses.photometric(pred, target, valid)) == pytest.approx(1.0)
+    target[1:] = 0
+    assert float(losses.photometric(pred, target, valid)) == pytest.approx(1.0)
+    assert float(losses.photometric(pred, target)) == pytest.approx(0.25)
+
+
+def test_dssim() -> None:
+    x = torch.rand(3, 6, 6, 3)
+    assert float(losses.dssim(x, x)) == pytest.approx(0.0, abs=1e-6)
+    y = torch.rand(3, 6, 6, 3)
+    assert float(losses.dssim(x, y)) > 0.1
+    valid = torch.ones(3, 6, 6, dtype=torch.bool)
+    valid[1, 0, 0] = False
+    y2 = x.clone()
+    y2[1] = torch.rand(6, 6, 3)
+    assert float(losses.dssim(x, y2, valid)) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="dssim"):
+        losses.dssim(x[0], x[0])
+
+
+def test_depth_losses() -> None:
+    assert float(losses.depth_l1(torch.tensor([1.0, 3.0]), torch.tensor([2.0, 2.0]))) == 1.0
+    assert float(losses.depth_l1(torch.tensor([1.0]), torch.tensor([3.0]), 2.0)) == 1.0
+    assert float(losses.depth_smoothness(torch.full((2, 4, 4), 5.0))) == 0.0
+    ramp = torch.arange(4.0).expand(1, 4, 4)
+    assert float(losses.depth_smoothness(ramp)) == pytest.approx(1.0)
