@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -69,6 +70,8 @@ def throughput_plot(results: list[Throughput], out: Path) -> Path:
         ax.text(v, b.get_y() + b.get_height() / 2, f" {v:,.0f} rays/s", va="center", fontsize=8)
     ax.set_xlabel(f"training rays/s (forward + backward + Adam), {results[0].device}")
     ax.set_xlim(0, max(vals) * 1.35)
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(4))
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:,.0f}"))
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)

@@ -94,26 +94,25 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     table = Table(
         title=f"{result.method} on {result.drive_log} ({result.runtime_s:.0f} s, {result.device})"
     )
-    cols = ["sensor", "translation (m)", "rotation (w,x,y,z)", "offset (ms)", "moved"]
+    # Translation and rotation are in the result file; the table fits 80 columns.
+    cols = ["sensor", "δ (ms)", "moved from prior"]
     if gt_errors:
-        cols += ["error vs ground truth"]
+        cols.append("error vs ground truth")
     for c in cols:
-        table.add_column(c)
+        table.add_column(c, no_wrap=True)
     for sid, r in result.sensors.items():
         ch = r.change_from_prior
         row = [
             sid,
-            " ".join(f"{v:+.3f}" for v in r.translation),
-            " ".join(f"{v:+.4f}" for v in r.rotation),
-            f"{r.time_offset_s * 1e3:+.2f}",
-            f"{ch.rotation_deg:.2f}° {ch.translation_m * 100:.1f} cm {ch.time_offset_ms:.1f} ms",
+            f"{r.time_offset_s * 1e3:+.1f}",
+            f"{ch.rotation_deg:.2f}° {ch.translation_m * 100:.1f}cm {ch.time_offset_ms:.1f}ms",
         ]
         if gt_errors:
             e = gt_errors.get(sid)
             row.append(
                 "reference"
                 if e is None
-                else f"{e.rotation_deg:.3f}° {e.translation_cm:.2f} cm {e.time_ms:.2f} ms"
+                else f"{e.rotation_deg:.3f}° {e.translation_cm:.2f}cm {e.time_ms:.2f}ms"
             )
         table.add_row(*row)
     console.print(table)

@@ -1,0 +1,97 @@
+"""``soac calibrate`` and ``soac bench --throughput-only`` as a user runs them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from soac.cli.main import main
+from soac.synth import SynthConfig, generate
+
+TINY = {
+    "preset": "cpu",
+    "epochs": 2,
+    "steps_per_epoch": 2,
+    "patches_per_camera": 4,
+    "lidar_rays": 32,
+    "resolutions": [16, 32],
+    "features": 4,
+    "hidden": 16,
+    "proposal_resolutions": [[8, 16]],
+    "proposal_samples": [16],
+    "fine_samples": 8,
+    "visibility_resolution": 8,
+    "warmup_epochs": 0,
+    "device": "cpu",
+}
+
+
+@pytest.fixture(scope="module")
+def log_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = SynthConfig(cameras=3, frames=3, width=48, height=32, supersample=1, seed=4)
+    return generate(tmp_path_factory.mktemp("cli") / "log", cfg).root
+
+
+def test_calibrate_writes_a_result(log_dir: Path, tmp_path: Path, capsys) -> None:
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps(TINY))
+    out = tmp_path / "result.json"
+    ckpt = tmp_path / "ckpt"
+    code = main(
+        [
+            "calibrate",
+            str(log_dir),
+            "--config",
+            str(config),
+            "--method",
+            "moisst",
+            "--out",
+            str(out),
+            "--checkpoint-dir",
+            str(ckpt),
+        ]
+    )
+    text = capsys.readouterr().out
+    assert code == 0, text
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "soac.calibration-result" and doc["method"] == "moisst"
+    assert set(doc["sensors"]) == {"cam_front", "cam_front_left", "cam_front_right", "lidar_top"}
+    assert "error vs ground truth" in text
+    assert (ckpt / "checkpoint.pt").is_file()
+    assert main(["evaluate", str(out), str(log_dir), "--json"]) == 0
+
+
+def test_calibrate_argument_errors(log_dir: Path, tmp_path: Path, capsys) -> None:
+    assert main(["calibrate", str(log_dir), "--resume"]) == 1
+    assert "--checkpoint-dir" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"epochs": -1}))
+    assert main(["calibrate", str(log_dir), "--config", str(bad)]) == 1
+    assert "epochs" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "calibrate",
+                str(log_dir),
+                "--device",
+                "cuda:7",
+                "--config",
+                str(tmp_path / "missing.json"),
+            ]
+        )
+        == 1
+    )
+
+
+def test_throughput_bench(tmp_path: Path, capsys, monkeypatch) -> None:
+    import soac.bench.throughput as tp
+
+    real = tp.measure
+    monkeypatch.setattr(tp, "measure", lambda *a, **k: real(*a[:3], rays=64, steps=2))
+    assert main(["bench", "--throughput-only", "--out", str(tmp_path), "--device", "cpu"]) == 0
+    rows = json.loads((tmp_path / "throughput.json").read_text())
+    assert [r["encoding"].split()[0] for r in rows] == ["tri-plane", "hash"]
+    assert all(r["rays_per_s"] > 0 for r in rows)
+    assert (tmp_path / "throughput.png").read_bytes()[:4] == b"\x89PNG"
