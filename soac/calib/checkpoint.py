@@ -7,7 +7,6 @@ tensors, numbers and strings, and loading it never runs code.
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +39,3 @@ def load_checkpoint(directory: Path, key: str) -> dict[str, Any] | None:
     if state.get("key") != key:
         return None
     return state
-
-
-def describe(state: dict[str, Any]) -> str:
-    return json.dumps({"step": state.get("step"), "epoch": state.get("epoch")})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +48,7 @@ def _lr(start: float, end: float, step: int, total: int) -> float:
     return start * (end / start) ** (step / max(total - 1, 1))
 
 
-class Calibrator:
+class Calibrator(ABC):
     """Holds one calibration run; subclasses define a training step."""
 
     method = "base"
@@ -171,14 +172,17 @@ class Calibrator:
 
     # --- the loop -------------------------------------------------------------------------
 
+    @abstractmethod
     def train_step(self, step: int) -> dict[str, float]:
-        raise NotImplementedError
+        """Defined by each method."""
 
+    @abstractmethod
     def field_state(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """Defined by each method."""
 
+    @abstractmethod
     def load_field_state(self, state: dict[str, Any]) -> None:
-        raise NotImplementedError
+        """Defined by each method."""
 
     def set_lr(self, step: int) -> None:
         cfg = self.cfg
@@ -190,8 +194,9 @@ class Calibrator:
             for g in opt.param_groups:
                 g["lr"] = lr_f
 
+    @abstractmethod
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
-        raise NotImplementedError
+        """Defined by each method."""
 
     def estimates_json(self) -> dict[str, dict[str, Any]]:
         return {
@@ -237,7 +242,6 @@ class Calibrator:
             state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
             if state is not None:
                 self.load_state(state)
-        elapsed0 = 0.0
 
         def emit(phase: str, message: str = "") -> None:
             if progress is not None:
@@ -248,7 +252,7 @@ class Calibrator:
                         cfg.epochs,
                         self.step,
                         total,
-                        elapsed0 + time.perf_counter() - start,
+                        time.perf_counter() - start,
                         dict(self.losses),
                         self.estimates_json(),
                         message,

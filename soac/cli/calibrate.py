@@ -43,8 +43,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
         overrides = {k: v for k, v in (("method", args.method), ("device", args.device)) if v}
         if overrides:
-            config = config.model_copy(update=overrides)
-            config = make_config("paper", config.model_dump())
+            # model_copy does not validate; going through make_config does.
+            config = make_config("paper", {**config.model_dump(), **overrides})
     except ConfigError as exc:
         raise CommandError(str(exc)) from exc
     log = open_log(args.log)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from soac.cli.common import CommandError, console, open_log, parse_size
-from soac.log import check_log, copy_log, write_manifest
+from soac.log import DriveLog, check_log, copy_log, write_manifest
 from soac.log.archive import ArchiveError, is_archive
 from soac.log.validate import DEFAULT_TIME_BOUND_S
 from soac.perturb import PerturbError, perturb_manifest
@@ -92,8 +93,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_summary(report_log: object) -> None:
-    s = summarize(report_log)  # type: ignore[arg-type]
+def _print_summary(log: DriveLog) -> None:
+    s = summarize(log)
     table = Table(
         title=f"drive log {s.name}" + (f" (vehicle {s.vehicle_id})" if s.vehicle_id else "")
     )
@@ -135,8 +136,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
         if args.json:
             out = {"ok": report.ok, "problems": [p.as_dict() for p in report.problems]}
             if report.log is not None:
-                from dataclasses import asdict
-
                 out["summary"] = asdict(summarize(report.log))
             print(json.dumps(out, indent=2))
             return 0 if report.ok else 1
