@@ -32,6 +32,8 @@ class Projection:
     """``(N, 2)`` pixels of the visible points."""
     depth: np.ndarray
     """``(N,)`` camera z-depth, metres."""
+    intensity: np.ndarray
+    """``(N,)`` LiDAR intensity of each visible point."""
 
 
 def _capture_time(log: DriveLog, sensor_id: str, k: int, calib: Calibration) -> torch.Tensor:
@@ -54,21 +56,23 @@ def project_lidar(
     t_cam = _capture_time(log, camera_id, k, calib)
     T_world_cam = traj(t_cam) @ pose_to_matrix(calib[camera_id])
     T_cam_world = invert(T_world_cam)
-    uvs, depths = [], []
+    uvs, depths, intensities = [], [], []
     for lid in lidar_ids or [s.id for s in log.manifest.lidars]:
         j = nearest_lidar_frame(log, lid, float(t_cam), calib)
         t_l = _capture_time(log, lid, j, calib)
         if not bool(traj.covers(t_l)):
             continue
         T_cam_lidar = T_cam_world @ traj(t_l) @ pose_to_matrix(calib[lid])
-        pts = torch.from_numpy(log.load_points(lid, j)[:, :3]).to(torch.float64)
+        raw = log.load_points(lid, j)
+        pts = torch.from_numpy(raw[:, :3]).to(torch.float64)
         p_cam = transform_points(T_cam_lidar, pts)
         uv, vis = cam.project(p_cam, min_depth=0.5)
         uvs.append(uv[vis].numpy())
         depths.append(p_cam[vis, 2].numpy())
+        intensities.append(raw[vis.numpy(), 3])
     if not uvs:
-        return Projection(np.zeros((0, 2)), np.zeros(0))
-    return Projection(np.concatenate(uvs), np.concatenate(depths))
+        return Projection(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    return Projection(np.concatenate(uvs), np.concatenate(depths), np.concatenate(intensities))
 
 
 def render_preview(

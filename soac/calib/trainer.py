@@ -99,26 +99,27 @@ class Calibrator(ABC):
         unknown = set(given) - set(self.priors)
         if unknown:
             raise ValueError(f"delay_epochs names unknown sensors: {', '.join(sorted(unknown))}")
-        out: dict[str, int] = {}
-        ref = self.cameras[self.reference]
-        self.overlaps: dict[str, float] = {}
-        for sid, cam in self.cameras.items():
-            self.overlaps[sid] = camera_overlap(self.calib, cam, ref)
-            out[sid] = (
-                0
-                if sid == self.reference
-                else given.get(sid, default_delay(self.overlaps[sid], cfg.epochs))
-            )
-        for sid in self.lidars:
-            out[sid] = given.get(sid, round(cfg.lidar_delay_fraction * cfg.epochs))
         # Which camera may register against which NeRF: cameras that share no view (the
-        # two front diagonals) have nothing to register against each other's NeRF.
+        # two front diagonals) have nothing to register against each other's NeRF. Overlap
+        # with the reference, which sets the delays, is one column of the same table.
         self.pair_overlap: dict[tuple[str, str], float] = {
             (j, i): camera_overlap(self.calib, self.cameras[j], self.cameras[i])
             for j in self.cameras
             for i in self.cameras
             if i != j
         }
+        self.overlaps: dict[str, float] = {
+            sid: 1.0 if sid == self.reference else self.pair_overlap[(sid, self.reference)]
+            for sid in self.cameras
+        }
+        out: dict[str, int] = {
+            sid: 0
+            if sid == self.reference
+            else given.get(sid, default_delay(self.overlaps[sid], cfg.epochs))
+            for sid in self.cameras
+        }
+        for sid in self.lidars:
+            out[sid] = given.get(sid, round(cfg.lidar_delay_fraction * cfg.epochs))
         return out
 
     def make_renderer(self) -> VolumeRenderer:

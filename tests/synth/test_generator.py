@@ -6,14 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from soac.calibration import Calibration
 from soac.geometry.camera import Pinhole
 from soac.geometry.se3 import pose_to_matrix
 from soac.log import DriveLog, read_log, validate_log
 from soac.perturb import perturb_manifest
-from soac.preview import nearest_lidar_frame, project_lidar
+from soac.preview import project_lidar
 from soac.summary import summarize
 from soac.synth import SynthConfig, SynthLog, generate
 from soac.synth.generator import render_depth
@@ -51,26 +50,18 @@ def _depth_agreement(
 
 def _intensity_correlation(log: DriveLog, calib: Calibration, cam_id: str, k: int) -> float:
     """Correlation of LiDAR intensity (surface albedo) with image brightness under it."""
-    gt = log.ground_truth()
-    assert gt is not None
-    lidar = log.manifest.lidars[0].id
-    t_cam = float(log.trajectory.time_s(log.frames[cam_id][k].t_us)) + calib[cam_id].time_offset_s
-    j = nearest_lidar_frame(log, lidar, t_cam, calib)
-    pts = log.load_points(lidar, j)
     proj = project_lidar(log, calib, cam_id, k)
-    # Re-project to keep the intensities aligned with the visible points.
     cam = Pinhole.from_sensor(log.camera(cam_id))
-    traj = log.trajectory
-    T_cam = traj(torch.as_tensor(t_cam, dtype=torch.float64)) @ pose_to_matrix(calib[cam_id])
-    t_l = traj.time_s(log.frames[lidar][j].t_us) + calib[lidar].time_offset_s
-    T = torch.linalg.inv(T_cam) @ traj(t_l) @ pose_to_matrix(calib[lidar])
-    p = (T[:3, :3] @ torch.from_numpy(pts[:, :3]).double().T).T + T[:3, 3]
-    uv, vis = cam.project(p, min_depth=0.5)
-    assert int(vis.sum()) == proj.depth.size
     img = log.load_image(cam_id, k).astype(np.float64).mean(axis=2)
-    u = np.round(uv[vis, 0].numpy()).astype(int).clip(0, cam.width - 1)
-    v = np.round(uv[vis, 1].numpy()).astype(int).clip(0, cam.height - 1)
-    return float(np.corrcoef(img[v, u], pts[vis.numpy(), 3])[0, 1])
+    u = np.round(proj.uv[:, 0]).astype(int).clip(0, cam.width - 1)
+    v = np.round(proj.uv[:, 1]).astype(int).clip(0, cam.height - 1)
+    return float(np.corrcoef(img[v, u], proj.intensity)[0, 1])
+
+
+def _perturbed(log: DriveLog, seed: int) -> Calibration:
+    """Priors of the paper's protocol (5°, 0.5 m, 100 ms per axis) for ``log``."""
+    manifest = perturb_manifest(log.manifest, 5.0, 0.5, 100.0, seed=seed)
+    return {s.id: s.prior for s in manifest.sensors}
 
 
 def test_log_is_valid_with_ground_truth(synth: tuple[SynthLog, DriveLog]) -> None:
@@ -95,8 +86,7 @@ def test_lidar_lands_on_the_surfaces_it_hit(synth: tuple[SynthLog, DriveLog], ca
     out, log = synth
     gt = log.ground_truth()
     assert gt is not None
-    prior = perturb_manifest(log.manifest, 5.0, 0.5, 100.0, seed=1)
-    perturbed = {s.id: s.prior for s in prior.sensors}
+    perturbed = _perturbed(log, seed=1)
     for k in (1, 3):
         good = _depth_agreement(out, log, gt, cam_id, k)
         bad = _depth_agreement(out, log, perturbed, cam_id, k)
@@ -124,8 +114,7 @@ def test_images_agree_with_lidar_intensity(synth: tuple[SynthLog, DriveLog], cam
     _, log = synth
     gt = log.ground_truth()
     assert gt is not None
-    prior = perturb_manifest(log.manifest, 5.0, 0.5, 100.0, seed=2)
-    perturbed = {s.id: s.prior for s in prior.sensors}
+    perturbed = _perturbed(log, seed=2)
     good = _intensity_correlation(log, gt, cam_id, 2)
     bad = _intensity_correlation(log, perturbed, cam_id, 2)
     # Shading scales the albedo per face, so the correlation is well below 1 even when exact.
