@@ -1,0 +1,45 @@
+"""What every route needs: the service's parts, and the caller's tenant from its API key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from redis import Redis
+
+from service.auth import AuthError, KeyRing
+from service.jobs import Jobs
+from service.settings import ServiceSettings
+from service.storage import Storage
+
+_bearer = HTTPBearer(auto_error=False, description="an API key from `soac keys create`")
+
+
+@dataclass
+class Parts:
+    settings: ServiceSettings
+    storage: Storage
+    conn: Redis
+    keys: KeyRing
+    jobs: Jobs
+
+
+def parts(request: Request) -> Parts:
+    return request.app.state.parts
+
+
+def tenant(
+    creds: HTTPAuthorizationCredentials | None = Depends(_bearer),
+    p: Parts = Depends(parts),
+) -> str:
+    if creds is None or creds.scheme.lower() != "bearer":
+        raise HTTPException(
+            401,
+            "missing API key: send Authorization: Bearer KEY",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    try:
+        return p.keys.tenant_of(creds.credentials)
+    except AuthError as exc:
+        raise HTTPException(401, str(exc), headers={"WWW-Authenticate": "Bearer"}) from exc

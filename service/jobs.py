@@ -1,0 +1,225 @@
+"""Job lifecycle on the API side: create (idempotent), present, cancel, accept."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import secrets
+import time
+from dataclasses import dataclass
+
+from redis import Redis
+from rq.job import JobStatus
+
+from service import fleet
+from service import queue as jobqueue
+from service.records import JobRecord, JobRequestRecord, JobState, Progress, utcnow
+from service.schemas import JobCreate, JobOut
+from service.settings import ServiceSettings
+from service.storage import NotFound, Storage
+from soac.calib.config import ConfigError, make_config
+from soac.log.schema import CalibrationResult, Manifest
+
+
+class JobRequestError(ValueError):
+    """A job request that cannot run; ``field`` names the offending part of the body."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+class Conflict(Exception):
+    """The job is not in a state that allows the action (409)."""
+
+
+@dataclass
+class Jobs:
+    settings: ServiceSettings
+    storage: Storage
+    conn: Redis
+
+    # -- create --------------------------------------------------------------------------
+    def _normalise(self, tenant: str, body: JobCreate) -> JobRequestRecord:
+        try:
+            log_rec = self.storage.drive_log(body.drive_log_id, tenant)
+        except NotFound as exc:
+            raise JobRequestError("drive_log_id", str(exc)) from exc
+        try:
+            make_config(body.preset, {**body.config, "method": body.method})
+        except ConfigError as exc:
+            raise JobRequestError("config", str(exc)) from exc
+        if body.priors:
+            manifest_path = self.storage.drive_log_root(log_rec.id) / "manifest.json"
+            manifest = Manifest.model_validate_json(manifest_path.read_text())
+            known = {s.id for s in manifest.sensors}
+            unknown = sorted(set(body.priors) - known)
+            if unknown:
+                raise JobRequestError(f"priors.{unknown[0]}", "no such sensor in the drive log")
+        return JobRequestRecord(
+            drive_log_id=body.drive_log_id,
+            method=body.method,
+            preset=body.preset,
+            config=body.config,
+            priors=body.priors,
+            callback_url=str(body.callback_url) if body.callback_url else None,
+        )
+
+    def create(
+        self, tenant: str, body: JobCreate, idempotency_key: str | None
+    ) -> tuple[JobRecord, bool]:
+        """The new (or, for a repeated ``Idempotency-Key``, the earlier) job; ``True`` when
+        this call created it."""
+        request = self._normalise(tenant, body)
+        job_id = "job_" + secrets.token_hex(8)
+        if idempotency_key is not None:
+            digest = hashlib.sha256(request.model_dump_json().encode()).hexdigest()
+            key = f"soac:idem:{tenant}:{hashlib.sha256(idempotency_key.encode()).hexdigest()}"
+            claim = json.dumps({"digest": digest, "job_id": job_id})
+            if not self.conn.set(key, claim, nx=True, ex=self.settings.idempotency_ttl_s):
+                earlier = json.loads(self.conn.get(key) or b"{}")
+                if earlier.get("digest") != digest:
+                    raise JobRequestError(
+                        "Idempotency-Key", "was used before with a different request body"
+                    )
+                return self._wait_for_record(earlier["job_id"], tenant), False
+        try:
+            record = self._start(tenant, job_id, request)
+        except BaseException:
+            if idempotency_key is not None:
+                self.conn.delete(key)
+            raise
+        return record, True
+
+    def _start(self, tenant: str, job_id: str, request: JobRequestRecord) -> JobRecord:
+        log_rec = self.storage.drive_log(request.drive_log_id, tenant)
+        record = JobRecord(
+            id=job_id,
+            tenant=tenant,
+            drive_log_id=request.drive_log_id,
+            vehicle_id=log_rec.vehicle_id,
+            request=request,
+        )
+        self.storage.create_job(record)
+        jobqueue.publish(self.conn, job_id, "state", {"state": "queued", "attempt": 0})
+        jobqueue.enqueue(
+            self.conn,
+            self.settings.queue_name,
+            job_id,
+            timeout_s=self.settings.job_timeout_s,
+            retries=self.settings.job_retries,
+            retry_delays_s=self.settings.job_retry_delays_s,
+        )
+        return record
+
+    def _wait_for_record(self, job_id: str, tenant: str) -> JobRecord:
+        # A concurrent request with the same key may still be writing the record.
+        deadline = time.monotonic() + 5.0
+        while True:
+            try:
+                return self.storage.job(job_id, tenant)
+            except NotFound:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
+    # -- read ----------------------------------------------------------------------------
+    def reconcile(self, rec: JobRecord) -> JobRecord:
+        """Catch up a record whose worker died without writing it (killed horse, lost
+        machine): RQ knows the job failed, or that it is waiting for a retry."""
+        if rec.state.terminal:
+            return rec
+        status = jobqueue.rq_status(jobqueue.fetch(self.conn, rec.id))
+        if status == JobStatus.FAILED:
+            job = jobqueue.fetch(self.conn, rec.id)
+            reason = "the worker stopped without finishing the job"
+            if job is not None and job.latest_result() is not None:
+                exc = job.latest_result().exc_string or ""
+                reason = exc.strip().splitlines()[-1] if exc.strip() else reason
+
+            def fail(r: JobRecord) -> None:
+                if not r.state.terminal:
+                    r.state = JobState.failed
+                    r.error = r.error or reason
+                    r.finished_at = utcnow()
+
+            rec = self.storage.update_job(rec.id, fail)
+        return rec
+
+    def present(self, rec: JobRecord, base: str = "") -> JobOut:
+        rec = self.reconcile(rec)
+        progress = rec.progress
+        position = None
+        state = rec.state
+        if not state.terminal:
+            job = jobqueue.fetch(self.conn, rec.id)
+            meta_progress = (job.get_meta(refresh=True) if job else {}).get("progress")
+            if meta_progress:
+                progress = Progress.model_validate(meta_progress)
+            status = jobqueue.rq_status(job)
+            if status in (JobStatus.QUEUED, JobStatus.SCHEDULED, JobStatus.DEFERRED):
+                state = JobState.queued
+                position = jobqueue.queue_position(self.conn, self.settings.queue_name, rec.id)
+        succeeded = state is JobState.succeeded
+        return JobOut(
+            id=rec.id,
+            state=state,
+            drive_log_id=rec.drive_log_id,
+            vehicle_id=rec.vehicle_id,
+            method=rec.request.method,
+            preset=rec.request.preset,
+            created_at=rec.created_at,
+            started_at=rec.started_at,
+            finished_at=rec.finished_at,
+            attempts=rec.attempts,
+            queue_position=position,
+            progress=progress,
+            error=rec.error,
+            cancel_requested=rec.cancel_requested,
+            prior_source=rec.prior_source,
+            accepted_at=rec.accepted_at,
+            result_url=f"{base}/v1/jobs/{rec.id}/result" if succeeded else None,
+            previews_url=f"{base}/v1/jobs/{rec.id}/previews" if succeeded else None,
+            webhooks=rec.webhooks,
+        )
+
+    # -- cancel --------------------------------------------------------------------------
+    def cancel(self, tenant: str, job_id: str) -> JobRecord:
+        self.storage.job(job_id, tenant)
+        was: dict[str, JobState] = {}
+
+        def change(r: JobRecord) -> None:
+            was["state"] = r.state
+            if r.state.terminal:
+                raise Conflict(f"job {job_id} already {r.state.value}")
+            r.cancel_requested = True
+            if r.state is JobState.queued:
+                r.state = JobState.cancelled
+                r.finished_at = utcnow()
+
+        # The flag first: a worker that picks the job up from now on sees it.
+        jobqueue.request_cancel(self.conn, job_id, self.settings.job_timeout_s * 2)
+        try:
+            rec = self.storage.update_job(job_id, change)
+        except Conflict:
+            self.conn.delete(jobqueue.cancel_key(job_id))
+            raise
+        if rec.state is JobState.cancelled:
+            jobqueue.drop_queued(self.conn, job_id)
+            jobqueue.publish(self.conn, job_id, "state", {"state": "cancelled", "attempt": 0})
+        return rec
+
+    # -- accept --------------------------------------------------------------------------
+    def result(self, tenant: str, job_id: str) -> CalibrationResult:
+        rec = self.storage.job(job_id, tenant)
+        if rec.state is not JobState.succeeded:
+            raise Conflict(f"job {job_id} is {rec.state.value}; a result exists once it succeeded")
+        return CalibrationResult.model_validate_json(self.storage.result_path(job_id).read_text())
+
+    def accept(self, tenant: str, job_id: str) -> JobRecord:
+        rec = self.storage.job(job_id, tenant)
+        result = self.result(tenant, job_id)
+        if rec.vehicle_id is None:
+            raise Conflict(f"job {job_id}: its drive log names no vehicle_id")
+        self.storage.update_vehicle(tenant, rec.vehicle_id, lambda v: fleet.accept(v, rec, result))
+        return self.storage.update_job(job_id, lambda r: setattr(r, "accepted_at", utcnow()))

@@ -1,0 +1,126 @@
+"""The job queue on Redis: RQ 3 with the JSON serializer, only job ids in payloads.
+
+Besides RQ's own keys the service keeps, per job, a cancel flag the worker polls and a
+stream of progress and state events (what ``GET /v1/jobs/{id}/events`` relays).
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from typing import Any
+
+from redis import Redis
+from rq import Queue, Retry, Worker
+from rq.job import Job, JobStatus
+from rq.serializers import JSONSerializer
+
+TASK = "worker.tasks.run_calibration"
+EVENTS_MAXLEN = 20_000
+EVENTS_TTL_S = 7 * 24 * 3600
+
+
+def cancel_key(job_id: str) -> str:
+    return f"soac:cancel:{job_id}"
+
+
+def events_key(job_id: str) -> str:
+    return f"soac:events:{job_id}"
+
+
+def connect(url: str) -> Redis:
+    return Redis.from_url(url, health_check_interval=30)
+
+
+def queue(conn: Redis, name: str) -> Queue:
+    return Queue(name, connection=conn, serializer=JSONSerializer)
+
+
+def enqueue(
+    conn: Redis,
+    name: str,
+    job_id: str,
+    *,
+    timeout_s: int,
+    retries: int,
+    retry_delays_s: list[int] | None = None,
+) -> Job:
+    delays = retry_delays_s or [0]
+    retry = Retry(max=retries, interval=delays[:retries]) if retries else None
+    return queue(conn, name).enqueue(
+        TASK,
+        job_id,
+        job_id=job_id,
+        job_timeout=timeout_s,
+        # Results and failures live in storage; RQ's copies only need to outlast polling.
+        result_ttl=24 * 3600,
+        failure_ttl=7 * 24 * 3600,
+        retry=retry,
+        description=f"calibrate {job_id}",
+    )
+
+
+def fetch(conn: Redis, job_id: str) -> Job | None:
+    try:
+        return Job.fetch(job_id, connection=conn, serializer=JSONSerializer)
+    except Exception:  # rq raises NoSuchJobError, or a decode error for a foreign key
+        return None
+
+
+def rq_status(job: Job | None) -> JobStatus | None:
+    if job is None:
+        return None
+    try:
+        return job.get_status(refresh=True)
+    except Exception:
+        return None
+
+
+def queue_position(conn: Redis, name: str, job_id: str) -> int | None:
+    pos = queue(conn, name).get_job_position(job_id)
+    return None if pos is None else int(pos)
+
+
+def request_cancel(conn: Redis, job_id: str, ttl_s: int) -> None:
+    conn.set(cancel_key(job_id), "1", ex=ttl_s)
+
+
+def cancel_requested(conn: Redis, job_id: str) -> bool:
+    return bool(conn.exists(cancel_key(job_id)))
+
+
+def drop_queued(conn: Redis, job_id: str) -> None:
+    """Take a job off the queue, best effort: the worker also re-checks the job record,
+    which the API marks cancelled first, so a job dequeued meanwhile never runs."""
+    job = fetch(conn, job_id)
+    if job is not None and rq_status(job) in (
+        JobStatus.QUEUED,
+        JobStatus.SCHEDULED,
+        JobStatus.DEFERRED,
+    ):
+        job.cancel()
+
+
+def publish(conn: Redis, job_id: str, event: str, data: dict[str, Any]) -> str:
+    """Append an event to the job's stream; returns its id (the SSE ``id:``)."""
+    key = events_key(job_id)
+    with conn.pipeline() as pipe:
+        pipe.xadd(key, {"event": event, "data": json.dumps(data)}, maxlen=EVENTS_MAXLEN)
+        pipe.expire(key, EVENTS_TTL_S)
+        res = pipe.execute()
+    entry_id = res[0]
+    return entry_id.decode() if isinstance(entry_id, bytes) else str(entry_id)
+
+
+def live_workers(conn: Redis, name: str, stale_after_s: float = 120.0) -> list[Worker]:
+    """Workers of the queue whose last heartbeat is recent: a worker that was killed stays
+    registered until its TTL runs out, and must not count as alive meanwhile."""
+    now = datetime.now(UTC)
+    alive = []
+    for w in Worker.all(queue=queue(conn, name)):
+        beat = w.last_heartbeat
+        if beat is not None and beat.tzinfo is None:
+            beat = beat.replace(tzinfo=UTC)
+        if beat is not None and (now - beat).total_seconds() <= stale_after_s:
+            alive.append(w)
+    return alive

@@ -1,0 +1,161 @@
+"""What storage keeps about drive logs, jobs and vehicles (pydantic, written as JSON)."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from enum import StrEnum
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from soac.log.schema import SensorPose
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class JobState(StrEnum):
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+
+    @property
+    def terminal(self) -> bool:
+        return self in (JobState.succeeded, JobState.failed, JobState.cancelled)
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+
+
+class SensorSummaryOut(_Record):
+    id: str
+    type: str
+    frames: int
+    dropped: int
+    rate_hz: float
+    detail: str
+
+
+class LogSummaryOut(_Record):
+    """The validator's summary of an accepted drive log."""
+
+    sensors: list[SensorSummaryOut]
+    duration_s: float
+    trajectory_span_s: float
+    trajectory_poses: int
+    coverage: float
+    distance_m: float
+    mean_speed_mps: float
+    speed_variation: float
+    heading_change_deg: float
+    has_ground_truth: bool
+
+
+class DriveLogRecord(_Record):
+    id: str
+    tenant: str
+    name: str
+    vehicle_id: str | None
+    reference_sensor: str
+    size_bytes: int
+    created_at: datetime
+    summary: LogSummaryOut
+    warnings: list[str] = Field(default_factory=list)
+
+
+class Progress(_Record):
+    """The optimizer's last report (``soac.calib.progress.ProgressEvent``)."""
+
+    phase: str = "queued"
+    epoch: int = 0
+    epochs: int = 0
+    step: int = 0
+    steps: int = 0
+    fraction: float = 0.0
+    elapsed_s: float = 0.0
+    eta_s: float | None = None
+    losses: dict[str, float] = Field(default_factory=dict)
+    estimates: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    message: str = ""
+
+
+class WebhookStatus(_Record):
+    delivery_id: str
+    event: str
+    url: str
+    attempts: int = 0
+    delivered: bool = False
+    gave_up: bool = False
+    last_status: int | None = None
+    last_error: str | None = None
+    updated_at: datetime = Field(default_factory=utcnow)
+
+
+class JobRequestRecord(_Record):
+    """The accepted request of a job, normalised (what idempotency compares)."""
+
+    drive_log_id: str
+    method: Literal["soac", "moisst"] = "soac"
+    preset: str = "cpu"
+    config: dict[str, Any] = Field(default_factory=dict)
+    priors: dict[str, SensorPose] | None = None
+    callback_url: str | None = None
+
+
+class JobRecord(_Record):
+    id: str
+    tenant: str
+    drive_log_id: str
+    vehicle_id: str | None
+    request: JobRequestRecord
+    state: JobState = JobState.queued
+    created_at: datetime = Field(default_factory=utcnow)
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    attempts: int = 0
+    """Attempts that started on a worker (a retried job resumes from its checkpoint)."""
+    worker: str | None = None
+    cancel_requested: bool = False
+    prior_source: str | None = None
+    """``request``, ``vehicle`` or ``log``: where the starting calibration came from."""
+    progress: Progress | None = None
+    """Final progress once the job ended; while it runs the worker's RQ meta holds it."""
+    error: str | None = None
+    previews: list[str] = Field(default_factory=list)
+    accepted_at: datetime | None = None
+    webhooks: list[WebhookStatus] = Field(default_factory=list)
+
+
+class VehicleCalibration(_Record):
+    """A result made a vehicle's current calibration by ``POST /v1/jobs/{id}:accept``."""
+
+    job_id: str
+    drive_log_id: str
+    accepted_at: datetime
+    sensors: dict[str, SensorPose]
+
+
+class VehicleRecord(_Record):
+    vehicle_id: str
+    tenant: str
+    current: VehicleCalibration | None = None
+    history: list[VehicleCalibration] = Field(default_factory=list)
+    """Every accepted calibration, oldest first (the current one last)."""
+
+
+class TenantRecord(_Record):
+    tenant: str
+    webhook_secret: str
+    """``whsec_`` + base64 key of the Standard Webhooks signature."""
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class ApiKeyRecord(_Record):
+    key_id: str
+    tenant: str
+    sha256: str
+    created_at: datetime = Field(default_factory=utcnow)

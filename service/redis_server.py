@@ -1,0 +1,96 @@
+"""A private ``redis-server`` for ``soac serve`` (and the tests): AOF on, ``noeviction``."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+from redis import Redis
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class RedisServer:
+    """``redis-server`` found on PATH, listening on 127.0.0.1, data under ``data_dir``."""
+
+    def __init__(self, data_dir: Path, port: int | None = None) -> None:
+        self.data_dir = Path(data_dir)
+        self.port = port or free_port()
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self, timeout_s: float = 15.0) -> RedisServer:
+        exe = shutil.which("redis-server")
+        if exe is None:
+            raise RuntimeError(
+                "redis-server is not on PATH: install it (apt-get install redis-server; "
+                "`make setup` does) or set SOAC_REDIS_URL"
+            )
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        args = [
+            exe,
+            "--bind", "127.0.0.1",
+            "--port", str(self.port),
+            "--dir", str(self.data_dir.resolve()),
+            # Jobs and queue state must survive a restart and must never be evicted.
+            "--appendonly", "yes",
+            "--appendfsync", "everysec",
+            "--maxmemory-policy", "noeviction",
+            "--save", "",
+            "--protected-mode", "yes",
+            "--logfile", str((self.data_dir / "redis.log").resolve()),
+        ]  # fmt: skip
+        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + timeout_s
+        conn = Redis(host="127.0.0.1", port=self.port)
+        while True:
+            if self.proc.poll() is not None:
+                err = self.proc.stderr.read().decode() if self.proc.stderr else ""
+                raise RuntimeError(f"redis-server exited: {err.strip()}")
+            try:
+                conn.ping()
+                conn.close()
+                return self
+            except Exception as exc:
+                if time.monotonic() > deadline:
+                    self.stop()
+                    raise RuntimeError(f"redis-server did not answer on port {self.port}") from exc
+                time.sleep(0.05)
+
+    def stop(self) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        # SHUTDOWN flushes the AOF; it closes the connection under us, hence the suppress.
+        with contextlib.suppress(Exception):
+            Redis(host="127.0.0.1", port=self.port).shutdown(nosave=False)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def check_policy(conn: Redis) -> list[str]:
+    """Warnings about a Redis that could lose jobs (an external one, say)."""
+    warnings = []
+    try:
+        cfg = conn.config_get("maxmemory-policy")
+        if cfg.get("maxmemory-policy", "noeviction") != "noeviction":
+            warnings.append(f"Redis maxmemory-policy is {cfg['maxmemory-policy']}, not noeviction")
+        aof = conn.config_get("appendonly")
+        if aof.get("appendonly") != "yes":
+            warnings.append("Redis appendonly is off: queued jobs do not survive a restart")
+    except Exception:  # CONFIG may be disabled on managed Redis
+        pass
+    return warnings

@@ -1,0 +1,137 @@
+"""``/v1/drive-logs``: upload, read, list and delete drive logs."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+
+from service.deps import Parts, parts, tenant
+from service.metrics import count_upload
+from service.records import JobState
+from service.schemas import DriveLogOut, DriveLogPage, ErrorOut
+from service.storage import NotFound
+from service.uploads import UploadRejected, UploadTooLarge, accept_upload, stage_upload
+from soac.log import ArchiveLimits
+from soac.log.validate import DEFAULT_TIME_BOUND_S
+
+router = APIRouter(prefix="/v1/drive-logs", tags=["drive logs"])
+
+_ARCHIVE_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "a drive log of the spec's format as .tar, .tar.gz or .zip, sent as the "
+        "raw body (curl --data-binary @log.tar.gz -H 'Content-Type: application/gzip')",
+        "content": {
+            media: {"schema": {"type": "string", "format": "binary"}}
+            for media in (
+                "application/gzip",
+                "application/x-tar",
+                "application/zip",
+                "application/octet-stream",
+            )
+        },
+    }
+}
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=DriveLogOut,
+    responses={
+        413: {"model": ErrorOut, "description": "archive larger than the upload limit"},
+        422: {"model": ErrorOut, "description": "not a valid drive log; every problem listed"},
+    },
+    openapi_extra=_ARCHIVE_BODY,
+    summary="Upload a drive log",
+)
+async def upload(
+    request: Request,
+    response: Response,
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> DriveLogOut | JSONResponse:
+    limit = p.settings.max_upload_bytes
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        return JSONResponse(
+            {"detail": f"Content-Length {declared} exceeds the upload limit of {limit} bytes"},
+            status_code=413,
+        )
+    try:
+        staged = await stage_upload(
+            p.storage, request.stream(), request.headers.get("content-type"), limit
+        )
+    except UploadTooLarge as exc:
+        return JSONResponse({"detail": str(exc)}, status_code=413, headers={"Connection": "close"})
+    limits = ArchiveLimits(
+        max_total_bytes=p.settings.max_unpacked_bytes,
+        max_members=p.settings.max_archive_members,
+        max_file_bytes=min(p.settings.max_unpacked_bytes, 4 << 30),
+    )
+    try:
+        record = await run_in_threadpool(
+            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S
+        )
+    except UploadRejected as exc:
+        return JSONResponse(
+            {"detail": str(exc), "problems": [pr.as_dict() for pr in exc.problems]},
+            status_code=422,
+        )
+    await run_in_threadpool(count_upload, p.conn, record.size_bytes)
+    response.headers["Location"] = f"/v1/drive-logs/{record.id}"
+    return DriveLogOut.model_validate(record.model_dump())
+
+
+@router.get("", response_model=DriveLogPage, summary="List drive logs, newest first")
+def list_logs(
+    offset: int = Query(0, ge=0),
+    limit: int = Query(50, ge=1, le=500),
+    vehicle_id: str | None = None,
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> DriveLogPage:
+    logs = [r for r in p.storage.drive_logs(who) if vehicle_id in (None, r.vehicle_id)]
+    page = logs[offset : offset + limit]
+    nxt = offset + limit if offset + limit < len(logs) else None
+    return DriveLogPage(
+        items=[DriveLogOut.model_validate(r.model_dump()) for r in page],
+        total=len(logs),
+        next_offset=nxt,
+    )
+
+
+@router.get(
+    "/{log_id}",
+    response_model=DriveLogOut,
+    responses={404: {"model": ErrorOut}},
+    summary="One drive log",
+)
+def get_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> DriveLogOut:
+    try:
+        return DriveLogOut.model_validate(p.storage.drive_log(log_id, who).model_dump())
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from exc
+
+
+@router.delete(
+    "/{log_id}",
+    status_code=204,
+    responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    summary="Delete a drive log that no queued or running job uses",
+)
+def delete_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> Response:
+    try:
+        p.storage.drive_log(log_id, who)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from exc
+    busy = [
+        j.id
+        for j in p.storage.jobs(who)
+        if j.drive_log_id == log_id and j.state in (JobState.queued, JobState.running)
+    ]
+    if busy:
+        raise HTTPException(409, f"drive log {log_id} is in use by job(s) {', '.join(busy)}")
+    p.storage.delete_drive_log(log_id)
+    return Response(status_code=204)

@@ -1,0 +1,223 @@
+"""``/v1/jobs``: start, watch, cancel and accept calibration jobs; results and previews."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+
+from service import queue as jobqueue
+from service.deps import Parts, parts, tenant
+from service.jobs import Conflict, JobRequestError
+from service.records import JobState
+from service.schemas import ErrorOut, JobCreate, JobOut, JobPage, PreviewList, PreviewOut
+from service.storage import NotFound
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+_404 = {404: {"model": ErrorOut}}
+_409 = {409: {"model": ErrorOut, "description": "not possible in the job's state"}}
+
+
+def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
+    try:
+        return p.storage.job(job_id, who)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from exc
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=JobOut,
+    responses={422: {"model": ErrorOut}},
+    summary="Start a calibration job",
+)
+def create_job(
+    body: JobCreate,
+    response: Response,
+    idempotency_key: str | None = Header(
+        None, max_length=255, description="same key and body: the same job; other body: 422"
+    ),
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> JobOut:
+    try:
+        rec, _ = p.jobs.create(who, body, idempotency_key)
+    except JobRequestError as exc:
+        raise HTTPException(
+            422,
+            detail=[
+                {"loc": ["body", *exc.field.split(".")], "msg": str(exc), "type": "value_error"}
+            ],
+        ) from exc
+    response.headers["Location"] = f"/v1/jobs/{rec.id}"
+    return p.jobs.present(rec)
+
+
+@router.get("", response_model=JobPage, summary="List jobs, newest first")
+def list_jobs(
+    state: JobState | None = None,
+    vehicle_id: str | None = None,
+    drive_log_id: str | None = None,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(50, ge=1, le=500),
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> JobPage:
+    recs = [p.jobs.reconcile(r) for r in p.storage.jobs(who)]
+    recs = [
+        r
+        for r in recs
+        if (state is None or r.state is state)
+        and vehicle_id in (None, r.vehicle_id)
+        and drive_log_id in (None, r.drive_log_id)
+    ]
+    page = recs[offset : offset + limit]
+    return JobPage(
+        items=[p.jobs.present(r) for r in page],
+        total=len(recs),
+        next_offset=offset + limit if offset + limit < len(recs) else None,
+    )
+
+
+@router.get("/{job_id}", response_model=JobOut, responses=_404, summary="A job's state")
+def get_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JobOut:
+    return p.jobs.present(_job(p, who, job_id))
+
+
+@router.post(
+    "/{job_id}:cancel",
+    response_model=JobOut,
+    responses={**_404, **_409, 202: {"model": JobOut, "description": "running: stop requested"}},
+    summary="Cancel a queued or running job",
+)
+def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JSONResponse:
+    _job(p, who, job_id)
+    try:
+        rec = p.jobs.cancel(who, job_id)
+    except Conflict as exc:
+        raise HTTPException(409, str(exc)) from exc
+    out = p.jobs.present(rec)
+    code = 200 if rec.state is JobState.cancelled else 202
+    return JSONResponse(out.model_dump(mode="json"), status_code=code)
+
+
+@router.post(
+    "/{job_id}:accept",
+    response_model=JobOut,
+    responses={**_404, **_409},
+    summary="Make a succeeded job's result its vehicle's current calibration",
+)
+def accept_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JobOut:
+    _job(p, who, job_id)
+    try:
+        return p.jobs.present(p.jobs.accept(who, job_id))
+    except Conflict as exc:
+        raise HTTPException(409, str(exc)) from exc
+
+
+@router.get(
+    "/{job_id}/result",
+    responses={
+        **_404,
+        **_409,
+        200: {"description": "the spec's calibration result (soac.calibration-result v1)"},
+    },
+    summary="The calibration result",
+)
+def get_result(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> Response:
+    rec = _job(p, who, job_id)
+    if rec.state is not JobState.succeeded:
+        raise HTTPException(409, f"job {job_id} is {rec.state.value}; no result")
+    return FileResponse(p.storage.result_path(job_id), media_type="application/json")
+
+
+@router.get(
+    "/{job_id}/previews",
+    response_model=PreviewList,
+    responses={**_404, **_409},
+    summary="LiDAR reprojection previews (prior vs calibrated), one per camera",
+)
+def list_previews(
+    job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)
+) -> PreviewList:
+    rec = _job(p, who, job_id)
+    if rec.state is not JobState.succeeded:
+        raise HTTPException(409, f"job {job_id} is {rec.state.value}; no previews")
+    return PreviewList(
+        job_id=job_id,
+        previews=[
+            PreviewOut(sensor=s, url=f"/v1/jobs/{job_id}/previews/{s}.png") for s in rec.previews
+        ],
+    )
+
+
+@router.get(
+    "/{job_id}/previews/{sensor}.png",
+    response_class=FileResponse,
+    responses={**_404, 200: {"content": {"image/png": {}}}},
+    summary="One camera's preview as PNG",
+)
+def get_preview(
+    job_id: str, sensor: str, who: str = Depends(tenant), p: Parts = Depends(parts)
+) -> FileResponse:
+    rec = _job(p, who, job_id)
+    if sensor not in rec.previews:
+        raise HTTPException(404, f"job {job_id} has no preview of sensor {sensor!r}")
+    return FileResponse(p.storage.previews_dir(job_id) / f"{sensor}.png", media_type="image/png")
+
+
+@router.get(
+    "/{job_id}/events",
+    responses={**_404, 200: {"content": {"text/event-stream": {}}}},
+    summary="Server-sent events: progress and state changes, in order, until the job ends",
+)
+async def job_events(
+    job_id: str,
+    request: Request,
+    last_event_id: str | None = Header(None),
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> StreamingResponse:
+    await run_in_threadpool(_job, p, who, job_id)
+    aconn = request.app.state.aconn
+    heartbeat_ms = int(p.settings.sse_heartbeat_s * 1000)
+
+    async def stream() -> AsyncIterator[bytes]:
+        last = last_event_id or "0-0"
+        yield b"retry: 2000\n\n"
+        while True:
+            if await request.is_disconnected():
+                return
+            got = await aconn.xread(
+                {jobqueue.events_key(job_id): last}, count=200, block=heartbeat_ms
+            )
+            if not got:
+                rec = await run_in_threadpool(p.storage.job, job_id)
+                rec = await run_in_threadpool(p.jobs.reconcile, rec)
+                if rec.state.terminal:
+                    data = json.dumps({"state": rec.state.value, "error": rec.error})
+                    yield f"event: state\ndata: {data}\n\n".encode()
+                    return
+                yield b": keep-alive\n\n"
+                continue
+            for entry_id, fields in got[0][1]:
+                last = entry_id.decode()
+                event = fields[b"event"].decode()
+                data = fields[b"data"].decode()
+                yield f"id: {last}\nevent: {event}\ndata: {data}\n\n".encode()
+                if event == "state" and json.loads(data).get("state") in (
+                    "succeeded",
+                    "failed",
+                    "cancelled",
+                ):
+                    return
+
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )

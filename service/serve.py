@@ -1,0 +1,104 @@
+"""``soac serve``: the API and N workers on one machine, with a private Redis if none is set."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import uvicorn
+
+from service import queue as jobqueue
+from service.app import create_app
+from service.redis_server import RedisServer, check_policy
+from service.settings import ServiceSettings
+
+
+def gpu_count() -> int:
+    """GPUs the workers can be spread over; asked of torch only when CUDA may exist."""
+    if os.environ.get("CUDA_VISIBLE_DEVICES") == "":
+        return 0
+    try:
+        import torch
+
+        return torch.cuda.device_count() if torch.cuda.is_available() else 0
+    except Exception:
+        return 0
+
+
+def worker_command(index: int, gpus: int) -> list[str]:
+    cmd = [sys.executable, "-m", "soac.cli.main", "worker"]
+    if gpus:
+        cmd += ["--gpu", str(index % gpus)]
+    return cmd
+
+
+def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    redis: RedisServer | None = None
+    if not settings.redis_url:
+        redis = RedisServer(settings.data_dir / "redis").start()
+        settings = settings.model_copy(update={"redis_url": redis.url})
+        say(f"private redis-server on {redis.url} (data in {redis.data_dir})")
+    for warning in check_policy(jobqueue.connect(settings.redis_url_or_fail())):
+        say(f"warning: {warning}")
+    env = {
+        **os.environ,
+        "SOAC_REDIS_URL": settings.redis_url_or_fail(),
+        "SOAC_DATA_DIR": str(settings.data_dir.resolve()),
+        "SOAC_QUEUE_NAME": settings.queue_name,
+        "SOAC_JOB_TIMEOUT_S": str(settings.job_timeout_s),
+    }
+    gpus = gpu_count() if settings.workers else 0
+    workers = []
+    try:
+        for i in range(settings.workers):
+            cmd = worker_command(i, gpus)
+            workers.append(subprocess.Popen(cmd, env=env, start_new_session=True))
+            say(f"worker {i + 1}/{settings.workers} on {'GPU ' + str(i % gpus) if gpus else 'CPU'}")
+        config = uvicorn.Config(
+            create_app(settings),
+            host=settings.host,
+            port=settings.port,
+            log_level="warning",
+            timeout_graceful_shutdown=5,
+        )
+        server = uvicorn.Server(config)
+        # uvicorn re-raises the signal that stopped it once it is done; a handler of ours
+        # turns that into SystemExit so that the workers and Redis below are stopped too.
+        signal.signal(signal.SIGTERM, _exit_on_signal)
+        say(f"API on http://{settings.host}:{settings.port} (data in {settings.data_dir})")
+        server.run()
+        return 0
+    finally:
+        stop_workers(workers)
+        if redis is not None:
+            redis.stop()
+
+
+def _exit_on_signal(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def stop_workers(workers: list[subprocess.Popen[bytes]], grace_s: float = 3.0) -> None:
+    """SIGTERM asks rq for a warm shutdown (finish the job); a second one is rq's cold
+    shutdown, which kills the work horse: the job's checkpoint lets a retry resume."""
+    for w in workers:
+        if w.poll() is None:
+            w.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for w in workers:
+        try:
+            w.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            w.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 15.0
+    for w in workers:
+        try:
+            w.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(w.pid, signal.SIGKILL)
+            w.wait()

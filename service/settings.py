@@ -1,0 +1,63 @@
+"""Service configuration: ``SOAC_``-prefixed environment variables, mirrored by ``soac serve``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class ServiceSettings(BaseSettings):
+    """Everything the API, the workers and ``soac serve`` read from the environment.
+
+    Every field is the environment variable ``SOAC_<FIELD>`` (``SOAC_DATA_DIR``,
+    ``SOAC_REDIS_URL``...). API and workers must agree on ``data_dir`` (shared storage)
+    and ``redis_url``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="SOAC_", extra="ignore")
+
+    data_dir: Path = Path("soac-data")
+    """Storage root: drive logs, job records, results, previews, checkpoints, keys."""
+    redis_url: str | None = None
+    """Redis of the job queue; ``soac serve`` starts a private ``redis-server`` when unset."""
+    host: str = "127.0.0.1"
+    """Address the API listens on."""
+    port: int = Field(8000, ge=0, le=65535)
+    """Port the API listens on (0: any free port)."""
+    workers: int = Field(1, ge=0)
+    """Workers ``soac serve`` starts next to the API (one per GPU where there are GPUs)."""
+    max_upload_bytes: int = Field(8 << 30, gt=0)
+    """Largest drive-log archive accepted; a bigger upload is refused with 413."""
+    max_unpacked_bytes: int = Field(32 << 30, gt=0)
+    """Bytes an archive may unpack to (zip and tar bombs are refused)."""
+    max_archive_members: int = Field(500_000, gt=0)
+    """Files and folders an archive may hold."""
+    job_timeout_s: int = Field(6 * 3600, gt=0)
+    """Wall-clock limit of one calibration attempt; the worker kills it past this."""
+    job_retries: int = Field(2, ge=0)
+    """Further attempts after a worker died or a job failed; each resumes from its checkpoint."""
+    job_retry_delays_s: list[int] = Field(default_factory=lambda: [5, 30, 120])
+    """Wait before each retry (the last one repeats when there are more retries)."""
+    queue_name: str = "soac-calibration"
+    """RQ queue the API enqueues to and the workers listen on."""
+    webhook_max_attempts: int = Field(8, ge=1)
+    """Deliveries of one webhook before it is given up."""
+    webhook_backoff_s: float = Field(2.0, gt=0)
+    """First retry delay of a webhook; each later one doubles, up to ``webhook_backoff_max_s``."""
+    webhook_backoff_max_s: float = Field(600.0, gt=0)
+    """Longest delay between two deliveries of one webhook."""
+    webhook_timeout_s: float = Field(10.0, gt=0)
+    """Time one webhook delivery may take."""
+    idempotency_ttl_s: int = Field(24 * 3600, gt=0)
+    """How long an ``Idempotency-Key`` is remembered."""
+    sse_heartbeat_s: float = Field(15.0, gt=0)
+    """Interval of keep-alive comments on the server-sent event stream."""
+    worker_heartbeat_s: int = Field(30, gt=0)
+    """How often a worker proves it is alive; ``/readyz`` counts live workers."""
+
+    def redis_url_or_fail(self) -> str:
+        if not self.redis_url:
+            raise RuntimeError("SOAC_REDIS_URL is not set (soac serve sets it for its children)")
+        return self.redis_url

@@ -1,0 +1,237 @@
+"""Files of the service under one data directory (a shared volume when workers run elsewhere).
+
+Layout::
+
+    keys.json                         API keys (hashes only)
+    tenants/<tenant>.json             tenant record (webhook signing secret)
+    drive-logs/<id>/record.json       accepted drive log: record + unpacked ``log/``
+    jobs/<id>/job.json                job record (state, attempts, errors, webhooks)
+    jobs/<id>/result.json             the spec's calibration result
+    jobs/<id>/previews/<sensor>.png   LiDAR reprojection, prior vs calibrated
+    jobs/<id>/checkpoints/            one checkpoint per epoch (a retried job resumes)
+    vehicles/<tenant>/<vehicle>.json  current calibration and accepted history
+    uploads/                          partial uploads and unpacking (removed when done)
+
+Every JSON file is written to a temporary name and renamed, so a reader never sees half a
+file; read-modify-write of one record holds an exclusive ``flock`` on its lock file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TypeVar
+
+from pydantic import BaseModel
+
+from service.records import DriveLogRecord, JobRecord, TenantRecord, VehicleRecord
+
+M = TypeVar("M", bound=BaseModel)
+ID_PATTERN = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+
+
+class NotFound(LookupError):
+    """A record that does not exist (or belongs to another tenant: the API answers 404)."""
+
+
+def write_json_atomic(path: Path, data: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        Path(tmp).replace(path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        Path(tmp).replace(path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
+def locked(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _check_id(value: str, what: str) -> str:
+    # Ids become path components: anything else could walk out of the data directory.
+    if not ID_PATTERN.match(value) or value in (".", ".."):
+        raise NotFound(f"{what} {value!r} not found")
+    return value
+
+
+class Storage:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        for sub in ("drive-logs", "jobs", "vehicles", "tenants", "uploads"):
+            (self.root / sub).mkdir(parents=True, exist_ok=True)
+
+    # -- generic -------------------------------------------------------------------------
+    @staticmethod
+    def _read(path: Path, model: type[M], what: str) -> M:
+        try:
+            text = path.read_text()
+        except FileNotFoundError as exc:
+            raise NotFound(f"{what} not found") from exc
+        return model.model_validate_json(text)
+
+    @staticmethod
+    def _write(path: Path, record: BaseModel) -> None:
+        write_json_atomic(path, record.model_dump_json(indent=2))
+
+    # -- paths ---------------------------------------------------------------------------
+    @property
+    def keys_file(self) -> Path:
+        return self.root / "keys.json"
+
+    @property
+    def uploads_dir(self) -> Path:
+        return self.root / "uploads"
+
+    def drive_log_dir(self, log_id: str) -> Path:
+        return self.root / "drive-logs" / _check_id(log_id, "drive log")
+
+    def drive_log_root(self, log_id: str) -> Path:
+        return self.drive_log_dir(log_id) / "log"
+
+    def job_dir(self, job_id: str) -> Path:
+        return self.root / "jobs" / _check_id(job_id, "job")
+
+    def result_path(self, job_id: str) -> Path:
+        return self.job_dir(job_id) / "result.json"
+
+    def previews_dir(self, job_id: str) -> Path:
+        return self.job_dir(job_id) / "previews"
+
+    def checkpoint_dir(self, job_id: str) -> Path:
+        return self.job_dir(job_id) / "checkpoints"
+
+    def vehicle_path(self, tenant: str, vehicle_id: str) -> Path:
+        return (
+            self.root
+            / "vehicles"
+            / _check_id(tenant, "tenant")
+            / f"{_check_id(vehicle_id, 'vehicle')}.json"
+        )
+
+    def tenant_path(self, tenant: str) -> Path:
+        return self.root / "tenants" / f"{_check_id(tenant, 'tenant')}.json"
+
+    # -- drive logs ----------------------------------------------------------------------
+    def save_drive_log(self, record: DriveLogRecord, unpacked_root: Path) -> None:
+        """Move an unpacked, validated log into place; the record is written last, so a log
+        without ``record.json`` is an unfinished one and never listed."""
+        folder = self.drive_log_dir(record.id)
+        folder.mkdir(parents=True, exist_ok=False)
+        shutil.move(str(unpacked_root), str(folder / "log"))
+        self._write(folder / "record.json", record)
+
+    def drive_log(self, log_id: str, tenant: str | None = None) -> DriveLogRecord:
+        rec = self._read(
+            self.drive_log_dir(log_id) / "record.json", DriveLogRecord, f"drive log {log_id!r}"
+        )
+        if tenant is not None and rec.tenant != tenant:
+            raise NotFound(f"drive log {log_id!r} not found")
+        return rec
+
+    def drive_logs(self, tenant: str) -> list[DriveLogRecord]:
+        out = []
+        for path in (self.root / "drive-logs").glob("*/record.json"):
+            with contextlib.suppress(OSError, ValueError):
+                rec = DriveLogRecord.model_validate_json(path.read_text())
+                if rec.tenant == tenant:
+                    out.append(rec)
+        return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
+
+    def delete_drive_log(self, log_id: str) -> None:
+        folder = self.drive_log_dir(log_id)
+        # The record goes first so that a half-deleted log is never listed.
+        (folder / "record.json").unlink(missing_ok=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+    # -- jobs ----------------------------------------------------------------------------
+    def create_job(self, record: JobRecord) -> None:
+        path = self.job_dir(record.id) / "job.json"
+        with locked(path):
+            if path.exists():
+                raise FileExistsError(f"job {record.id} exists")
+            self._write(path, record)
+
+    def job(self, job_id: str, tenant: str | None = None) -> JobRecord:
+        rec = self._read(self.job_dir(job_id) / "job.json", JobRecord, f"job {job_id!r}")
+        if tenant is not None and rec.tenant != tenant:
+            raise NotFound(f"job {job_id!r} not found")
+        return rec
+
+    def update_job(self, job_id: str, change: Callable[[JobRecord], None]) -> JobRecord:
+        path = self.job_dir(job_id) / "job.json"
+        with locked(path):
+            rec = self._read(path, JobRecord, f"job {job_id!r}")
+            change(rec)
+            self._write(path, rec)
+            return rec
+
+    def jobs(self, tenant: str | None = None) -> list[JobRecord]:
+        out = []
+        for path in (self.root / "jobs").glob("*/job.json"):
+            with contextlib.suppress(OSError, ValueError):
+                rec = JobRecord.model_validate_json(path.read_text())
+                if tenant is None or rec.tenant == tenant:
+                    out.append(rec)
+        return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
+
+    # -- vehicles ------------------------------------------------------------------------
+    def vehicle(self, tenant: str, vehicle_id: str) -> VehicleRecord:
+        path = self.vehicle_path(tenant, vehicle_id)
+        try:
+            return self._read(path, VehicleRecord, f"vehicle {vehicle_id!r}")
+        except NotFound:
+            return VehicleRecord(vehicle_id=vehicle_id, tenant=tenant)
+
+    def update_vehicle(
+        self, tenant: str, vehicle_id: str, change: Callable[[VehicleRecord], None]
+    ) -> VehicleRecord:
+        path = self.vehicle_path(tenant, vehicle_id)
+        with locked(path):
+            rec = self.vehicle(tenant, vehicle_id)
+            change(rec)
+            self._write(path, rec)
+            return rec
+
+    # -- tenants -------------------------------------------------------------------------
+    def tenant(self, tenant: str) -> TenantRecord:
+        return self._read(self.tenant_path(tenant), TenantRecord, f"tenant {tenant!r}")
+
+    def ensure_tenant(self, tenant: str, make: Callable[[], TenantRecord]) -> TenantRecord:
+        path = self.tenant_path(tenant)
+        with locked(path):
+            try:
+                return self.tenant(tenant)
+            except NotFound:
+                rec = make()
+                self._write(path, rec)
+                return rec

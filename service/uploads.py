@@ -1,0 +1,124 @@
+"""Drive-log uploads: streamed to disk under a size cap, unpacked safely, validated whole.
+
+Nothing of a refused upload is kept: the partial file and the unpacked folder live in one
+staging folder under ``uploads/`` that is removed whatever happens.
+"""
+
+from __future__ import annotations
+
+import secrets
+import shutil
+import tempfile
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from service.records import DriveLogRecord, LogSummaryOut, SensorSummaryOut, utcnow
+from service.storage import Storage
+from soac.log import ArchiveError, ArchiveLimits, unpack_archive, validate_log
+from soac.log.problems import Problem
+from soac.summary import summarize
+
+
+class UploadTooLarge(Exception):
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"drive-log archive exceeds the upload limit of {limit} bytes")
+        self.limit = limit
+
+
+class UploadRejected(Exception):
+    """The archive or the log in it is not acceptable; ``problems`` lists every reason."""
+
+    def __init__(self, message: str, problems: list[Problem]) -> None:
+        super().__init__(message)
+        self.problems = problems
+
+
+@dataclass
+class Staged:
+    folder: Path
+    archive: Path
+    size: int
+
+    def discard(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _suffix(content_type: str | None, head: bytes) -> str:
+    # The unpacker sniffs zip by content; tar and tar.gz are told apart by tarfile itself.
+    if head.startswith(b"PK\x03\x04") or (content_type or "").endswith("zip"):
+        return ".zip"
+    if head.startswith(b"\x1f\x8b"):
+        return ".tar.gz"
+    return ".tar"
+
+
+async def stage_upload(
+    storage: Storage, chunks: AsyncIterator[bytes], content_type: str | None, limit: int
+) -> Staged:
+    """Write the request body to a staging file, counting bytes as they arrive."""
+    folder = Path(tempfile.mkdtemp(prefix="upload-", dir=storage.uploads_dir))
+    part = folder / "archive.part"
+    size = 0
+    head = b""
+    try:
+        with part.open("wb") as fh:
+            async for chunk in chunks:
+                size += len(chunk)
+                if size > limit:
+                    raise UploadTooLarge(limit)
+                if len(head) < 8:
+                    head += chunk[:8]
+                fh.write(chunk)
+        archive = folder / f"archive{_suffix(content_type, head)}"
+        part.rename(archive)
+        return Staged(folder, archive, size)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def accept_upload(
+    storage: Storage, staged: Staged, tenant: str, limits: ArchiveLimits, time_bound_s: float
+) -> DriveLogRecord:
+    """Unpack and validate a staged archive; on success the log moves into storage."""
+    try:
+        if staged.size == 0:
+            raise UploadRejected("empty upload", [Problem("body", "no archive was sent")])
+        try:
+            root = unpack_archive(staged.archive, staged.folder / "unpacked", limits)
+        except ArchiveError as exc:
+            raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
+        report = validate_log(root, time_bound_s, decode=True)
+        if report.log is None:
+            raise UploadRejected(
+                f"drive log has {len(report.errors)} error(s)", report.errors + report.warnings
+            )
+        log = report.log
+        s = summarize(log)
+        record = DriveLogRecord(
+            id="log_" + secrets.token_hex(8),
+            tenant=tenant,
+            name=log.name,
+            vehicle_id=log.manifest.vehicle_id,
+            reference_sensor=log.reference,
+            size_bytes=staged.size,
+            created_at=utcnow(),
+            summary=LogSummaryOut(
+                sensors=[SensorSummaryOut(**vars(x)) for x in s.sensors],
+                duration_s=s.duration_s,
+                trajectory_span_s=s.trajectory_span_s,
+                trajectory_poses=s.trajectory_poses,
+                coverage=s.coverage,
+                distance_m=s.distance_m,
+                mean_speed_mps=s.mean_speed_mps,
+                speed_variation=s.speed_variation,
+                heading_change_deg=s.heading_change_deg,
+                has_ground_truth=s.has_ground_truth,
+            ),
+            warnings=[str(p) for p in report.warnings],
+        )
+        storage.save_drive_log(record, root)
+        return record
+    finally:
+        staged.discard()

@@ -1,0 +1,221 @@
+"""Webhooks on job success and failure, signed per the Standard Webhooks scheme.
+
+Each delivery carries ``webhook-id`` (the same on every retry), ``webhook-timestamp`` (unix
+seconds of the attempt) and ``webhook-signature: v1,<base64 HMAC-SHA256>`` over
+``"{id}.{timestamp}.{body}"`` with the tenant's ``whsec_`` secret. The worker schedules a
+delivery in Redis; the API's delivery loop sends due ones and reschedules failures with a
+doubling back-off. A delivery is leased while in flight, so one whose sender died comes due
+again instead of being lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import hashlib
+import hmac
+import json
+import logging
+import secrets
+import time
+from typing import Any
+
+import httpx
+from redis import Redis
+
+from service.records import JobRecord, WebhookStatus, utcnow
+from service.settings import ServiceSettings
+from service.storage import NotFound, Storage
+
+log = logging.getLogger("soac.webhooks")
+
+DUE_KEY = "soac:webhooks:due"
+LEASE_S = 120.0
+# Claim a due delivery by pushing its due time past the lease, atomically across API replicas.
+_CLAIM = """
+local score = redis.call('ZSCORE', KEYS[1], ARGV[1])
+if score and tonumber(score) <= tonumber(ARGV[2]) then
+  redis.call('ZADD', KEYS[1], ARGV[3], ARGV[1])
+  return 1
+end
+return 0
+"""
+
+
+def delivery_key(delivery_id: str) -> str:
+    return f"soac:webhook:{delivery_id}"
+
+
+def sign(secret: str, msg_id: str, timestamp: int, body: bytes) -> str:
+    """The ``webhook-signature`` header value for one delivery."""
+    key = base64.b64decode(secret.removeprefix("whsec_"))
+    content = f"{msg_id}.{timestamp}.".encode() + body
+    digest = hmac.new(key, content, hashlib.sha256).digest()
+    return "v1," + base64.b64encode(digest).decode()
+
+
+def verify(secret: str, headers: dict[str, str], body: bytes, tolerance_s: float = 300.0) -> bool:
+    """Check a delivery as a receiver would (used by ``soac.client`` users and the tests)."""
+    lower = {k.lower(): v for k, v in headers.items()}
+    try:
+        msg_id = lower["webhook-id"]
+        ts = int(lower["webhook-timestamp"])
+        given = lower["webhook-signature"].split()
+    except (KeyError, ValueError):
+        return False
+    if abs(time.time() - ts) > tolerance_s:
+        return False
+    expected = sign(secret, msg_id, ts, body)
+    return any(hmac.compare_digest(expected, g) for g in given)
+
+
+def event_body(record: JobRecord, event: str, base_url: str = "") -> bytes:
+    data: dict[str, Any] = {
+        "job_id": record.id,
+        "state": record.state.value,
+        "drive_log_id": record.drive_log_id,
+        "vehicle_id": record.vehicle_id,
+        "error": record.error,
+        "result_url": f"{base_url}/v1/jobs/{record.id}/result",
+    }
+    payload = {"type": event, "timestamp": utcnow().isoformat(), "data": data}
+    return json.dumps(payload, separators=(",", ":")).encode()
+
+
+def schedule(conn: Redis, storage: Storage, record: JobRecord, event: str) -> str | None:
+    """Queue the webhook of ``event`` (``job.succeeded`` or ``job.failed``) for ``record``."""
+    url = record.request.callback_url
+    if not url:
+        return None
+    delivery_id = "msg_" + secrets.token_hex(12)
+    body = event_body(record, event)
+    conn.hset(
+        delivery_key(delivery_id),
+        mapping={
+            "job_id": record.id,
+            "tenant": record.tenant,
+            "url": url,
+            "event": event,
+            "body": body,
+            "attempts": 0,
+        },
+    )
+    conn.zadd(DUE_KEY, {delivery_id: time.time()})
+
+    def add(rec: JobRecord) -> None:
+        rec.webhooks.append(WebhookStatus(delivery_id=delivery_id, event=event, url=url))
+
+    storage.update_job(record.id, add)
+    return delivery_id
+
+
+def backoff_s(settings: ServiceSettings, attempts: int) -> float:
+    return min(settings.webhook_backoff_max_s, settings.webhook_backoff_s * 2 ** (attempts - 1))
+
+
+class Deliverer:
+    """Sends due webhooks; one runs inside every API process."""
+
+    def __init__(self, settings: ServiceSettings, conn: Redis, storage: Storage) -> None:
+        self.settings = settings
+        self.conn = conn
+        self.storage = storage
+        self._claim = conn.register_script(_CLAIM)
+
+    def _due(self, now: float) -> list[str]:
+        ids = self.conn.zrangebyscore(DUE_KEY, "-inf", now, start=0, num=16)
+        return [i.decode() if isinstance(i, bytes) else i for i in ids]
+
+    def _record(self, job_id: str, delivery_id: str, **changes: Any) -> None:
+        def change(rec: JobRecord) -> None:
+            for w in rec.webhooks:
+                if w.delivery_id == delivery_id:
+                    for k, v in changes.items():
+                        setattr(w, k, v)
+                    w.updated_at = utcnow()
+
+        with contextlib.suppress(NotFound):
+            self.storage.update_job(job_id, change)
+
+    async def send_one(self, client: httpx.AsyncClient, delivery_id: str) -> None:
+        raw = await asyncio.to_thread(self.conn.hgetall, delivery_key(delivery_id))
+        if not raw:
+            await asyncio.to_thread(self.conn.zrem, DUE_KEY, delivery_id)
+            return
+        d = {k.decode(): v for k, v in raw.items()}
+        job_id, tenant, url = d["job_id"].decode(), d["tenant"].decode(), d["url"].decode()
+        body: bytes = d["body"]
+        attempts = int(d["attempts"]) + 1
+        try:
+            secret = (await asyncio.to_thread(self.storage.tenant, tenant)).webhook_secret
+        except NotFound:
+            secret = None
+        status: int | None = None
+        error: str | None = None
+        if secret is None:
+            error = f"tenant {tenant!r} has no webhook secret"
+        else:
+            ts = int(time.time())
+            headers = {
+                "content-type": "application/json",
+                "webhook-id": delivery_id,
+                "webhook-timestamp": str(ts),
+                "webhook-signature": sign(secret, delivery_id, ts, body),
+                "user-agent": "soac-webhooks/1",
+            }
+            try:
+                resp = await client.post(url, content=body, headers=headers)
+                status = resp.status_code
+                if not 200 <= status < 300:
+                    error = f"HTTP {status}"
+            except httpx.HTTPError as exc:
+                error = f"{type(exc).__name__}: {exc}"
+        delivered = error is None
+        gave_up = not delivered and attempts >= self.settings.webhook_max_attempts
+        if delivered or gave_up:
+            await asyncio.to_thread(self._finish, delivery_id)
+        else:
+            due = time.time() + backoff_s(self.settings, attempts)
+            await asyncio.to_thread(self._retry_later, delivery_id, attempts, due)
+        await asyncio.to_thread(
+            self._record,
+            job_id,
+            delivery_id,
+            attempts=attempts,
+            delivered=delivered,
+            gave_up=gave_up,
+            last_status=status,
+            last_error=error,
+        )
+        if not delivered:
+            log.warning("webhook %s to %s: %s (attempt %d)", delivery_id, url, error, attempts)
+
+    def _finish(self, delivery_id: str) -> None:
+        with self.conn.pipeline() as pipe:
+            pipe.zrem(DUE_KEY, delivery_id)
+            pipe.delete(delivery_key(delivery_id))
+            pipe.execute()
+
+    def _retry_later(self, delivery_id: str, attempts: int, due: float) -> None:
+        with self.conn.pipeline() as pipe:
+            pipe.hset(delivery_key(delivery_id), "attempts", attempts)
+            pipe.zadd(DUE_KEY, {delivery_id: due})
+            pipe.execute()
+
+    async def run(self, stop: asyncio.Event, poll_s: float = 0.25) -> None:
+        timeout = httpx.Timeout(self.settings.webhook_timeout_s)
+        async with httpx.AsyncClient(timeout=timeout, follow_redirects=False) as client:
+            while not stop.is_set():
+                try:
+                    now = time.time()
+                    for delivery_id in await asyncio.to_thread(self._due, now):
+                        claimed = await asyncio.to_thread(
+                            self._claim, keys=[DUE_KEY], args=[delivery_id, now, now + LEASE_S]
+                        )
+                        if claimed:
+                            await self.send_one(client, delivery_id)
+                except Exception:  # a Redis hiccup must not end the loop
+                    log.exception("webhook delivery loop")
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=poll_s)

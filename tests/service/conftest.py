@@ -1,0 +1,182 @@
+"""A real service for the tests: a private redis-server, ``soac serve`` (uvicorn and one
+real RQ worker process) on free ports, a data directory of its own, two tenants."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from redis import Redis
+
+from service.auth import create_key
+from service.redis_server import RedisServer, free_port
+from service.storage import Storage
+from soac.log import copy_log, pack_directory, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+UPLOAD_CAP = 6 << 20
+
+#: Two epochs of three steps with the smallest fields: a job takes about a second.
+TINY: dict[str, Any] = {
+    "epochs": 2,
+    "steps_per_epoch": 3,
+    "patch_size": 4,
+    "patches_per_camera": 4,
+    "lidar_rays": 64,
+    "resolutions": [16, 32],
+    "features": 4,
+    "hidden": 16,
+    "proposal_resolutions": [[8, 16]],
+    "proposal_samples": [16],
+    "fine_samples": 8,
+    "visibility_resolution": 8,
+    "warmup_epochs": 0,
+    "lidar_delay_fraction": 0.0,
+}
+#: The same fields for many epochs: a job that runs until cancelled.
+LONG: dict[str, Any] = {**TINY, "epochs": 400, "steps_per_epoch": 5}
+
+
+@dataclass
+class Service:
+    url: str
+    data_dir: Path
+    redis: Redis
+    keys: dict[str, str]
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+
+    def client(self, tenant: str | None = "acme") -> httpx.Client:
+        headers = {"Authorization": f"Bearer {self.keys[tenant]}"} if tenant else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=60.0)
+
+    @property
+    def storage(self) -> Storage:
+        return Storage(self.data_dir)
+
+
+def _wait_ready(url: str, proc: subprocess.Popen[bytes], log_path: Path, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"soac serve exited:\n{log_path.read_text()}")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"service not ready after {timeout_s} s:\n{log_path.read_text()}")
+
+
+@pytest.fixture(scope="session")
+def redis_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    server = RedisServer(tmp_path_factory.mktemp("redis")).start()
+    yield server.url
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[Service]:
+    data_dir = tmp_path_factory.mktemp("service-data")
+    storage = Storage(data_dir)
+    keys = {t: create_key(storage, t) for t in ("acme", "other")}
+    port = free_port()
+    env = {
+        **os.environ,
+        "SOAC_REDIS_URL": redis_url,
+        "SOAC_DATA_DIR": str(data_dir),
+        "SOAC_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
+        "SOAC_WEBHOOK_BACKOFF_S": "0.3",
+        "SOAC_JOB_RETRIES": "1",
+        "SOAC_JOB_RETRY_DELAYS_S": "[0]",
+        "SOAC_SSE_HEARTBEAT_S": "1",
+    }
+    log_path = data_dir / "serve.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port), "--workers", "1"],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(url, proc, log_path, 90.0)
+        yield Service(url, data_dir, Redis.from_url(redis_url), keys, proc, log_path)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(40)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture(scope="session")
+def log_archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """3 cameras + LiDAR, 6 frames of 64x40, perturbed priors, packed as .tar.gz."""
+    root = tmp_path_factory.mktemp("service-log")
+    cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1, seed=2)
+    clean = read_log(generate(root / "clean", cfg).root)
+    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=0)
+    folder = copy_log(clean, root / "perturbed", manifest)
+    return pack_directory(folder, root / "log.tar.gz")
+
+
+def upload(client: httpx.Client, archive: Path) -> dict[str, Any]:
+    resp = client.post(
+        "/v1/drive-logs",
+        content=archive.read_bytes(),
+        headers={"Content-Type": "application/gzip"},
+    )
+    assert resp.status_code == 201, resp.text
+    return resp.json()
+
+
+@pytest.fixture(scope="session")
+def drive_log(service: Service, log_archive: Path) -> dict[str, Any]:
+    """The test log, uploaded once by tenant ``acme``."""
+    with service.client() as c:
+        return upload(c, log_archive)
+
+
+def start_job(client: httpx.Client, log_id: str, **body: Any) -> dict[str, Any]:
+    payload = {"drive_log_id": log_id, "preset": "paper", "config": TINY, **body}
+    resp = client.post("/v1/jobs", json=payload)
+    assert resp.status_code == 202, resp.text
+    assert resp.headers["location"] == f"/v1/jobs/{resp.json()['id']}"
+    return resp.json()
+
+
+def wait_state(
+    client: httpx.Client, job_id: str, states: tuple[str, ...], timeout_s: float = 90.0
+) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = client.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] in states:
+            return job
+        assert time.monotonic() < deadline, f"job {job_id} stuck in {job['state']}: {job}"
+        time.sleep(0.2)
+
+
+def wait_until_stepping(client: httpx.Client, job_id: str, timeout_s: float = 90.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = client.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] == "running" and (job["progress"] or {}).get("step", 0) > 0:
+            return
+        assert job["state"] in ("queued", "running"), job
+        assert time.monotonic() < deadline, f"job {job_id} never started stepping: {job}"
+        time.sleep(0.2)

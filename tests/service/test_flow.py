@@ -1,0 +1,165 @@
+"""The whole product through real HTTP: upload, job, progress, result, previews, fleet."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+
+from soac.log.schema import CalibrationResult
+from tests.service.conftest import Service, start_job, wait_state
+
+pytestmark = pytest.mark.slow
+
+
+def test_upload_then_read_and_list(service: Service, drive_log: dict[str, Any]) -> None:
+    assert drive_log["id"].startswith("log_")
+    assert drive_log["vehicle_id"] == "synth-0002"
+    assert [s["id"] for s in drive_log["summary"]["sensors"]] == [
+        "cam_front",
+        "cam_front_left",
+        "cam_front_right",
+        "lidar_top",
+    ]
+    with service.client() as c:
+        got = c.get(f"/v1/drive-logs/{drive_log['id']}")
+        assert got.status_code == 200
+        assert got.json() == drive_log
+        listed = c.get("/v1/drive-logs", params={"limit": 500}).json()
+        assert drive_log["id"] in [item["id"] for item in listed["items"]]
+
+
+def test_job_runs_to_a_result_with_previews(service: Service, drive_log: dict[str, Any]) -> None:
+    with service.client() as c:
+        job = start_job(c, drive_log["id"])
+        assert job["state"] == "queued"
+        done = wait_state(c, job["id"], ("succeeded", "failed"))
+        assert done["state"] == "succeeded", done["error"]
+        assert done["attempts"] == 1
+        assert done["progress"]["phase"] == "done"
+        assert done["progress"]["fraction"] == 1.0
+        assert done["started_at"] <= done["finished_at"]
+
+        resp = c.get(done["result_url"])
+        assert resp.status_code == 200
+        result = CalibrationResult.model_validate(resp.json())
+        assert result.format == "soac.calibration-result" and result.version == 1
+        assert set(result.sensors) == {
+            "cam_front",
+            "cam_front_left",
+            "cam_front_right",
+            "lidar_top",
+        }
+        ref = result.sensors["cam_front"]
+        assert ref.translation == [0.0, 0.0, 0.0] and ref.time_offset_s == 0.0
+        for s in result.sensors.values():
+            assert len(s.matrix) == 4 and s.matrix[3] == [0.0, 0.0, 0.0, 1.0]
+
+        previews = c.get(done["previews_url"]).json()["previews"]
+        assert {p["sensor"] for p in previews} == {"cam_front", "cam_front_left", "cam_front_right"}
+        png = c.get(previews[0]["url"])
+        assert png.status_code == 200
+        assert png.headers["content-type"] == "image/png"
+        assert png.content.startswith(b"\x89PNG\r\n\x1a\n")
+        assert c.get(f"/v1/jobs/{job['id']}/previews/lidar_top.png").status_code == 404
+
+        listed = c.get("/v1/jobs", params={"state": "succeeded", "vehicle_id": "synth-0002"})
+        assert job["id"] in [j["id"] for j in listed.json()["items"]]
+        other = c.get("/v1/jobs", params={"state": "failed"}).json()["items"]
+        assert job["id"] not in [j["id"] for j in other]
+
+
+def test_accepted_result_becomes_the_vehicles_start_and_drift_is_reported(
+    service: Service, drive_log: dict[str, Any]
+) -> None:
+    with service.client() as c:
+        first = wait_state(c, start_job(c, drive_log["id"])["id"], ("succeeded", "failed"))
+        assert first["state"] == "succeeded"
+        assert first["prior_source"] in ("log", "vehicle")
+        accepted = c.post(f"/v1/jobs/{first['id']}:accept")
+        assert accepted.status_code == 200, accepted.text
+        assert accepted.json()["accepted_at"] is not None
+
+        history = c.get("/v1/vehicles/synth-0002/calibrations").json()
+        assert history["current"]["job_id"] == first["id"]
+        assert history["calibrations"][0]["job_id"] == first["id"]
+        assert history["calibrations"][0]["current"] is True
+        first_result = c.get(first["result_url"]).json()
+        current = history["current"]["sensors"]["lidar_top"]
+        assert current["translation"] == first_result["sensors"]["lidar_top"]["translation"]
+
+        second = wait_state(c, start_job(c, drive_log["id"])["id"], ("succeeded", "failed"))
+        assert second["state"] == "succeeded"
+        assert second["prior_source"] == "vehicle"
+        result = c.get(second["result_url"]).json()
+        drift = result["drift_from_current"]
+        assert drift["from_job"] == first["id"]
+        assert set(drift["sensors"]) >= {"cam_front_left", "cam_front_right", "lidar_top"}
+        for d in drift["sensors"].values():
+            assert d["rotation_deg"] >= 0 and d["translation_m"] >= 0
+        # The second job started from the first result, so its change from prior is its
+        # drift from the vehicle's calibration.
+        lidar = result["sensors"]["lidar_top"]["change_from_prior"]
+        assert lidar["rotation_deg"] == pytest.approx(
+            drift["sensors"]["lidar_top"]["rotation_deg"], abs=1e-3
+        )
+
+        assert c.post(f"/v1/jobs/{second['id']}:accept").status_code == 200
+        history = c.get("/v1/vehicles/synth-0002/calibrations").json()
+        assert [h["job_id"] for h in history["calibrations"][:2]] == [second["id"], first["id"]]
+        assert [h["current"] for h in history["calibrations"][:2]] == [True, False]
+        assert {first["id"], second["id"]} <= set(history["jobs"])
+
+
+def test_request_priors_win_over_the_vehicle(service: Service, drive_log: dict[str, Any]) -> None:
+    pose = {"translation": [0.0, -0.4, 0.3], "rotation": [0.5, 0.5, -0.5, 0.5], "time_offset_s": 0}
+    with service.client() as c:
+        job = start_job(c, drive_log["id"], priors={"lidar_top": pose})
+        done = wait_state(c, job["id"], ("succeeded", "failed"))
+        assert done["state"] == "succeeded" and done["prior_source"] == "request"
+        bad = c.post(
+            "/v1/jobs",
+            json={"drive_log_id": drive_log["id"], "priors": {"radar_9": pose}},
+        )
+        assert bad.status_code == 422
+        assert "radar_9" in json.dumps(bad.json())
+
+
+def test_bad_job_requests_name_the_field(service: Service, drive_log: dict[str, Any]) -> None:
+    with service.client() as c:
+        cases = [
+            ({"drive_log_id": "log_nope"}, "drive_log_id"),
+            ({"drive_log_id": drive_log["id"], "config": {"epochs": 0}}, "epochs"),
+            ({"drive_log_id": drive_log["id"], "config": {"no_such": 1}}, "no_such"),
+            ({"drive_log_id": drive_log["id"], "method": "magic"}, "method"),
+            ({"drive_log_id": drive_log["id"], "callback_url": "ftp://x"}, "callback_url"),
+        ]
+        for body, field in cases:
+            resp = c.post("/v1/jobs", json=body)
+            assert resp.status_code == 422, (body, resp.text)
+            assert field in resp.text, (body, resp.text)
+
+
+def test_pagination(service: Service, drive_log: dict[str, Any]) -> None:
+    with service.client() as c:
+        full = c.get("/v1/jobs", params={"limit": 500}).json()
+        assert full["total"] >= 2
+        first = c.get("/v1/jobs", params={"limit": 1}).json()
+        assert len(first["items"]) == 1 and first["next_offset"] == 1
+        second = c.get("/v1/jobs", params={"limit": 1, "offset": 1}).json()
+        assert second["items"][0]["id"] == full["items"][1]["id"]
+        assert [j["created_at"] for j in full["items"]] == sorted(
+            (j["created_at"] for j in full["items"]), reverse=True
+        )
+
+
+def test_deleting_a_drive_log(service: Service, log_archive) -> None:
+    from tests.service.conftest import upload
+
+    with service.client() as c:
+        log = upload(c, log_archive)
+        assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 204
+        assert c.get(f"/v1/drive-logs/{log['id']}").status_code == 404
+        assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 404
+        assert not (service.data_dir / "drive-logs" / log["id"]).exists()

@@ -1,0 +1,94 @@
+"""Uploads: a bad log is refused with every problem and leaves nothing; a big one gets 413."""
+
+from __future__ import annotations
+
+import io
+import json
+import tarfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from soac.log import pack_directory, unpack_archive
+from tests.service.conftest import UPLOAD_CAP, Service
+
+pytestmark = pytest.mark.slow
+
+
+def _stored(service: Service) -> tuple[set[str], list[Path]]:
+    logs = {p.name for p in (service.data_dir / "drive-logs").iterdir()}
+    staging = list((service.data_dir / "uploads").iterdir())
+    return logs, staging
+
+
+def _post(service: Service, body: bytes | Iterator[bytes], ctype: str = "application/gzip"):
+    with service.client() as c:
+        return c.post("/v1/drive-logs", content=body, headers={"Content-Type": ctype})
+
+
+def test_invalid_log_lists_every_problem_and_keeps_nothing(
+    service: Service, log_archive: Path, tmp_path: Path
+) -> None:
+    root = unpack_archive(log_archive, tmp_path / "log")
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["sensors"][1]["intrinsics"]["fx"] = -5.0
+    manifest["sensors"][2]["width"] = 0
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    (root / "sensors" / "cam_front_left" / "frames.csv").write_text("t_us,image\nabc,x.png\n")
+    archive = pack_directory(root, tmp_path / "bad.tar.gz")
+    before = _stored(service)
+
+    resp = _post(service, archive.read_bytes())
+    assert resp.status_code == 422, resp.text
+    where = [p["where"] for p in resp.json()["problems"]]
+    assert "sensors[1].intrinsics.fx" in where
+    assert "sensors[2].width" in where
+    assert any(w.startswith("sensors/cam_front_left/frames.csv") for w in where)
+    assert _stored(service) == (before[0], [])
+
+
+@pytest.mark.parametrize(
+    ("name", "body"),
+    [
+        ("junk", b"this is not an archive at all" * 10),
+        ("empty", b""),
+        ("truncated", None),
+        ("escape", "escape"),
+    ],
+)
+def test_unusable_archives_are_422(
+    service: Service, log_archive: Path, name: str, body: bytes | str | None
+) -> None:
+    if body is None:
+        body = log_archive.read_bytes()[:4000]
+    elif body == "escape":
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w:gz") as tf:
+            data = b"{}"
+            info = tarfile.TarInfo("../../outside.json")
+            info.size = len(data)
+            tf.addfile(info, io.BytesIO(data))
+        body = buf.getvalue()
+    before = _stored(service)
+    resp = _post(service, body)
+    assert resp.status_code == 422, (name, resp.text)
+    assert resp.json()["problems"], name
+    assert _stored(service) == (before[0], [])
+    assert not (service.data_dir.parent / "outside.json").exists()
+
+
+def test_oversized_upload_is_413_with_or_without_content_length(service: Service) -> None:
+    before = _stored(service)
+    big = b"\x1f\x8b" + b"\0" * (UPLOAD_CAP + 10)
+    resp = _post(service, big)
+    assert resp.status_code == 413
+    assert "upload limit" in resp.json()["detail"]
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: counted while streaming
+        for _ in range(UPLOAD_CAP // (1 << 20) + 2):
+            yield b"\0" * (1 << 20)
+
+    resp = _post(service, chunks())
+    assert resp.status_code == 413
+    assert _stored(service) == (before[0], [])

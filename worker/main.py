@@ -1,0 +1,39 @@
+"""``soac worker``: one RQ ``SpawnWorker`` bound to one GPU (or the CPU).
+
+The GPU is chosen with ``CUDA_VISIBLE_DEVICES`` before anything imports torch; each job's
+work horse is a freshly spawned interpreter that inherits it, so inside a job the chosen GPU
+is ``cuda:0`` and ``--device auto`` finds it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+
+from rq.worker import SpawnWorker
+
+from service import queue as jobqueue
+from service.settings import ServiceSettings
+
+
+def run_worker(
+    settings: ServiceSettings, gpu: int | None, name: str | None = None, burst: bool = False
+) -> bool:
+    """Work the calibration queue until told to stop; ``gpu=None`` runs on the CPU."""
+    os.environ["CUDA_VISIBLE_DEVICES"] = "" if gpu is None else str(gpu)
+    # The horse reads these, not the flags of this process.
+    os.environ["SOAC_DATA_DIR"] = str(settings.data_dir.resolve())
+    os.environ["SOAC_REDIS_URL"] = settings.redis_url_or_fail()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    conn = jobqueue.connect(settings.redis_url_or_fail())
+    device = "cpu" if gpu is None else f"gpu{gpu}"
+    worker = SpawnWorker(
+        [jobqueue.queue(conn, settings.queue_name)],
+        connection=conn,
+        name=name or f"soac-{socket.gethostname()}-{device}-{os.getpid()}",
+        serializer="rq.serializers.JSONSerializer",
+        worker_ttl=settings.worker_heartbeat_s * 3,
+        job_monitoring_interval=min(30, settings.worker_heartbeat_s),
+    )
+    return worker.work(burst=burst, with_scheduler=True, logging_level="INFO")

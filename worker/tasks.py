@@ -1,0 +1,192 @@
+"""The one RQ task: calibrate the drive log of a job whose id is the whole payload.
+
+Runs in a work horse that ``SpawnWorker`` starts per job, so ``CUDA_VISIBLE_DEVICES`` of
+the worker holds and no CUDA state is inherited by a fork. The job record in storage is the
+truth about a job; RQ's meta carries live progress (written here only).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from typing import Any
+
+from redis import Redis
+from rq import get_current_job
+from rq.job import Job
+
+from service import queue as jobqueue
+from service import webhooks
+from service.fleet import drift, result_poses, starting_priors
+from service.records import JobRecord, JobState, Progress, VehicleRecord, utcnow
+from service.settings import ServiceSettings
+from service.storage import Storage, write_bytes_atomic, write_json_atomic
+from soac.calib import calibrate
+from soac.calib.config import make_config
+from soac.calib.progress import CalibrationStopped, ProgressEvent
+from soac.log import read_log
+from soac.log.drivelog import DriveLog
+from soac.log.schema import CameraSensor, SensorPose
+
+log = logging.getLogger("soac.worker")
+META_EVERY_S = 0.5
+STOP_POLL_S = 0.25
+
+
+class _Skip(Exception):
+    """The job ended (cancelled) before this attempt began."""
+
+
+def _publish_state(conn: Redis, rec: JobRecord) -> None:
+    jobqueue.publish(
+        conn,
+        rec.id,
+        "state",
+        {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
+    )
+
+
+class _Reporter:
+    """Progress to RQ meta and the event stream; the stop flag polled from Redis."""
+
+    def __init__(self, conn: Redis, job: Job | None, job_id: str) -> None:
+        self.conn = conn
+        self.job = job
+        self.job_id = job_id
+        self.last: dict[str, Any] | None = None
+        self._meta_at = 0.0
+        self._stop_at = 0.0
+        self._stop = False
+
+    def progress(self, event: ProgressEvent) -> None:
+        data = event.as_dict()
+        self.last = data
+        jobqueue.publish(self.conn, self.job_id, "progress", data)
+        now = time.monotonic()
+        if self.job is not None and (now - self._meta_at >= META_EVERY_S or event.phase != "train"):
+            self.job.meta["progress"] = data
+            self.job.save_meta()
+            self._meta_at = now
+
+    def should_stop(self) -> bool:
+        now = time.monotonic()
+        if not self._stop and now - self._stop_at >= STOP_POLL_S:
+            self._stop = jobqueue.cancel_requested(self.conn, self.job_id)
+            self._stop_at = now
+        return self._stop
+
+
+def _previews(
+    storage: Storage,
+    job_id: str,
+    drive_log: DriveLog,
+    prior: dict[str, SensorPose],
+    calibrated: dict[str, SensorPose],
+) -> list[str]:
+    from soac.preview import render_preview
+
+    if not drive_log.manifest.lidars:
+        return []
+    done = []
+    for sensor in drive_log.manifest.sensors:
+        if not isinstance(sensor, CameraSensor):
+            continue
+        try:
+            png = render_preview(
+                drive_log, sensor.id, [("prior", prior), ("calibrated", calibrated)]
+            )
+        except Exception:  # a preview must never cost the calibration
+            log.exception("preview of %s for job %s", sensor.id, job_id)
+            continue
+        write_bytes_atomic(storage.previews_dir(job_id) / f"{sensor.id}.png", png)
+        done.append(sensor.id)
+    return done
+
+
+def run_calibration(job_id: str) -> dict[str, Any]:
+    settings = ServiceSettings()
+    storage = Storage(settings.data_dir)
+    conn = jobqueue.connect(settings.redis_url_or_fail())
+    job = get_current_job()
+
+    def begin(rec: JobRecord) -> None:
+        if rec.state.terminal:
+            raise _Skip
+        if jobqueue.cancel_requested(conn, job_id) or rec.cancel_requested:
+            rec.state = JobState.cancelled
+            rec.finished_at = utcnow()
+            return
+        rec.state = JobState.running
+        rec.started_at = rec.started_at or utcnow()
+        rec.attempts += 1
+        rec.worker = os.environ.get("RQ_WORKER_ID")
+        rec.error = None
+
+    try:
+        rec = storage.update_job(job_id, begin)
+    except _Skip:
+        return {"state": "skipped"}
+    _publish_state(conn, rec)
+    if rec.state is JobState.cancelled:
+        return {"state": rec.state.value}
+
+    reporter = _Reporter(conn, job, job_id)
+    try:
+        drive_log = read_log(storage.drive_log_root(rec.drive_log_id))
+        vehicle: VehicleRecord | None = (
+            storage.vehicle(rec.tenant, rec.vehicle_id) if rec.vehicle_id else None
+        )
+        priors, source = starting_priors(drive_log, rec.request.priors, vehicle)
+        storage.update_job(job_id, lambda r: setattr(r, "prior_source", source))
+        config = make_config(
+            rec.request.preset, {**rec.request.config, "method": rec.request.method}
+        )
+        result = calibrate(
+            drive_log,
+            config,
+            priors=priors,
+            progress=reporter.progress,
+            should_stop=reporter.should_stop,
+            checkpoint_dir=storage.checkpoint_dir(job_id),
+            resume=True,
+        )
+    except CalibrationStopped:
+        rec = storage.update_job(job_id, lambda r: _end(r, JobState.cancelled, reporter, None))
+        _publish_state(conn, rec)
+        return {"state": rec.state.value}
+    except BaseException as exc:
+        retrying = bool(job is not None and job.should_retry)
+        state = JobState.queued if retrying else JobState.failed
+        message = f"{type(exc).__name__}: {exc}"
+        rec = storage.update_job(job_id, lambda r: _end(r, state, reporter, message))
+        _publish_state(conn, rec)
+        if not retrying:
+            webhooks.schedule(conn, storage, rec, "job.failed")
+        raise
+
+    current = vehicle.current if vehicle is not None else None
+    extra = result.model_extra or {}
+    extra["job_id"] = job_id
+    extra["prior_source"] = source
+    extra["drift_from_current"] = drift(result, current)
+    write_json_atomic(storage.result_path(job_id), result.model_dump_json(indent=2))
+    previews = _previews(storage, job_id, drive_log, priors, result_poses(result))
+
+    def succeed(r: JobRecord) -> None:
+        _end(r, JobState.succeeded, reporter, None)
+        r.previews = previews
+
+    rec = storage.update_job(job_id, succeed)
+    _publish_state(conn, rec)
+    webhooks.schedule(conn, storage, rec, "job.succeeded")
+    return {"state": rec.state.value}
+
+
+def _end(rec: JobRecord, state: JobState, reporter: _Reporter, error: str | None) -> None:
+    rec.state = state
+    rec.error = error
+    if reporter.last is not None:
+        rec.progress = Progress.model_validate(reporter.last)
+    if state.terminal:
+        rec.finished_at = utcnow()
