@@ -180,27 +180,30 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def print_result(result: dict[str, Any], errors: dict[str, Any] | None = None) -> None:
+    """Per sensor: time offset, change from the prior and, with ground truth, the error."""
     table = Table(title=f"{result['method']} result for {result['drive_log']}")
-    for col in ("sensor", "translation (m)", "time offset (ms)", "change from prior"):
-        table.add_column(col)
+    table.add_column("sensor")
+    table.add_column("δ (ms)", justify="right")
+    for col in ("Δ prior °", "Δ cm", "Δ ms"):
+        table.add_column(col, justify="right")
     if errors:
-        table.add_column("error vs ground truth")
+        for col in ("error °", "error cm", "error ms"):
+            table.add_column(col, justify="right")
     for sid, s in result["sensors"].items():
-        t = ", ".join(f"{v:+.3f}" for v in s["translation"])
         ch = s["change_from_prior"]
         row = [
             sid,
-            t,
             f"{s['time_offset_s'] * 1e3:+.1f}",
-            f"{ch['rotation_deg']:.2f}° {ch['translation_m'] * 100:.1f} cm "
-            f"{ch['time_offset_ms']:.1f} ms",
+            f"{ch['rotation_deg']:.2f}",
+            f"{ch['translation_m'] * 100:.1f}",
+            f"{ch['time_offset_ms']:.1f}",
         ]
         if errors:
             e = errors.get(sid)
-            row.append(
-                "reference"
+            row += (
+                ["ref", "", ""]
                 if e is None
-                else f"{e.rotation_deg:.3f}° {e.translation_cm:.2f} cm {e.time_ms:.2f} ms"
+                else [f"{e.rotation_deg:.3f}", f"{e.translation_cm:.2f}", f"{e.time_ms:.2f}"]
             )
         table.add_row(*row)
     console.print(table)

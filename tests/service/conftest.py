@@ -18,7 +18,7 @@ import pytest
 from redis import Redis
 
 from service.auth import create_key
-from service.redis_server import RedisServer, free_port
+from service.redis_server import free_port
 from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
@@ -77,13 +77,6 @@ def _wait_ready(url: str, proc: subprocess.Popen[bytes], log_path: Path, timeout
             pass
         time.sleep(0.2)
     raise RuntimeError(f"service not ready after {timeout_s} s:\n{log_path.read_text()}")
-
-
-@pytest.fixture(scope="session")
-def redis_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    server = RedisServer(tmp_path_factory.mktemp("redis")).start()
-    yield server.url
-    server.stop()
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,157 @@
+"""Service latency on this machine: job start on an idle worker, and polling under load.
+
+    .venv/bin/python benchmarks/service_latency.py [--pollers 50] [--seconds 20] [--starts 5]
+
+Starts its own private redis-server and ``soac serve`` (one worker) in a temporary data
+directory, uploads a small synthetic log, then measures
+
+1. POST /v1/jobs → the job running: the job record's ``created_at`` to ``started_at``
+   (the worker spawned a work horse and took the job) over ``--starts`` tiny jobs, each
+   on an idle worker;
+2. GET /v1/jobs/{id} latency with ``--pollers`` concurrent clients for ``--seconds``,
+   while a job runs on the worker (as it would in production): median, p90, p99, max.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+import httpx
+
+from service.auth import create_key
+from service.redis_server import RedisServer, free_port
+from service.storage import Storage
+from soac.log import copy_log, pack_directory, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+TINY = {
+    "epochs": 2, "steps_per_epoch": 3, "patch_size": 4, "patches_per_camera": 4,
+    "lidar_rays": 64, "resolutions": [16, 32], "features": 4, "hidden": 16,
+    "proposal_resolutions": [[8, 16]], "proposal_samples": [16], "fine_samples": 8,
+    "visibility_resolution": 8, "warmup_epochs": 0, "lidar_delay_fraction": 0.0,
+}  # fmt: skip
+
+
+def percentile(values: list[float], q: float) -> float:
+    s = sorted(values)
+    k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
+    return s[k]
+
+
+def wait_state(c: httpx.Client, job_id: str, states: set[str]) -> dict:
+    while True:
+        job = c.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] in states:
+            return job
+        time.sleep(0.1)
+
+
+async def poll(url: str, key: str, job_id: str, n: int, seconds: float) -> list[float]:
+    lat: list[float] = []
+    limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
+    async with httpx.AsyncClient(
+        base_url=url, headers={"Authorization": f"Bearer {key}"}, limits=limits, timeout=30
+    ) as c:
+        stop = time.monotonic() + seconds
+
+        async def one() -> None:
+            while time.monotonic() < stop:
+                t0 = time.perf_counter()
+                r = await c.get(f"/v1/jobs/{job_id}")
+                lat.append(time.perf_counter() - t0)
+                r.raise_for_status()
+
+        await asyncio.gather(*(one() for _ in range(n)))
+    return lat
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pollers", type=int, default=50)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--starts", type=int, default=5)
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="soac-bench-") as tmp:
+        root = Path(tmp)
+        cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1)
+        clean = read_log(generate(root / "clean", cfg).root)
+        folder = copy_log(clean, root / "log", perturb_manifest(clean.manifest, 5, 0.5, 100, 0))
+        archive = pack_directory(folder, root / "log.tar.gz")
+        redis = RedisServer(root / "redis").start()
+        data = root / "data"
+        key = create_key(Storage(data), "bench")
+        port = free_port()
+        url = f"http://127.0.0.1:{port}"
+        env = {**os.environ, "SOAC_REDIS_URL": redis.url, "SOAC_DATA_DIR": str(data)}
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
+             "--workers", "1"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            with httpx.Client(
+                base_url=url, headers={"Authorization": f"Bearer {key}"}, timeout=60
+            ) as c:
+                while True:
+                    try:
+                        if c.get("/readyz").status_code == 200:
+                            break
+                    except httpx.HTTPError:
+                        pass
+                    time.sleep(0.2)
+                log = c.post(
+                    "/v1/drive-logs", content=archive.read_bytes(),
+                    headers={"Content-Type": "application/gzip"},
+                ).json()  # fmt: skip
+                starts = []
+                for _ in range(args.starts):
+                    time.sleep(1.0)  # the worker is idle, waiting on the queue
+                    body = {"drive_log_id": log["id"], "preset": "paper", "config": TINY}
+                    job = c.post("/v1/jobs", json=body).json()
+                    job = wait_state(c, job["id"], {"succeeded", "failed"})
+                    created = datetime.fromisoformat(job["created_at"])
+                    started = datetime.fromisoformat(job["started_at"])
+                    starts.append((started - created).total_seconds())
+                print(
+                    f"POST /v1/jobs -> running on an idle worker over {len(starts)} jobs: "
+                    f"median {statistics.median(starts):.2f} s, "
+                    f"min {min(starts):.2f} s, max {max(starts):.2f} s"
+                )
+                long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
+                job = c.post(
+                    "/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper",
+                                      "config": long},
+                ).json()  # fmt: skip
+                wait_state(c, job["id"], {"running"})
+                lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+                c.post(f"/v1/jobs/{job['id']}:cancel")
+                ms = [v * 1e3 for v in lat]
+                print(
+                    f"GET /v1/jobs/{{id}} with {args.pollers} concurrent pollers for "
+                    f"{args.seconds:.0f} s while a job runs: {len(ms)} requests "
+                    f"({len(ms) / args.seconds:.0f}/s), median {statistics.median(ms):.1f} ms, "
+                    f"p90 {percentile(ms, 90):.1f} ms, p99 {percentile(ms, 99):.1f} ms, "
+                    f"max {max(ms):.1f} ms"
+                )
+                wait_state(c, job["id"], {"cancelled", "failed", "succeeded"})
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(60)
+            redis.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

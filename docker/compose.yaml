@@ -1,0 +1,84 @@
+# One machine: Redis, the API and one worker per GPU, sharing a data volume.
+# docker compose -f docker/compose.yaml up --build
+name: soac
+
+x-soac-env: &soac-env
+  SOAC_REDIS_URL: redis://redis:6379/0
+  SOAC_DATA_DIR: /data
+
+services:
+  redis:
+    image: redis:7.2-alpine
+    # Jobs must survive a restart (AOF) and must never be evicted under memory pressure.
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec",
+              "--maxmemory-policy", "noeviction", "--save", ""]
+    volumes:
+      - redis-data:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
+
+  api:
+    build:
+      context: ..
+      dockerfile: docker/api.Dockerfile
+    environment:
+      <<: *soac-env
+      SOAC_MAX_UPLOAD_BYTES: "8589934592"
+    ports:
+      - "8000:8000"
+    volumes:
+      - soac-data:/data
+    depends_on:
+      redis:
+        condition: service_healthy
+    restart: unless-stopped
+
+  worker-gpu0:
+    build:
+      context: ..
+      dockerfile: docker/worker.Dockerfile
+    environment:
+      <<: *soac-env
+      SOAC_JOB_TIMEOUT_S: "21600"
+    volumes:
+      - soac-data:/data
+    depends_on:
+      redis:
+        condition: service_healthy
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["0"]
+              capabilities: [gpu]
+    restart: unless-stopped
+
+  worker-gpu1:
+    build:
+      context: ..
+      dockerfile: docker/worker.Dockerfile
+    environment:
+      <<: *soac-env
+      SOAC_JOB_TIMEOUT_S: "21600"
+    volumes:
+      - soac-data:/data
+    depends_on:
+      redis:
+        condition: service_healthy
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["1"]
+              capabilities: [gpu]
+    restart: unless-stopped
+
+volumes:
+  redis-data:
+  soac-data:

@@ -1,0 +1,56 @@
+"""``soac worker``: a SpawnWorker whose work horses see only the GPU it was given."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from redis import Redis
+from rq import Queue
+from rq.serializers import JSONSerializer
+
+pytestmark = pytest.mark.slow
+
+
+def _run_burst(redis_url: str, tmp_path: Path, queue: str, *flags: str) -> dict[str, str | None]:
+    conn = Redis.from_url(redis_url)
+    q = Queue(queue, connection=conn, serializer=JSONSerializer)
+    job = q.enqueue("tests.worker.probe.environment", job_timeout=120)
+    env = {**os.environ, "SOAC_QUEUE_NAME": queue}
+    env.pop("CUDA_VISIBLE_DEVICES", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "soac.cli.main", "worker", "--burst", "--redis-url", redis_url,
+         "--data-dir", str(tmp_path), *flags],
+        env=env, capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    job.refresh()
+    assert job.get_status() == "finished", proc.stderr
+    value = job.return_value()
+    assert value["pid"] != str(os.getpid())
+    return value
+
+
+def test_gpu_flag_pins_the_work_horse(redis_url: str, tmp_path: Path) -> None:
+    seen = _run_burst(redis_url, tmp_path, "probe-gpu", "--gpu", "3")
+    assert seen["CUDA_VISIBLE_DEVICES"] == "3"
+    assert seen["SOAC_DATA_DIR"] == str(tmp_path.resolve())
+
+
+def test_no_gpu_flag_hides_every_gpu(redis_url: str, tmp_path: Path) -> None:
+    seen = _run_burst(redis_url, tmp_path, "probe-cpu")
+    assert seen["CUDA_VISIBLE_DEVICES"] == ""
+    assert seen["cuda_devices"] == "0"
+
+
+def test_worker_needs_redis(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "SOAC_REDIS_URL"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "soac.cli.main", "worker", "--burst", "--data-dir", str(tmp_path)],
+        env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert "SOAC_REDIS_URL" in proc.stderr
