@@ -9,7 +9,8 @@ directory, uploads a small synthetic log, then measures
    (the worker spawned a work horse and took the job) over ``--starts`` tiny jobs, each
    on an idle worker;
 2. GET /v1/jobs/{id} latency with ``--pollers`` concurrent clients for ``--seconds``,
-   while a job runs on the worker (as it would in production): median, p90, p99, max.
+   first of a finished job with the worker idle, then of a running job while the worker
+   trains on the same cores: median, p90, p99, max. The pollers run on this machine too.
 """
 
 from __future__ import annotations
@@ -76,6 +77,16 @@ async def poll(url: str, key: str, job_id: str, n: int, seconds: float) -> list[
     return lat
 
 
+def report(lat: list[float], args: argparse.Namespace, what: str) -> None:
+    ms = [v * 1e3 for v in lat]
+    print(
+        f"GET /v1/jobs/{{id}} of {what}, {args.pollers} concurrent pollers for "
+        f"{args.seconds:.0f} s: {len(ms)} requests ({len(ms) / args.seconds:.0f}/s), "
+        f"median {statistics.median(ms):.1f} ms, p90 {percentile(ms, 90):.1f} ms, "
+        f"p99 {percentile(ms, 99):.1f} ms, max {max(ms):.1f} ms"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pollers", type=int, default=50)
@@ -129,6 +140,8 @@ def main() -> int:
                     f"median {statistics.median(starts):.2f} s, "
                     f"min {min(starts):.2f} s, max {max(starts):.2f} s"
                 )
+                lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+                report(lat, args, "a finished job, idle worker")
                 long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
                 job = c.post(
                     "/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper",
@@ -137,14 +150,7 @@ def main() -> int:
                 wait_state(c, job["id"], {"running"})
                 lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
                 c.post(f"/v1/jobs/{job['id']}:cancel")
-                ms = [v * 1e3 for v in lat]
-                print(
-                    f"GET /v1/jobs/{{id}} with {args.pollers} concurrent pollers for "
-                    f"{args.seconds:.0f} s while a job runs: {len(ms)} requests "
-                    f"({len(ms) / args.seconds:.0f}/s), median {statistics.median(ms):.1f} ms, "
-                    f"p90 {percentile(ms, 90):.1f} ms, p99 {percentile(ms, 99):.1f} ms, "
-                    f"max {max(ms):.1f} ms"
-                )
+                report(lat, args, "a running job, the worker training on the same cores")
                 wait_state(c, job["id"], {"cancelled", "failed", "succeeded"})
         finally:
             proc.send_signal(signal.SIGTERM)

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 
 from redis import Redis
-from rq.job import JobStatus
+from rq.job import Job, JobStatus
 
 from service import fleet
 from service import queue as jobqueue
@@ -124,14 +124,18 @@ class Jobs:
                 time.sleep(0.05)
 
     # -- read ----------------------------------------------------------------------------
-    def reconcile(self, rec: JobRecord) -> JobRecord:
+    def reconcile(self, rec: JobRecord, job: Job | None = None) -> JobRecord:
         """Catch up a record whose worker died without writing it (killed horse, lost
-        machine): RQ knows the job failed, or that it is waiting for a retry."""
+        machine): RQ knows the job failed, or that it is waiting for a retry.
+
+        ``job`` is the RQ job when the caller fetched it already (one Redis read per poll).
+        """
         if rec.state.terminal:
             return rec
-        status = jobqueue.rq_status(jobqueue.fetch(self.conn, rec.id))
-        if status == JobStatus.FAILED:
+        if job is None:
             job = jobqueue.fetch(self.conn, rec.id)
+        status = jobqueue.rq_status(job, refresh=False)
+        if status == JobStatus.FAILED:
             reason = "the worker stopped without finishing the job"
             if job is not None and job.latest_result() is not None:
                 exc = job.latest_result().exc_string or ""
@@ -147,16 +151,16 @@ class Jobs:
         return rec
 
     def present(self, rec: JobRecord, base: str = "") -> JobOut:
-        rec = self.reconcile(rec)
+        job = None if rec.state.terminal else jobqueue.fetch(self.conn, rec.id)
+        rec = self.reconcile(rec, job)
         progress = rec.progress
         position = None
         state = rec.state
         if not state.terminal:
-            job = jobqueue.fetch(self.conn, rec.id)
-            meta_progress = (job.get_meta(refresh=True) if job else {}).get("progress")
+            meta_progress = (job.meta if job else {}).get("progress")
             if meta_progress:
                 progress = Progress.model_validate(meta_progress)
-            status = jobqueue.rq_status(job)
+            status = jobqueue.rq_status(job, refresh=False)
             if status in (JobStatus.QUEUED, JobStatus.SCHEDULED, JobStatus.DEFERRED):
                 state = JobState.queued
                 position = jobqueue.queue_position(self.conn, self.settings.queue_name, rec.id)

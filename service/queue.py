@@ -67,11 +67,12 @@ def fetch(conn: Redis, job_id: str) -> Job | None:
         return None
 
 
-def rq_status(job: Job | None) -> JobStatus | None:
+def rq_status(job: Job | None, refresh: bool = True) -> JobStatus | None:
+    """The job's RQ status; ``refresh=False`` uses what ``fetch`` already read."""
     if job is None:
         return None
     try:
-        return job.get_status(refresh=True)
+        return job.get_status(refresh=refresh)
     except Exception:
         return None
 
