@@ -47,3 +47,9 @@ def random_image(rng: np.random.Generator) -> np.ndarray:
 def random_points(rng: np.random.Generator, n: int = 300) -> np.ndarray:
     pts = rng.uniform([-20, -20, -2], [20, 20, 3], size=(n, 3))
     return np.concatenate([pts, np.full((n, 1), 0.1)], axis=1).astype(np.float32)
+
+
+def vehicle_pose_at(t_s: float) -> np.ndarray:
+    """World from vehicle at time ``t_s``: constant yaw rate and velocity, so that the
+    linear / SLERP interpolation between trajectory samples is exact for the vehicle."""
+    return T(rot([0.0, 0.0, 8.0 * t_s]), [50.0 + 6.0 * t_s, -3.0 + 1.0 * t_s, 1.0])
