@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from soac import __version__
-from soac.cli import bench, calibrate, data, evaluation, service
+from soac.cli import bench, calibrate, convert, data, evaluation, service
 from soac.cli.common import CommandError, err_console
 
 
@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_parsers(sub)
     calibrate.add_parsers(sub)
     bench.add_parsers(sub)
+    convert.add_parsers(sub)
     service.add_parsers(sub)
     return parser
 
