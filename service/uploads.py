@@ -16,6 +16,7 @@ from pathlib import Path
 from service.records import DriveLogRecord, LogSummaryOut, SensorSummaryOut, utcnow
 from service.storage import Storage
 from soac.log import ArchiveError, ArchiveLimits, unpack_archive, validate_log
+from soac.log.archive import unpack_safely
 from soac.log.problems import Problem
 from soac.summary import summarize
 
@@ -46,6 +47,10 @@ class Staged:
 
 def _suffix(content_type: str | None, head: bytes) -> str:
     # The unpacker sniffs zip by content; tar and tar.gz are told apart by tarfile itself.
+    if head.startswith(b"#ROSBAG"):
+        return ".bag"
+    if head.startswith(b"\x89MCAP"):
+        return ".mcap"
     if head.startswith(b"PK\x03\x04") or (content_type or "").endswith("zip"):
         return ".zip"
     if head.startswith(b"\x1f\x8b"):
@@ -67,8 +72,8 @@ async def stage_upload(
                 size += len(chunk)
                 if size > limit:
                     raise UploadTooLarge(limit)
-                if len(head) < 8:
-                    head += chunk[:8]
+                if len(head) < 16:
+                    head += chunk[:16]
                 fh.write(chunk)
         archive = folder / f"archive{_suffix(content_type, head)}"
         part.rename(archive)
@@ -78,17 +83,73 @@ async def stage_upload(
         raise
 
 
+@dataclass
+class BagOptions:
+    """How to read a recording (``?source=bag``): the topics ``soac convert bag`` takes."""
+
+    reference_camera: str
+    cameras: tuple[str, ...] = ()
+    lidars: tuple[str, ...] = ()
+    odometry: str | None = None
+    world_frame: str | None = None
+    base_frame: str | None = None
+
+
+def _bag_path(staged: Staged, limits: ArchiveLimits) -> Path:
+    """The recording inside the upload: the file itself (ROS 1 ``.bag``, ``.mcap``), or
+    the one ROS 2 bag folder (``metadata.yaml``) or bag file inside an archive."""
+    if staged.archive.suffix in (".bag", ".mcap"):
+        return staged.archive
+    dest = staged.folder / "recording"
+    try:
+        unpack_safely(staged.archive, dest, limits)
+    except ArchiveError as exc:
+        raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
+    found = [p.parent for p in dest.rglob("metadata.yaml")]
+    found += [p for p in dest.rglob("*") if p.suffix in (".bag", ".mcap") and p.is_file()
+              and not (p.parent / "metadata.yaml").exists()]  # fmt: skip
+    if len(found) != 1:
+        msg = f"the archive holds {len(found)} recordings; send exactly one"
+        raise UploadRejected(msg, [Problem("archive", msg)])
+    return found[0]
+
+
+def _convert_bag(staged: Staged, options: BagOptions, limits: ArchiveLimits) -> Path:
+    from soac.convert.bag import convert_bag
+    from soac.convert.common import ConvertError
+
+    source = _bag_path(staged, limits)
+    out = staged.folder / "unpacked"
+    try:
+        convert_bag(
+            source, out, options.reference_camera, options.cameras, options.lidars,
+            options.odometry, options.base_frame, options.world_frame, name="uploaded-bag",
+        )  # fmt: skip
+    except ConvertError as exc:
+        raise UploadRejected(str(exc), [Problem("recording", str(exc))]) from exc
+    return out
+
+
 def accept_upload(
-    storage: Storage, staged: Staged, tenant: str, limits: ArchiveLimits, time_bound_s: float
+    storage: Storage,
+    staged: Staged,
+    tenant: str,
+    limits: ArchiveLimits,
+    time_bound_s: float,
+    bag: BagOptions | None = None,
 ) -> DriveLogRecord:
-    """Unpack and validate a staged archive; on success the log moves into storage."""
+    """Unpack (or, for a recording, convert) and validate a staged upload; on success the
+    log moves into storage."""
     try:
         if staged.size == 0:
             raise UploadRejected("empty upload", [Problem("body", "no archive was sent")])
-        try:
-            root = unpack_archive(staged.archive, staged.folder / "unpacked", limits)
-        except ArchiveError as exc:
-            raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
+        if bag is not None:
+            root = _convert_bag(staged, bag, limits)
+        else:
+            try:
+                root = unpack_archive(staged.archive, staged.folder / "unpacked", limits)
+            except ArchiveError as exc:
+                raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
         report = validate_log(root, time_bound_s, decode=True)
         if report.log is None:
             raise UploadRejected(

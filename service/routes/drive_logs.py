@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
@@ -11,7 +13,13 @@ from service.metrics import count_upload
 from service.records import JobState
 from service.schemas import DriveLogOut, DriveLogPage, ErrorOut
 from service.storage import NotFound
-from service.uploads import UploadRejected, UploadTooLarge, accept_upload, stage_upload
+from service.uploads import (
+    BagOptions,
+    UploadRejected,
+    UploadTooLarge,
+    accept_upload,
+    stage_upload,
+)
 from soac.log import ArchiveLimits
 from soac.log.validate import DEFAULT_TIME_BOUND_S
 
@@ -49,9 +57,31 @@ _ARCHIVE_BODY = {
 async def upload(
     request: Request,
     response: Response,
+    source: Literal["log", "bag"] = Query(
+        "log",
+        description="log: a drive-log archive; bag: a ROS 1 / ROS 2 bag or MCAP file "
+        "(a ROS 2 bag folder as .tar/.zip), converted like `soac convert bag` first",
+    ),
+    reference_camera: str | None = Query(None, description="bag: image topic of the reference"),
+    camera: list[str] = Query([], description="bag: further image topics"),
+    lidar: list[str] = Query([], description="bag: PointCloud2 topics"),
+    odometry: str | None = Query(None, description="bag: nav_msgs/Odometry topic"),
+    world_frame: str | None = Query(None, description="bag, with /tf: the fixed frame"),
+    base_frame: str | None = Query(None, description="bag, with /tf: the moving frame"),
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogOut | JSONResponse:
+    bag = None
+    if source == "bag":
+        if not reference_camera:
+            return JSONResponse(
+                {"detail": "source=bag needs reference_camera",
+                 "problems": [{"where": "reference_camera", "message": "missing",
+                               "severity": "error"}]},
+                status_code=422,
+            )  # fmt: skip
+        bag = BagOptions(reference_camera, tuple(camera), tuple(lidar), odometry, world_frame,
+                         base_frame)  # fmt: skip
     limit = p.settings.max_upload_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
@@ -72,7 +102,7 @@ async def upload(
     )
     try:
         record = await run_in_threadpool(
-            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S
+            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S, bag
         )
     except UploadRejected as exc:
         return JSONResponse(

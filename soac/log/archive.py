@@ -13,6 +13,7 @@ import stat
 import tarfile
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
@@ -175,6 +176,18 @@ def unpack_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = Non
     top-level folder that holds it. On any error ``dest`` is removed again, so a refused
     archive leaves nothing behind.
     """
+    return unpack_safely(archive, dest, limits, lambda d: find_log_root(d, Path(archive).name))
+
+
+def unpack_safely(
+    archive: Path,
+    dest: Path,
+    limits: ArchiveLimits | None = None,
+    check: Callable[[Path], Path] | None = None,
+) -> Path:
+    """Unpack any tar or zip ``archive`` into the empty or new folder ``dest`` under
+    ``limits`` (no path escapes, links or devices); ``check`` may inspect the result and
+    return the folder that matters. On any error ``dest`` is left empty or removed."""
     limits = limits or ArchiveLimits()
     archive = Path(archive)
     dest = Path(dest)
@@ -188,7 +201,7 @@ def unpack_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = Non
             _unpack_zip(archive, dest, budget)
         else:
             _unpack_tar(archive, dest, budget)
-        return find_log_root(dest, archive.name)
+        return check(dest) if check is not None else dest
     except BaseException:
         if created:
             shutil.rmtree(dest, ignore_errors=True)

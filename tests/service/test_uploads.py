@@ -92,3 +92,35 @@ def test_oversized_upload_is_413_with_or_without_content_length(service: Service
     resp = _post(service, chunks())
     assert resp.status_code == 413
     assert _stored(service) == (before[0], [])
+
+
+def test_bag_upload_is_converted_then_validated(service: Service, tmp_path: Path) -> None:
+    pytest.importorskip("rosbags")
+    from tests.convert.bag_fixture import write_bag
+
+    bag = write_bag(tmp_path / "rec.bag", "ros1")
+    params = {"source": "bag", "reference_camera": "/cam_front/image_raw",
+              "camera": "/cam_left/image_raw/compressed", "lidar": "/lidar/points",
+              "odometry": "/odom"}  # fmt: skip
+    with service.client() as c:
+        resp = c.post("/v1/drive-logs", params=params, content=bag.path.read_bytes(),
+                      headers={"Content-Type": "application/x-rosbag"})  # fmt: skip
+        assert resp.status_code == 201, resp.text
+        got = resp.json()
+        assert [s["id"] for s in got["summary"]["sensors"]] == ["cam_front", "cam_left", "lidar"]
+
+        # A ROS 2 bag folder travels as an archive.
+        folder = write_bag(tmp_path / "ros2", "ros2").path
+        archive = pack_directory(folder, tmp_path / "ros2.tar.gz")
+        resp = c.post("/v1/drive-logs", params=params, content=archive.read_bytes(),
+                      headers={"Content-Type": "application/gzip"})  # fmt: skip
+        assert resp.status_code == 201, resp.text
+
+        before = _stored(service)
+        bad = c.post("/v1/drive-logs", params={**params, "odometry": "/nope"},
+                     content=bag.path.read_bytes())  # fmt: skip
+        assert bad.status_code == 422
+        assert "/nope" in bad.text
+        assert _stored(service) == (before[0], [])
+        assert c.post("/v1/drive-logs", params={"source": "bag"},
+                      content=b"#ROSBAG V2.0").status_code == 422  # fmt: skip
