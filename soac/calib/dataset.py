@@ -13,28 +13,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from soac.geometry.camera import Pinhole
+from soac.geometry.camera import Pinhole, undistort_normalized
 from soac.log.drivelog import DriveLog
 from soac.log.schema import CameraSensor
 
 LIDAR_MIN_RANGE_M = 1.0
 LIDAR_MAX_RANGE_M = 80.0
-
-
-def undistort_normalized(
-    xd: torch.Tensor, yd: torch.Tensor, k: list[float], iters: int = 20
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Invert OpenCV's ``[k1, k2, p1, p2, k3]`` model by fixed-point iteration."""
-    k1, k2, p1, p2, k3 = k
-    x, y = xd.clone(), yd.clone()
-    for _ in range(iters):
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        x = (xd - dx) / radial
-        y = (yd - dy) / radial
-    return x, y
 
 
 @dataclass

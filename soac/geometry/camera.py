@@ -12,6 +12,34 @@ import torch
 from soac.log.schema import CameraSensor
 
 
+def distort_normalized(
+    x: torch.Tensor, y: torch.Tensor, k: tuple[float, ...] | list[float]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """OpenCV's ``[k1, k2, p1, p2, k3]`` model on normalised coordinates ``x/z, y/z``."""
+    k1, k2, p1, p2, k3 = k
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return xd, yd
+
+
+def undistort_normalized(
+    xd: torch.Tensor, yd: torch.Tensor, k: tuple[float, ...] | list[float], iters: int = 20
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Invert :func:`distort_normalized` by fixed-point iteration."""
+    k1, k2, p1, p2, k3 = k
+    x, y = xd.clone(), yd.clone()
+    for _ in range(iters):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x = (xd - dx) / radial
+        y = (yd - dy) / radial
+    return x, y
+
+
 @dataclass(frozen=True)
 class Pinhole:
     fx: float
@@ -20,11 +48,15 @@ class Pinhole:
     cy: float
     width: int
     height: int
+    distortion: tuple[float, ...] | None = None
+    """OpenCV ``[k1, k2, p1, p2, k3]`` of the images, or ``None`` when undistorted;
+    :meth:`project` applies it, :meth:`directions` does not (the data loader undoes it)."""
 
     @classmethod
     def from_sensor(cls, sensor: CameraSensor) -> Pinhole:
         k = sensor.intrinsics
-        return cls(k.fx, k.fy, k.cx, k.cy, sensor.width, sensor.height)
+        dist = tuple(sensor.distortion.coeffs) if sensor.distortion is not None else None
+        return cls(k.fx, k.fy, k.cx, k.cy, sensor.width, sensor.height, dist)
 
     def scaled(self, factor: float) -> Pinhole:
         """The same camera sampled ``factor`` times more densely in each direction."""
@@ -35,6 +67,7 @@ class Pinhole:
             (self.cy + 0.5) * factor - 0.5,
             round(self.width * factor),
             round(self.height * factor),
+            self.distortion,
         )
 
     def pixel_grid(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -61,8 +94,11 @@ class Pinhole:
         """
         z = p_cam[..., 2]
         zc = z.clamp_min(min_depth)
-        u = self.fx * p_cam[..., 0] / zc + self.cx
-        v = self.fy * p_cam[..., 1] / zc + self.cy
+        x, y = p_cam[..., 0] / zc, p_cam[..., 1] / zc
+        if self.distortion is not None:
+            x, y = distort_normalized(x, y, self.distortion)
+        u = self.fx * x + self.cx
+        v = self.fy * y + self.cy
         inside = (
             (z > min_depth)
             & (u >= -0.5)

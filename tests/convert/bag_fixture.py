@@ -16,7 +16,6 @@ from tests.convert.geometry import (
     K,
     T,
     W,
-    pixel_ray_point,
     quat_wxyz,
     random_image,
     random_points,
@@ -25,6 +24,7 @@ from tests.convert.geometry import (
 )
 
 MARKER = 0.777
+LEFT_DISTORTION = (0.05, -0.01, 0.002, -0.001, 0.0)
 T0_S = 1_700_000_000
 
 
@@ -92,7 +92,15 @@ def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
                ("base_link", "lidar_link", T_base_lidar)]  # fmt: skip
     t0 = T0_S * 1_000_000
     marker_t = t0 + 500_000
-    marker_uv = (12.5, 30.75)
+    # The left camera's lens is distorted: the marker's pixel is where OpenCV's model puts
+    # the normalised ray (x, y), written out here on its own.
+    k1, k2, p1, p2, k3 = LEFT_DISTORTION
+    x, y = -0.35, 0.2
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    marker_uv = (K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2])
     out: list[tuple[str, str, int, bytes]] = []
 
     def put(topic: str, msgtype: str, t_us: int, msg: Any) -> None:
@@ -120,6 +128,8 @@ def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
                                                              covariance=np.zeros(36)),
         )  # fmt: skip
         put("/odom", "nav_msgs/msg/Odometry", t0 + k, odo)
+        put("/tf", tf_type, t0 + k,
+            g[tf_type](transforms=[m.tf(t0 + k, "odom", "base_link", T_o_b)]))  # fmt: skip
     for name, frame, compressed in (("cam_front", "cam_front_optical", False),
                                     ("cam_left", "cam_left_optical", True)):  # fmt: skip
         for k in range(0, 1_200_001, 100_000):
@@ -142,7 +152,7 @@ def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
                 put(f"/{name}/image_raw", "sensor_msgs/msg/Image", t_us, msg)
         roi = g["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                     do_rectify=False)  # fmt: skip
-        dist = [0.01, -0.002, 0.0, 0.0, 0.0] if compressed else []
+        dist = list(LEFT_DISTORTION) if compressed else []
         fields = dict(height=H, width=W, distortion_model="plumb_bob", binning_x=0,
                       binning_y=0, roi=roi)  # fmt: skip
         mats = {"d": np.array(dist, float), "k": K.reshape(-1), "r": np.eye(3).reshape(-1),
@@ -166,7 +176,7 @@ def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
         pts = random_points(rng)
         if t_us == marker_t:
             T_o_b = vehicle_pose_at(k * 1e-6)
-            p_world = T_o_b @ T_base_mount @ T_mount_left @ pixel_ray_point(K, marker_uv, 7.0)
+            p_world = T_o_b @ T_base_mount @ T_mount_left @ np.array([7 * x, 7 * y, 7.0, 1.0])
             p_l = np.linalg.inv(T_o_b @ T_base_lidar) @ p_world
             pts = np.vstack([pts, np.append(p_l[:3], MARKER).astype(np.float32)])
         rec = np.zeros(len(pts), dtype=dtype)

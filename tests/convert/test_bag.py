@@ -10,7 +10,7 @@ from soac.convert.common import ConvertError
 from soac.log import read_log
 from soac.log.validate import validate_log
 from soac.preview import project_lidar
-from tests.convert.bag_fixture import MARKER, write_bag
+from tests.convert.bag_fixture import LEFT_DISTORTION, MARKER, write_bag
 
 pytest.importorskip("rosbags")
 
@@ -29,7 +29,9 @@ def test_bag_to_log_and_the_marker_lands_on_its_pixel(tmp_path: Path, kind: str)
     log = read_log(out)
     assert [s.id for s in log.manifest.sensors] == ["cam_front", "cam_left", "lidar"]
     left = log.camera("cam_left")
-    assert left.distortion is not None and left.distortion.coeffs[0] == pytest.approx(0.01)
+    assert left.distortion is not None and left.distortion.coeffs == pytest.approx(
+        list(LEFT_DISTORTION)
+    )
     assert log.camera("cam_front").distortion is None
     k = [f.t_us for f in log.frames["cam_left"]].index(fx.marker_t_us)
     proj = project_lidar(log, log.ground_truth(), "cam_left", k)
@@ -49,3 +51,44 @@ def test_missing_topics_are_named(tmp_path: Path) -> None:
         convert_bag(fx.path, tmp_path / "b", "/cam_front/image_raw", odometry="/odom2")
     with pytest.raises(ConvertError, match="world-frame"):
         convert_bag(fx.path, tmp_path / "c", "/cam_front/image_raw")
+
+
+def test_trajectory_from_tf_matches_odometry(tmp_path: Path) -> None:
+    fx = write_bag(tmp_path / "rec", "ros2")
+    common = ("/cam_front/image_raw",)
+    a, _ = convert_bag(fx.path, tmp_path / "a", *common, odometry="/odom")
+    b, _ = convert_bag(fx.path, tmp_path / "b", *common, world_frame="odom",
+                       base_frame="base_link")  # fmt: skip
+    ta, tb = read_log(a).trajectory_samples, read_log(b).trajectory_samples
+    assert np.array_equal(ta.t_us, tb.t_us)
+    assert np.allclose(ta.translations, tb.translations, atol=1e-9)
+    with pytest.raises(ConvertError, match="no /tf"):
+        convert_bag(fx.path, tmp_path / "c", *common, world_frame="map", base_frame="base_link")
+
+
+def test_point_cloud_fields_offsets_and_endianness() -> None:
+    from types import SimpleNamespace as Msg
+
+    from soac.convert.bag import decode_points
+
+    pts = np.array([[1.0, 2.0, 3.0, 0.5], [-4.0, 5.5, 6.0, 0.25]])
+    for big in (False, True):
+        o = ">" if big else "<"
+        dt = np.dtype({"names": ["intensity", "x", "y", "z"],
+                       "formats": [o + "u2", o + "f8", o + "f8", o + "f4"],
+                       "offsets": [0, 4, 12, 20], "itemsize": 28})  # fmt: skip
+        rec = np.zeros(2, dt)
+        rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+        rec["intensity"] = [500, 250]
+        fields = [Msg(name="intensity", offset=0, datatype=4),
+                  Msg(name="x", offset=4, datatype=8),
+                  Msg(name="y", offset=12, datatype=8),
+                  Msg(name="z", offset=20, datatype=7)]  # fmt: skip
+        msg = Msg(fields=fields, is_bigendian=big, point_step=28, row_step=56, width=2, height=1,
+                 data=rec.tobytes())  # fmt: skip
+        got = decode_points(msg, "/cloud")
+        assert np.allclose(got[:, :3], pts[:, :3])
+        assert got[:, 3].tolist() == [500.0, 250.0]
+    with pytest.raises(ConvertError, match="no field"):
+        decode_points(Msg(fields=fields[:2], is_bigendian=False, point_step=28, row_step=56,
+                         width=2, height=1, data=b"\0" * 56), "/cloud")  # fmt: skip
