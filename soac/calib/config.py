@@ -127,8 +127,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "proposal_resolutions": ((32, 64), (64, 128)),
         "proposal_samples": (48, 24),
         "fine_samples": 16,
-        "lr_calib_start": 4e-3,
-        "lr_calib_end": 4e-4,
+        # Each Adam step moves a parameter by about the learning rate, so 720 steps at the
+        # paper's 1e-3 cannot carry a 0.5 m or 100 ms correction. Over 5 seeds, 8e-3 beat 4e-3
+        # (3 seeds) and 1.5e-2 (which let some sensors run away) on the overall medians.
+        "lr_calib_start": 8e-3,
+        "lr_calib_end": 8e-4,
         "visibility_resolution": 32,
     },
     "gpu": {
