@@ -20,10 +20,9 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-import httpx
-
 from service.auth import create_key
 from service.redis_server import free_port
+from service.serve import wait_ready
 from service.storage import Storage
 from soac.calibration import calibration_from
 from soac.cli.common import console
@@ -31,20 +30,6 @@ from soac.cli.service import print_result
 from soac.client import SoacClient
 from soac.evaluate import calibration_errors
 from soac.log import read_log
-
-
-def _wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit("soac serve exited early; see its log")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.25)
-    raise SystemExit(f"service at {url} not ready after {timeout_s:.0f} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     console.print(f"$ soac serve --port {port} --data-dir {data_dir} --workers 1")
     proc = subprocess.Popen(cmd, env=env, stdout=serve_log, stderr=subprocess.STDOUT)
     try:
-        _wait_ready(url, proc)
+        wait_ready(url, proc)
         console.print(f"service ready at {url} after {time.monotonic() - t_start:.1f} s")
         with SoacClient(url, key) as client:
             log = client.upload(args.log)

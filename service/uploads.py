@@ -10,10 +10,10 @@ import secrets
 import shutil
 import tempfile
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from service.records import DriveLogRecord, LogSummaryOut, SensorSummaryOut, utcnow
+from service.records import DriveLogRecord, LogSummaryOut, utcnow
 from service.storage import Storage
 from soac.log import ArchiveError, ArchiveLimits, unpack_archive, validate_log
 from soac.log.archive import unpack_safely
@@ -165,18 +165,7 @@ def accept_upload(
             reference_sensor=log.reference,
             size_bytes=staged.size,
             created_at=utcnow(),
-            summary=LogSummaryOut(
-                sensors=[SensorSummaryOut(**vars(x)) for x in s.sensors],
-                duration_s=s.duration_s,
-                trajectory_span_s=s.trajectory_span_s,
-                trajectory_poses=s.trajectory_poses,
-                coverage=s.coverage,
-                distance_m=s.distance_m,
-                mean_speed_mps=s.mean_speed_mps,
-                speed_variation=s.speed_variation,
-                heading_change_deg=s.heading_change_deg,
-                has_ground_truth=s.has_ground_truth,
-            ),
+            summary=LogSummaryOut.model_validate(asdict(s)),
             warnings=[str(p) for p in report.warnings],
         )
         storage.save_drive_log(record, root)

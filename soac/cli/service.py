@@ -180,14 +180,14 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def print_result(result: dict[str, Any], errors: dict[str, Any] | None = None) -> None:
-    """Per sensor: time offset, change from the prior and, with ground truth, the error."""
+    """Per sensor: time offset δ, change Δ from the prior and, with ground truth, the error."""
     table = Table(title=f"{result['method']} result for {result['drive_log']}")
-    table.add_column("sensor")
-    table.add_column("δ (ms)", justify="right")
-    for col in ("Δ prior °", "Δ cm", "Δ ms"):
+    table.add_column("sensor", no_wrap=True)
+    table.add_column("δ ms", justify="right")
+    for col in ("Δ°", "Δcm", "Δms"):
         table.add_column(col, justify="right")
     if errors:
-        for col in ("error °", "error cm", "error ms"):
+        for col in ("err°", "err cm", "err ms"):
             table.add_column(col, justify="right")
     for sid, s in result["sensors"].items():
         ch = s["change_from_prior"]

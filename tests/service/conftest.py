@@ -19,6 +19,7 @@ from redis import Redis
 
 from service.auth import create_key
 from service.redis_server import free_port
+from service.serve import wait_ready
 from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
@@ -65,20 +66,6 @@ class Service:
         return Storage(self.data_dir)
 
 
-def _wait_ready(url: str, proc: subprocess.Popen[bytes], log_path: Path, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"soac serve exited:\n{log_path.read_text()}")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"service not ready after {timeout_s} s:\n{log_path.read_text()}")
-
-
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[Service]:
     data_dir = tmp_path_factory.mktemp("service-data")
@@ -105,7 +92,10 @@ def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
         )
     url = f"http://127.0.0.1:{port}"
     try:
-        _wait_ready(url, proc, log_path, 90.0)
+        try:
+            wait_ready(url, proc, 90.0)
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc}:\n{log_path.read_text()}") from exc
         yield Service(url, data_dir, Redis.from_url(redis_url), keys, proc, log_path)
     finally:
         proc.send_signal(signal.SIGTERM)
