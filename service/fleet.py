@@ -35,12 +35,7 @@ def starting_priors(
 
 
 def result_poses(result: CalibrationResult) -> dict[str, SensorPose]:
-    return {
-        sid: SensorPose(
-            translation=s.translation, rotation=s.rotation, time_offset_s=s.time_offset_s
-        )
-        for sid, s in result.sensors.items()
-    }
+    return {sid: s.pose() for sid, s in result.sensors.items()}
 
 
 def drift(result: CalibrationResult, current: VehicleCalibration | None) -> dict[str, Any] | None:

@@ -13,11 +13,18 @@ from rq.job import Job, JobStatus
 
 from service import fleet
 from service import queue as jobqueue
-from service.records import JobRecord, JobRequestRecord, JobState, Progress, utcnow
+from service.records import (
+    DriveLogRecord,
+    JobRecord,
+    JobRequestRecord,
+    JobState,
+    Progress,
+    utcnow,
+)
 from service.schemas import JobCreate, JobOut
 from service.settings import ServiceSettings
 from service.storage import NotFound, Storage
-from soac.calib.config import ConfigError, make_config
+from soac.calib.config import ConfigError
 from soac.log.schema import CalibrationResult, Manifest
 
 
@@ -40,15 +47,11 @@ class Jobs:
     conn: Redis
 
     # -- create --------------------------------------------------------------------------
-    def _normalise(self, tenant: str, body: JobCreate) -> JobRequestRecord:
+    def _normalise(self, tenant: str, body: JobCreate) -> tuple[JobRequestRecord, DriveLogRecord]:
         try:
             log_rec = self.storage.drive_log(body.drive_log_id, tenant)
         except NotFound as exc:
             raise JobRequestError("drive_log_id", str(exc)) from exc
-        try:
-            make_config(body.preset, {**body.config, "method": body.method})
-        except ConfigError as exc:
-            raise JobRequestError("config", str(exc)) from exc
         if body.priors:
             manifest_path = self.storage.drive_log_root(log_rec.id) / "manifest.json"
             manifest = Manifest.model_validate_json(manifest_path.read_text())
@@ -56,7 +59,7 @@ class Jobs:
             unknown = sorted(set(body.priors) - known)
             if unknown:
                 raise JobRequestError(f"priors.{unknown[0]}", "no such sensor in the drive log")
-        return JobRequestRecord(
+        request = JobRequestRecord(
             drive_log_id=body.drive_log_id,
             method=body.method,
             preset=body.preset,
@@ -64,13 +67,18 @@ class Jobs:
             priors=body.priors,
             callback_url=str(body.callback_url) if body.callback_url else None,
         )
+        try:
+            request.calib_config()
+        except ConfigError as exc:
+            raise JobRequestError("config", str(exc)) from exc
+        return request, log_rec
 
     def create(
         self, tenant: str, body: JobCreate, idempotency_key: str | None
     ) -> tuple[JobRecord, bool]:
         """The new (or, for a repeated ``Idempotency-Key``, the earlier) job; ``True`` when
         this call created it."""
-        request = self._normalise(tenant, body)
+        request, log_rec = self._normalise(tenant, body)
         job_id = "job_" + secrets.token_hex(8)
         if idempotency_key is not None:
             digest = hashlib.sha256(request.model_dump_json().encode()).hexdigest()
@@ -84,15 +92,16 @@ class Jobs:
                     )
                 return self._wait_for_record(earlier["job_id"], tenant), False
         try:
-            record = self._start(tenant, job_id, request)
+            record = self._start(tenant, job_id, request, log_rec)
         except BaseException:
             if idempotency_key is not None:
                 self.conn.delete(key)
             raise
         return record, True
 
-    def _start(self, tenant: str, job_id: str, request: JobRequestRecord) -> JobRecord:
-        log_rec = self.storage.drive_log(request.drive_log_id, tenant)
+    def _start(
+        self, tenant: str, job_id: str, request: JobRequestRecord, log_rec: DriveLogRecord
+    ) -> JobRecord:
         record = JobRecord(
             id=job_id,
             tenant=tenant,
@@ -137,8 +146,9 @@ class Jobs:
         status = jobqueue.rq_status(job, refresh=False)
         if status == JobStatus.FAILED:
             reason = "the worker stopped without finishing the job"
-            if job is not None and job.latest_result() is not None:
-                exc = job.latest_result().exc_string or ""
+            latest = job.latest_result() if job is not None else None
+            if latest is not None:
+                exc = latest.exc_string or ""
                 reason = exc.strip().splitlines()[-1] if exc.strip() else reason
 
             def fail(r: JobRecord) -> None:
@@ -188,12 +198,11 @@ class Jobs:
         )
 
     # -- cancel --------------------------------------------------------------------------
-    def cancel(self, tenant: str, job_id: str) -> JobRecord:
-        self.storage.job(job_id, tenant)
-        was: dict[str, JobState] = {}
+    def cancel(self, rec: JobRecord) -> JobRecord:
+        """Cancel ``rec`` (the caller has checked its tenant)."""
+        job_id = rec.id
 
         def change(r: JobRecord) -> None:
-            was["state"] = r.state
             if r.state.terminal:
                 raise Conflict(f"job {job_id} already {r.state.value}")
             r.cancel_requested = True
@@ -214,16 +223,15 @@ class Jobs:
         return rec
 
     # -- accept --------------------------------------------------------------------------
-    def result(self, tenant: str, job_id: str) -> CalibrationResult:
-        rec = self.storage.job(job_id, tenant)
+    def accept(self, rec: JobRecord) -> JobRecord:
+        """Make ``rec``'s result its vehicle's current calibration (tenant checked by the
+        caller)."""
         if rec.state is not JobState.succeeded:
-            raise Conflict(f"job {job_id} is {rec.state.value}; a result exists once it succeeded")
-        return CalibrationResult.model_validate_json(self.storage.result_path(job_id).read_text())
-
-    def accept(self, tenant: str, job_id: str) -> JobRecord:
-        rec = self.storage.job(job_id, tenant)
-        result = self.result(tenant, job_id)
+            raise Conflict(f"job {rec.id} is {rec.state.value}; a result exists once it succeeded")
         if rec.vehicle_id is None:
-            raise Conflict(f"job {job_id}: its drive log names no vehicle_id")
-        self.storage.update_vehicle(tenant, rec.vehicle_id, lambda v: fleet.accept(v, rec, result))
-        return self.storage.update_job(job_id, lambda r: setattr(r, "accepted_at", utcnow()))
+            raise Conflict(f"job {rec.id}: its drive log names no vehicle_id")
+        result = CalibrationResult.model_validate_json(self.storage.result_path(rec.id).read_text())
+        self.storage.update_vehicle(
+            rec.tenant, rec.vehicle_id, lambda v: fleet.accept(v, rec, result)
+        )
+        return self.storage.update_job(rec.id, lambda r: setattr(r, "accepted_at", utcnow()))

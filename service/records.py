@@ -8,6 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from soac.calib.config import CalibConfig, make_config
 from soac.log.schema import SensorPose
 
 
@@ -104,6 +105,11 @@ class JobRequestRecord(_Record):
     config: dict[str, Any] = Field(default_factory=dict)
     priors: dict[str, SensorPose] | None = None
     callback_url: str | None = None
+
+    def calib_config(self) -> CalibConfig:
+        """The optimizer's configuration: the preset with the overrides and the method
+        (raises :class:`soac.calib.config.ConfigError` naming the bad field)."""
+        return make_config(self.preset, {**self.config, "method": self.method})
 
 
 class JobRecord(_Record):

@@ -40,11 +40,12 @@ class NotFound(LookupError):
     """A record that does not exist (or belongs to another tenant: the API answers 404)."""
 
 
-def write_json_atomic(path: Path, data: str) -> None:
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary name, flush to disk, rename: readers see all or nothing."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as fh:
+        with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
@@ -54,16 +55,8 @@ def write_json_atomic(path: Path, data: str) -> None:
         raise
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        Path(tmp).replace(path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def write_json_atomic(path: Path, data: str) -> None:
+    write_bytes_atomic(path, data.encode())
 
 
 @contextlib.contextmanager

@@ -23,7 +23,6 @@ from service.records import JobRecord, JobState, Progress, VehicleRecord, utcnow
 from service.settings import ServiceSettings
 from service.storage import Storage, write_bytes_atomic, write_json_atomic
 from soac.calib import calibrate
-from soac.calib.config import make_config
 from soac.calib.progress import CalibrationStopped, ProgressEvent
 from soac.log import read_log
 from soac.log.drivelog import DriveLog
@@ -139,12 +138,9 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         )
         priors, source = starting_priors(drive_log, rec.request.priors, vehicle)
         storage.update_job(job_id, lambda r: setattr(r, "prior_source", source))
-        config = make_config(
-            rec.request.preset, {**rec.request.config, "method": rec.request.method}
-        )
         result = calibrate(
             drive_log,
-            config,
+            rec.request.calib_config(),
             priors=priors,
             progress=reporter.progress,
             should_stop=reporter.should_stop,
@@ -166,10 +162,10 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         raise
 
     current = vehicle.current if vehicle is not None else None
-    extra = result.model_extra or {}
-    extra["job_id"] = job_id
-    extra["prior_source"] = source
-    extra["drift_from_current"] = drift(result, current)
+    # The result's model allows extra fields; these are the service's additions to the spec.
+    result.job_id = job_id
+    result.prior_source = source
+    result.drift_from_current = drift(result, current)
     write_json_atomic(storage.result_path(job_id), result.model_dump_json(indent=2))
     previews = _previews(storage, job_id, drive_log, priors, result_poses(result))
 

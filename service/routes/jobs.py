@@ -95,9 +95,8 @@ def get_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) 
     summary="Cancel a queued or running job",
 )
 def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JSONResponse:
-    _job(p, who, job_id)
     try:
-        rec = p.jobs.cancel(who, job_id)
+        rec = p.jobs.cancel(_job(p, who, job_id))
     except Conflict as exc:
         raise HTTPException(409, str(exc)) from exc
     out = p.jobs.present(rec)
@@ -112,9 +111,8 @@ def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
     summary="Make a succeeded job's result its vehicle's current calibration",
 )
 def accept_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JobOut:
-    _job(p, who, job_id)
     try:
-        return p.jobs.present(p.jobs.accept(who, job_id))
+        return p.jobs.present(p.jobs.accept(_job(p, who, job_id)))
     except Conflict as exc:
         raise HTTPException(409, str(exc)) from exc
 

@@ -69,10 +69,7 @@ def sensor_id(name: str) -> str:
 
 def pose(T: np.ndarray) -> SensorPose:
     """A ``(4, 4)`` (or ``(3, 4)``) transform as the spec's pose, offset 0."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape == (3, 4):
-        T = np.vstack([T, [0.0, 0.0, 0.0, 1.0]])
-    return matrix_to_pose(T, 0.0)
+    return matrix_to_pose(homogeneous(T), 0.0)
 
 
 def make_manifest(

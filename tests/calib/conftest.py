@@ -18,24 +18,26 @@ def small_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     return read_log(copy_log(clean, root / "perturbed", manifest))
 
 
+#: Overrides of the ``paper`` preset that make an epoch take well under a second (JSON-able,
+#: so that the service tests can send them in a job request).
+TINY_OVERRIDES: dict[str, object] = {
+    "epochs": 2,
+    "steps_per_epoch": 3,
+    "patch_size": 4,
+    "patches_per_camera": 4,
+    "lidar_rays": 64,
+    "resolutions": [16, 32],
+    "features": 4,
+    "hidden": 16,
+    "proposal_resolutions": [[8, 16]],
+    "proposal_samples": [16],
+    "fine_samples": 8,
+    "visibility_resolution": 8,
+    "warmup_epochs": 0,
+    "lidar_delay_fraction": 0.0,
+}
+
+
 def tiny_config(**overrides: object) -> CalibConfig:
     """A configuration that runs in well under a second per epoch."""
-    base = {
-        "epochs": 2,
-        "steps_per_epoch": 3,
-        "patch_size": 4,
-        "patches_per_camera": 4,
-        "lidar_rays": 64,
-        "resolutions": (16, 32),
-        "features": 4,
-        "hidden": 16,
-        "proposal_resolutions": ((8, 16),),
-        "proposal_samples": (16,),
-        "fine_samples": 8,
-        "visibility_resolution": 8,
-        "device": "cpu",
-        "warmup_epochs": 0,
-        "lidar_delay_fraction": 0.0,
-    }
-    base.update(overrides)
-    return make_config("paper", base)
+    return make_config("paper", {**TINY_OVERRIDES, "device": "cpu", **overrides})

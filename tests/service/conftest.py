@@ -24,26 +24,12 @@ from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
 from soac.synth import SynthConfig, generate
+from tests.calib.conftest import TINY_OVERRIDES
 
 UPLOAD_CAP = 6 << 20
 
 #: Two epochs of three steps with the smallest fields: a job takes about a second.
-TINY: dict[str, Any] = {
-    "epochs": 2,
-    "steps_per_epoch": 3,
-    "patch_size": 4,
-    "patches_per_camera": 4,
-    "lidar_rays": 64,
-    "resolutions": [16, 32],
-    "features": 4,
-    "hidden": 16,
-    "proposal_resolutions": [[8, 16]],
-    "proposal_samples": [16],
-    "fine_samples": 8,
-    "visibility_resolution": 8,
-    "warmup_epochs": 0,
-    "lidar_delay_fraction": 0.0,
-}
+TINY: dict[str, Any] = dict(TINY_OVERRIDES)
 #: The same fields for many epochs: a job that runs until cancelled.
 LONG: dict[str, Any] = {**TINY, "epochs": 400, "steps_per_epoch": 5}
 
