@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 from soac.calib.config import CalibConfig, make_config
 from soac.calib.moisst import MoisstCalibrator
@@ -30,13 +31,21 @@ def calibrate(
     about once a second and at every epoch; ``should_stop`` is asked before every step, and
     a ``True`` raises :class:`CalibrationStopped` after saving a checkpoint; with
     ``checkpoint_dir`` a checkpoint is written every epoch, and ``resume`` continues from
-    the one there if it belongs to the same log, config and priors.
+    the one there if it belongs to the same log, config and priors. With
+    ``config.quality`` each sensor's ``quality`` holds its evidence, uncertainty and verdict,
+    and the result's ``verdict``, ``observability`` and ``warnings`` summarise the run.
     """
     config = config or make_config("cpu")
     cls = SoacCalibrator if config.method == "soac" else MoisstCalibrator
     start = time.perf_counter()
     calibrator = cls(log, config, priors)
     estimate = calibrator.run(progress, should_stop, checkpoint_dir, resume)
+    quality: dict[str, dict[str, Any]] = {}
+    trust: dict[str, Any] = {}
+    if config.quality:
+        from soac.trust.assess import assess
+
+        quality, trust = assess(calibrator)
     return build_result(
         log,
         estimate,
@@ -47,4 +56,6 @@ def calibrate(
         delays=calibrator.delays,
         overlaps=calibrator.overlaps,
         steps=config.total_steps,
+        quality=quality,
+        **trust,
     )

@@ -81,6 +81,13 @@ class CalibConfig(BaseModel):
     """Time-offset corrections are bounded to this."""
     learn_time: bool = True
     """Learn time offsets; off, the prior's offsets are kept."""
+    unobservable_time: Literal["keep-prior", "learn"] = "keep-prior"
+    """What to do with a sensor whose time offset the drive cannot tell from its
+    translation (straight line, near-constant speed; Sec. 4.3): keep the prior's offset and
+    calibrate space only, or learn it anyway."""
+    min_time_signature_mps: float = Field(0.3, ge=0)
+    """A time offset is observable when the part of its effect that no constant correction
+    absorbs (the time signature, m/s) reaches this."""
     visibility_resolution: int = Field(20, ge=2)
     """Cells per axis of each NeRF's boolean visibility grid (contracted space)."""
     visibility_rebuild_epochs: int = Field(2, ge=1)
@@ -100,6 +107,18 @@ class CalibConfig(BaseModel):
     warmup_epochs: int = Field(0, ge=0)
     """Epochs during which only the NeRFs train and every calibration stays at its prior:
     registering against a NeRF that has seen a few hundred rays only adds noise."""
+    quality: bool = True
+    """After calibrating, compute each sensor's evidence, uncertainty and verdict."""
+    quality_patches: int = Field(96, ge=4)
+    """Patches per camera in the quality probes."""
+    quality_lidar_rays: int = Field(2048, ge=32)
+    """Rays per LiDAR in the quality probes."""
+    ok_tolerance: tuple[float, float, float] = (1.0, 10.0, 10.0)
+    """Rotation (deg), translation (cm), time (ms): a sensor is ``ok`` only when three
+    standard deviations of each lie within these."""
+    uncertainty_scale: float = Field(1.0, gt=0)
+    """Factor on the combined uncertainty (statistical spread, distance to the probe
+    optimum, last-epoch movement)."""
     seed: int = 0
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"

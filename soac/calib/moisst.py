@@ -11,6 +11,7 @@ import torch
 from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
 from soac.calib.trainer import Calibrator
 from soac.nerf import losses
+from soac.trust.evidence import Target
 
 
 class MoisstCalibrator(Calibrator):
@@ -30,6 +31,10 @@ class MoisstCalibrator(Calibrator):
     def load_field_state(self, state: dict[str, Any]) -> None:
         self.renderer.load_state_dict(state["renderer"])
         self.field_opt.load_state_dict(state["opt"])
+
+    def registration_targets(self, sensor_id: str) -> list[Target]:
+        # One NeRF holds every sensor, its own rays included: that is how MOISST registers.
+        return [Target("nerf", self.renderer, None)]
 
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg

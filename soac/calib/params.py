@@ -34,6 +34,7 @@ class CalibrationModel(nn.Module):
         translation_bound_m: float,
         time_bound_s: float,
         learn_time: bool = True,
+        fixed_time: frozenset[str] = frozenset(),
     ) -> None:
         super().__init__()
         self.reference = reference
@@ -41,7 +42,6 @@ class CalibrationModel(nn.Module):
         self.trajectory = trajectory
         self.translation_bound_m = translation_bound_m
         self.time_bound_s = time_bound_s
-        self.learn_time = learn_time
         self.corrections = nn.ModuleDict(
             {sid: SensorCorrection() for sid in priors if sid != reference}
         )
@@ -51,9 +51,10 @@ class CalibrationModel(nn.Module):
             self.register_buffer(f"prior_R_{sid}", T[:3, :3].clone())
             self.register_buffer(f"prior_t_{sid}", T[:3, 3].clone())
             self.register_buffer(f"prior_dt_{sid}", torch.tensor(pose.time_offset_s, dtype=dtype))
-        if not learn_time:
-            for c in self.corrections.values():
-                c.v_time.requires_grad_(False)
+        self.fixed_time = frozenset(self.corrections) if not learn_time else fixed_time
+        for sid in self.fixed_time:
+            if sid in self.corrections:
+                self.corrections[sid].v_time.requires_grad_(False)
 
     def _prior(self, sid: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return (
@@ -71,6 +72,23 @@ class CalibrationModel(nn.Module):
         R = rotvec_to_rotmat(c.rotvec.to(R0.dtype)) @ R0
         t = t0 + self.translation_bound_m * (2 * torch.sigmoid(c.u_translation.to(t0.dtype)) - 1)
         return make_transform(R, t)
+
+    def learns_time(self, sid: str) -> bool:
+        return sid in self.corrections and sid not in self.fixed_time
+
+    def at_bound(self, sid: str, share: float = 0.98) -> list[str]:
+        """Names of the bounded corrections of ``sid`` within ``share`` of their bound."""
+        if sid not in self.corrections:
+            return []
+        c = self.corrections[sid]
+        with torch.no_grad():
+            used = (2 * torch.sigmoid(c.u_translation) - 1).abs()
+            out = [
+                f"translation {a}" for a, u in zip("xyz", used.tolist(), strict=True) if u > share
+            ]
+            if self.learns_time(sid) and float((2 * torch.sigmoid(c.v_time) - 1).abs()) > share:
+                out.append("time")
+        return out
 
     def time_offset(self, sid: str) -> torch.Tensor:
         _, _, d0 = self._prior(sid)

@@ -19,6 +19,7 @@ from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
 from soac.nerf.renderer import VolumeRenderer
+from soac.trust.evidence import Target
 
 
 class SoacCalibrator(Calibrator):
@@ -48,6 +49,18 @@ class SoacCalibrator(Calibrator):
         self.field_opt.load_state_dict(state["opt"])
         for k, g in self.grids.items():
             g.load(state["grids"][k])
+
+    def registration_targets(self, sensor_id: str) -> list[Target]:
+        if sensor_id in self.lidars:
+            return [Target(n, r, self.grids[n]) for n, r in self.renderers.items()]
+        return [
+            Target(n, r, self.grids[n])
+            for n, r in self.renderers.items()
+            if n != sensor_id and self.pair_overlap[(sensor_id, n)] >= self.cfg.min_pair_overlap
+        ]
+
+    def own_target(self, camera_id: str) -> Target | None:
+        return Target(camera_id, self.renderers[camera_id], self.grids[camera_id])
 
     def _set_fields_trainable(self, on: bool) -> None:
         for r in self.renderers.values():

@@ -31,6 +31,8 @@ from soac.nerf.field import DensityField, RadianceField, make_encoding
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 from soac.nerf.sampler import Spacing
 from soac.nerf.scenebox import SceneBox
+from soac.trust.evidence import Target
+from soac.trust.observability import time_observability
 
 PROGRESS_EVERY_S = 1.0
 
@@ -67,6 +69,16 @@ class Calibrator(ABC):
             s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32, device=self.device
         )
         self.reference = log.reference
+        # Decided before optimising (Sec. 4.3): on a drive that cannot tell a time offset
+        # from a translation, learning both lets them trade against each other freely.
+        self.time_observability = time_observability(
+            log, self.priors, config.min_time_signature_mps
+        )
+        fixed_time = (
+            frozenset(sid for sid, o in self.time_observability.items() if not o.observable)
+            if config.unobservable_time == "keep-prior"
+            else frozenset()
+        )
         self.calib = CalibrationModel(
             self.priors,
             self.reference,
@@ -74,6 +86,7 @@ class Calibrator(ABC):
             config.translation_bound_m,
             config.time_bound_s,
             config.learn_time,
+            fixed_time,
         ).to(self.device)
         self.cameras: dict[str, CameraData] = {
             c.id: load_camera(log, c.id, config.downscale, self.device)
@@ -90,6 +103,8 @@ class Calibrator(ABC):
         self.delays = self._delays()
         self.step = 0
         self.losses: dict[str, float] = {}
+        self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
+        """The estimate at the end of each epoch, for the last-epoch movement."""
 
     # --- building blocks ------------------------------------------------------------------
 
@@ -199,6 +214,14 @@ class Calibrator(ABC):
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         """Defined by each method."""
 
+    @abstractmethod
+    def registration_targets(self, sensor_id: str) -> list[Target]:
+        """The NeRFs a sensor's estimate is checked against (as it was registered)."""
+
+    def own_target(self, camera_id: str) -> Target | None:
+        """The camera's own NeRF, where the method has one: the floor of its residual."""
+        return None
+
     def estimates_json(self) -> dict[str, dict[str, Any]]:
         return {
             sid: p.model_dump() for sid, p in self.calib.estimate().items() if sid != self.reference
@@ -216,6 +239,7 @@ class Calibrator(ABC):
             "epoch": self.epoch_of(self.step),
             "calib": self.calib.state_dict(),
             "calib_opt": self.calib_opt.state_dict(),
+            "epoch_estimates": self.epoch_estimates,
             "fields": self.field_state(),
             "generator": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
@@ -225,6 +249,7 @@ class Calibrator(ABC):
         self.step = int(state["step"])
         self.calib.load_state_dict(state["calib"])
         self.calib_opt.load_state_dict(state["calib_opt"])
+        self.epoch_estimates = list(state.get("epoch_estimates", []))
         self.load_field_state(state["fields"])
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
@@ -271,6 +296,7 @@ class Calibrator(ABC):
             self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
+                self.epoch_estimates.append(self.estimates_json())
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
                 emit("checkpoint" if checkpoint_dir is not None else "train")

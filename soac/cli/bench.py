@@ -22,6 +22,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--motion", choices=("curve", "straight"), default="curve")
     p.add_argument("--device", default="auto")
     p.add_argument(
+        "--trust",
+        action="store_true",
+        help="verdict against actual error over good and failure-mode scenarios",
+    )
+    p.add_argument("--scenarios", help="with --trust: comma-separated subset of scenarios")
+    p.add_argument(
+        "--reassess",
+        action="store_true",
+        help="with --trust: recompute quality from the kept final checkpoints, no retraining",
+    )
+    p.add_argument(
         "--throughput-only",
         action="store_true",
         help="only the side-by-side field throughput measurement",
@@ -29,9 +40,33 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_bench)
 
 
+def cmd_trust(args: argparse.Namespace) -> int:
+    from soac.bench.trust import run_trust
+    from soac.synth import SynthConfig
+
+    w, h = parse_size(args.size)
+    base = SynthConfig(cameras=args.cameras, frames=args.frames, width=w, height=h)
+    summary = run_trust(
+        base,
+        args.seeds,
+        args.out,
+        preset=args.preset,
+        device=args.device,
+        only=args.scenarios.split(",") if args.scenarios else None,
+        reassess=args.reassess,
+        log_line=console.print,
+    )
+    console.print((args.out / "trust.md").read_text())
+    console.print(f"wrote {args.out}/trust.md and trust.json")
+    return 0 if summary["runs"] else 1
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import torch
 
+    if args.trust:
+        args.out.mkdir(parents=True, exist_ok=True)
+        return cmd_trust(args)
     from soac.bench.plots import throughput_plot
     from soac.bench.throughput import as_json, compare
     from soac.calib.trainer import resolve_device

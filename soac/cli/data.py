@@ -23,12 +23,15 @@ from soac.synth import SynthConfig, generate
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth", help="write a synthetic drive log with ground truth")
     p.add_argument("out", type=Path)
-    p.add_argument("--cameras", type=int, choices=(3, 5), default=3)
+    p.add_argument("--cameras", type=int, choices=(1, 2, 3, 4, 5), default=3)
     p.add_argument("--lidar", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--size", default="320x192", help="WIDTHxHEIGHT")
     p.add_argument("--motion", choices=("curve", "straight"), default="curve")
     p.add_argument("--dynamic", action="store_true", help="moving cars, with masks")
+    p.add_argument(
+        "--no-masks", action="store_true", help="with --dynamic: write no masks (unfiltered)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_synth)
 
@@ -65,6 +68,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         height=h,
         motion=args.motion,
         dynamic=args.dynamic,
+        masks=not args.no_masks,
         seed=args.seed,
     )
     start = time.perf_counter()

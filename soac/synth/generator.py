@@ -48,7 +48,9 @@ class SynthConfig:
     motion: str = "curve"
     """``curve`` (speed and heading change) or ``straight`` (constant speed, degenerate)."""
     dynamic: bool = False
-    """Add moving cars and write their masks."""
+    """Add moving cars (with their masks, unless ``masks`` is off)."""
+    masks: bool = True
+    """Write the moving cars' masks; off, a dynamic scene reaches calibration unfiltered."""
     seed: int = 0
     """Seeds the street, the rig's small mount deviations, the clocks and the motion."""
     rate_hz: float = 10.0
@@ -241,7 +243,9 @@ def generate(
             t_scene = float(truth.capture_s[k])
             if m.kind == "camera":
                 img, mask = render_camera(scene, t_scene, T_world_s[k], cam, cfg.supersample)
-                writer.add_camera_frame(m.id, stamp, img, mask if cfg.dynamic else None)
+                writer.add_camera_frame(
+                    m.id, stamp, img, mask if cfg.dynamic and cfg.masks else None
+                )
             else:
                 pts = scan_lidar(scene, t_scene, T_world_s[k], cfg.lidar_noise_m, noise_rng)
                 writer.add_lidar_frame(m.id, stamp, pts)

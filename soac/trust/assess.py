@@ -1,0 +1,170 @@
+"""The quality block of every sensor of a finished run, and the run's trust summary."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from soac.calib.dataset import sample_lidar, sample_patches
+from soac.calibration import pose_difference
+from soac.log.schema import SensorPose
+from soac.trust.evidence import (
+    Evidence,
+    Probe,
+    camera_probe,
+    delta_to,
+    evaluate,
+    lidar_probe,
+    spread_of,
+)
+from soac.trust.observability import scene_structure
+from soac.trust.schema import Residual, SensorQuality, Spread, worst
+from soac.trust.verdict import Tolerance, combine, judge
+
+if TYPE_CHECKING:
+    from soac.calib.trainer import Calibrator
+
+PROBE_SEED_OFFSET = 7_654_321
+"""Probes are drawn apart from the training batches, and the same on resume."""
+
+
+def _last_epoch_change(cal: Calibrator, sid: str) -> Spread:
+    hist = cal.epoch_estimates
+    if not hist or sid not in hist[-1]:
+        return Spread(rotation_deg=None, translation_cm=None, time_ms=None)
+    # After a single epoch, all of the movement so far happened in the last one.
+    a = SensorPose.model_validate(hist[-2][sid]) if len(hist) > 1 else cal.priors[sid]
+    b = SensorPose.model_validate(hist[-1][sid])
+    rot, tr, dt = pose_difference(a, b)
+    return Spread(rotation_deg=rot, translation_cm=100 * tr, time_ms=1e3 * dt)
+
+
+def _own_fit(cal: Calibrator, cid: str, patches: Any) -> float | None:
+    own = cal.own_target(cid)
+    if own is None:
+        return None
+    p = camera_probe(cal.calib, cal.cameras[cid], own, patches, cal.cfg.visibility_min_fraction)
+    if p.clusters.numel() == 0:
+        return None
+    r = p.residual(torch.zeros(7, dtype=torch.float64, device=p.clusters.device))
+    return float(r.pow(2).mean().sqrt())
+
+
+def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """Per-sensor ``quality`` dicts and run-level extras (``verdict``, ``observability``,
+    ``warnings``) for a calibrator that has finished its run."""
+    cfg = cal.cfg
+    tol = Tolerance(*cfg.ok_tolerance)
+    gen = torch.Generator().manual_seed(cfg.seed + PROBE_SEED_OFFSET)
+    structure = scene_structure(cal.log)
+    open_scene = next(
+        (f"open scene ({lid}: {s.describe()})" for lid, s in structure.items() if s.open_scene),
+        None,
+    )
+    estimate = cal.calib.estimate()
+    out: dict[str, dict[str, Any]] = {
+        cal.reference: {
+            "verdict": "ok",
+            "reasons": ["the reference sensor defines the frame; it is not calibrated"],
+        }
+    }
+    for sid in cal.priors:
+        if sid == cal.reference:
+            continue
+        learn_time = cal.calib.learns_time(sid)
+        own: float | None = None
+        probes: list[Probe] = []
+        if sid in cal.cameras:
+            cam = cal.cameras[sid]
+            patches = sample_patches(cam, cfg.quality_patches, cfg.patch_size, gen)
+            probes = [
+                camera_probe(cal.calib, cam, t, patches, cfg.visibility_min_fraction)
+                for t in cal.registration_targets(sid)
+            ]
+            own = _own_fit(cal, sid, patches)
+            name = "photometric RMSE"
+        else:
+            lidar = cal.lidars[sid]
+            batch = sample_lidar(lidar, cfg.quality_lidar_rays, gen)
+            probes = [
+                lidar_probe(cal.calib, lidar, t, batch, cal.box)
+                for t in cal.registration_targets(sid)
+            ]
+            name = "LiDAR depth L1 (m)"
+        ev: Evidence = evaluate(probes, delta_to(cal.calib, sid, cal.priors[sid]), learn_time)
+        residual = (
+            Residual(before=ev.before, after=ev.after, samples=ev.samples)
+            if ev.samples and math.isfinite(ev.after) and math.isfinite(ev.before)
+            else None
+        )
+        statistical = Spread(**spread_of(ev.covariance, learn_time, covariance=True))
+        offset = Spread(**spread_of(ev.step, learn_time, covariance=False))
+        moved = _last_epoch_change(cal, sid)
+        if not learn_time:
+            moved = Spread(
+                rotation_deg=moved.rotation_deg, translation_cm=moved.translation_cm, time_ms=None
+            )
+        uncertainty = combine(statistical, offset, moved, scale=cfg.uncertainty_scale)
+        rot, tr, dt = pose_difference(estimate[sid], cal.priors[sid])
+        obs = cal.time_observability.get(sid)
+        time_note = (
+            f"time offset unobservable on this drive ({obs.describe() if obs else ''}); "
+            f"kept at the prior's {1e3 * cal.priors[sid].time_offset_s:.1f} ms, unverified"
+        )
+        verdict, reasons = judge(
+            residual=residual,
+            residual_name=name,
+            overlap_fraction=ev.overlap_fraction,
+            uncertainty=uncertainty,
+            last_epoch_change=moved,
+            change_from_prior=Spread(rotation_deg=rot, translation_cm=100 * tr, time_ms=1e3 * dt),
+            at_bound=cal.calib.at_bound(sid),
+            time_kept=not learn_time,
+            time_note=time_note,
+            open_scene=open_scene,
+            tolerance=tol,
+        )
+        q = SensorQuality(
+            verdict=verdict,  # type: ignore[arg-type]
+            reasons=reasons,
+            photometric_rmse=residual if sid in cal.cameras else None,
+            own_fit_rmse=own,
+            depth_l1_m=residual if sid in cal.lidars else None,
+            overlap_fraction=ev.overlap_fraction,
+            last_epoch_change=moved,
+            statistical=statistical,
+            optimum_offset=offset,
+            uncertainty=uncertainty,
+            time_offset="estimated" if learn_time else "kept-prior",
+            time_signature_mps=obs.signature_mps if obs else None,
+        )
+        out[sid] = q.model_dump(mode="json")
+    warnings = [
+        f"{sid}: {o.describe()}" for sid, o in cal.time_observability.items() if not o.observable
+    ]
+    warnings += [f"{lid}: {s.describe()}" for lid, s in structure.items() if s.open_scene]
+    extras = {
+        "verdict": worst([q["verdict"] for q in out.values()]),
+        "observability": {
+            "time": {
+                sid: {
+                    "signature_mps": o.signature_mps,
+                    "observable": o.observable,
+                    "time_offset": "estimated" if cal.calib.learns_time(sid) else "kept-prior",
+                }
+                for sid, o in cal.time_observability.items()
+            },
+            "scene": {
+                lid: {
+                    "median_range_m": s.median_range_m,
+                    "far_fraction": s.far_fraction,
+                    "open_scene": s.open_scene,
+                }
+                for lid, s in structure.items()
+            },
+        },
+        "warnings": warnings,
+    }
+    return out, extras

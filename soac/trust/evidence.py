@@ -1,0 +1,233 @@
+"""Ground-truth-free evidence for one sensor's estimate, from the trained NeRFs.
+
+A *probe* is a fixed set of the sensor's observations (camera patches or LiDAR rays) rendered
+through another sensor's NeRF, as a residual vector ``r(Δ)`` of a small physical change
+``Δ = (rotation vector rad, translation m, time s)`` applied on top of the estimate. From it:
+
+- residuals at the estimate and at the prior (``Δ`` that leads back to the prior);
+- the Jacobian ``J = ∂r/∂Δ`` by central differences (renders are deterministic off-train);
+- a cluster-robust ("sandwich") covariance ``H⁻¹ (Σ_c g_c g_cᵀ) H⁻¹`` with ``H = JᵀJ`` and
+  ``g_c = J_cᵀ r_c`` per patch or LiDAR scan: neighbouring pixels share their errors, so
+  treating each pixel as independent would claim far too much certainty;
+- the Gauss-Newton step ``-H⁻¹ Jᵀ r``: how far the estimate sits from the probe's optimum.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from soac.calib.dataset import (
+    CameraData,
+    LidarBatch,
+    LidarData,
+    PatchBatch,
+    camera_rays,
+    lidar_rays,
+)
+from soac.calib.params import CalibrationModel
+from soac.calib.visibility import VisibilityGrid
+from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
+from soac.log.schema import SensorPose
+from soac.nerf.renderer import RenderOutput, VolumeRenderer
+from soac.nerf.scenebox import SceneBox
+
+CHUNK_RAYS = 16384
+FD_STEPS = (1e-3, 1e-3, 1e-3, 0.01, 0.01, 0.01, 2e-3)
+"""Central-difference steps: 0.057° per rotation axis, 1 cm per translation axis, 2 ms."""
+MIN_PROBE_ENTRIES = 32
+
+
+@dataclass
+class Target:
+    """A NeRF a sensor is checked against; ``grid`` limits it to the space it was trained on."""
+
+    name: str
+    renderer: VolumeRenderer
+    grid: VisibilityGrid | None
+
+
+@dataclass
+class Probe:
+    target: str
+    kind: str
+    """``photometric`` or ``depth``."""
+    residual: Callable[[torch.Tensor], torch.Tensor]
+    """``Δ (7,)`` to ``(M,)`` residuals."""
+    clusters: torch.Tensor
+    """``(M,)`` cluster of each residual (patch or scan)."""
+    rays: int
+    """Probe rays, before the filter to trained space."""
+
+
+@dataclass
+class Evidence:
+    before: float
+    after: float
+    samples: int
+    overlap_fraction: float
+    covariance: torch.Tensor | None
+    """``(P, P)`` in rad / m / s units, ``P`` = 7 or 6 (no time); ``None`` without data."""
+    step: torch.Tensor | None
+    """``(P,)`` Gauss-Newton step to the probe optimum."""
+
+
+def perturbed_poses(
+    calib: CalibrationModel, sid: str, t_rel: torch.Tensor, delta: torch.Tensor
+) -> torch.Tensor:
+    """``T_world_s`` ``(N, 4, 4)`` with ``delta`` applied on top of the current estimate."""
+    with torch.no_grad():
+        T = calib.extrinsic(sid)
+        dt = calib.time_offset(sid)
+        delta = delta.to(T.dtype)
+        R = rotvec_to_rotmat(delta[:3]) @ T[:3, :3]
+        t = T[:3, 3] + delta[3:6]
+        return calib.trajectory(t_rel + dt + delta[6]) @ make_transform(R, t)
+
+
+def delta_to(calib: CalibrationModel, sid: str, pose: SensorPose) -> torch.Tensor:
+    """The ``Δ`` that takes the current estimate of ``sid`` to ``pose``."""
+    with torch.no_grad():
+        T = calib.extrinsic(sid).double().cpu()
+        P = pose_to_matrix(pose)
+        rot = rotmat_to_rotvec(P[:3, :3] @ T[:3, :3].T)
+        d_t = P[:3, 3] - T[:3, 3]
+        d_time = pose.time_offset_s - float(calib.time_offset(sid))
+        return torch.cat([rot, d_t, torch.tensor([d_time], dtype=torch.float64)])
+
+
+def _render(
+    renderer: VolumeRenderer, o: torch.Tensor, d: torch.Tensor, guide: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """rgb, depth, weight-in-grid inputs (points, weights) in chunks; no gradients."""
+    rgb, depth, pts, w = [], [], [], []
+    with torch.no_grad():
+        for k in range(0, o.shape[0], CHUNK_RAYS):
+            sl = slice(k, k + CHUNK_RAYS)
+            out: RenderOutput = renderer(
+                o[sl],
+                d[sl],
+                train=False,
+                interlevel=False,
+                guide_m=None if guide is None else guide[sl],
+            )
+            rgb.append(out.rgb)
+            depth.append(out.depth)
+            pts.append(out.points)
+            w.append(out.weights)
+    return torch.cat(rgb), torch.cat(depth), torch.cat(pts), torch.cat(w)
+
+
+def camera_probe(
+    calib: CalibrationModel,
+    cam: CameraData,
+    target: Target,
+    patches: PatchBatch,
+    min_seen: float,
+) -> Probe:
+    """Photometric residuals of ``cam``'s ``patches`` rendered by ``target``."""
+    zero = torch.zeros(7, dtype=torch.float64, device=cam.images.device)
+    o, d = camera_rays(perturbed_poses(calib, cam.id, cam.t_rel, zero), cam, patches)
+    _, _, pts, w = _render(target.renderer, o, d)
+    keep = patches.valid.reshape(-1).clone()
+    if target.grid is not None:
+        keep &= target.grid.weight_fraction(pts, w) >= min_seen
+    b, p = patches.v.shape[:2]
+    cluster = torch.arange(b, device=keep.device).repeat_interleave(p * p)[keep]
+    want = patches.rgb.reshape(-1, 3)[keep]
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        o, d = camera_rays(perturbed_poses(calib, cam.id, cam.t_rel, delta), cam, patches)
+        rgb, _, _, _ = _render(target.renderer, o[keep], d[keep])
+        return (rgb - want).reshape(-1).double()
+
+    return Probe(target.name, "photometric", residual, cluster.repeat_interleave(3), b * p * p)
+
+
+def lidar_probe(
+    calib: CalibrationModel, lidar: LidarData, target: Target, batch: LidarBatch, box: SceneBox
+) -> Probe:
+    """Range residuals of ``lidar``'s rays rendered by ``target``."""
+    zero = torch.zeros(7, dtype=torch.float64, device=lidar.points.device)
+    _, _, rng, end = lidar_rays(perturbed_poses(calib, lidar.id, lidar.t_rel, zero), batch)
+    keep = torch.ones_like(rng, dtype=torch.bool)
+    if target.grid is not None:
+        keep = target.grid.query(box.contract(end))
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        poses = perturbed_poses(calib, lidar.id, lidar.t_rel, delta)
+        o, d, r, _ = lidar_rays(poses, batch)
+        _, depth, _, _ = _render(target.renderer, o[keep], d[keep], guide=r[keep])
+        return (depth - r[keep]).double()
+
+    return Probe(target.name, "depth", residual, batch.frame[keep], int(rng.shape[0]))
+
+
+def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool) -> Evidence:
+    """Residuals before/after, sandwich covariance and Gauss-Newton step over ``probes``."""
+    probes = [p for p in probes if p.clusters.numel() >= MIN_PROBE_ENTRIES]
+    rays = sum(p.rays for p in probes) or 1
+    if not probes:
+        return Evidence(math.nan, math.nan, 0, 0.0, None, None)
+    dev = probes[0].clusters.device
+    zero = torch.zeros(7, dtype=torch.float64, device=dev)
+    r = torch.cat([p.residual(zero) for p in probes])
+    r_prior = torch.cat([p.residual(back_to_prior.to(dev)) for p in probes])
+    kind = probes[0].kind
+    if kind == "photometric":
+        after, before = float(r.pow(2).mean().sqrt()), float(r_prior.pow(2).mean().sqrt())
+        entries_per_ray = 3
+    else:
+        after, before = float(r.abs().mean()), float(r_prior.abs().mean())
+        entries_per_ray = 1
+    overlap = min(1.0, r.numel() / entries_per_ray / rays)
+    n_params = 7 if learn_time else 6
+    cols = []
+    for k in range(n_params):
+        e = torch.zeros(7, dtype=torch.float64, device=dev)
+        e[k] = FD_STEPS[k]
+        plus = torch.cat([p.residual(e) for p in probes])
+        minus = torch.cat([p.residual(-e) for p in probes])
+        cols.append((plus - minus) / (2 * FD_STEPS[k]))
+    J = torch.stack(cols, dim=1)
+    # Clusters are numbered per probe; offset them so that no two probes share one.
+    ids, base = [], 0
+    for p in probes:
+        u, inv = torch.unique(p.clusters, return_inverse=True)
+        ids.append(inv + base)
+        base += u.numel()
+    cluster = torch.cat(ids)
+    H = J.T @ J
+    ridge = 1e-12 * float(torch.diagonal(H).max().clamp_min(1e-30))
+    H_inv = torch.linalg.inv(H + ridge * torch.eye(n_params, dtype=H.dtype, device=dev))
+    scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
+    scores.index_add_(0, cluster, J * r[:, None])
+    meat = scores.T @ scores * (base / max(base - 1, 1))
+    cov = H_inv @ meat @ H_inv
+    step = -H_inv @ (J.T @ r)
+    return Evidence(before, after, int(r.numel()), overlap, cov.cpu(), step.cpu())
+
+
+def spread_of(
+    cov_or_step: torch.Tensor | None, learn_time: bool, *, covariance: bool
+) -> dict[str, float | None]:
+    """Rotation deg / translation cm / time ms sizes of a covariance or a step vector."""
+    if cov_or_step is None:
+        return {"rotation_deg": None, "translation_cm": None, "time_ms": None}
+    if covariance:
+        c = cov_or_step
+        rot = math.sqrt(max(float(torch.diagonal(c)[:3].sum()), 0.0))
+        tr = math.sqrt(max(float(torch.diagonal(c)[3:6].sum()), 0.0))
+        tm = math.sqrt(max(float(c[6, 6]), 0.0)) if learn_time else None
+    else:
+        s = cov_or_step
+        rot, tr = float(s[:3].norm()), float(s[3:6].norm())
+        tm = abs(float(s[6])) if learn_time else None
+    return {
+        "rotation_deg": math.degrees(rot),
+        "translation_cm": 100 * tr,
+        "time_ms": None if tm is None else 1e3 * tm,
+    }

@@ -1,0 +1,67 @@
+"""The ``quality`` block of each sensor in a result, and the run-level trust summary."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict
+
+Verdict = Literal["ok", "review", "unreliable"]
+VERDICT_ORDER: dict[str, int] = {"ok": 0, "review": 1, "unreliable": 2}
+
+
+def worst(verdicts: list[str]) -> Verdict:
+    """The most severe of ``verdicts`` (``ok`` for none)."""
+    return max(verdicts, key=VERDICT_ORDER.__getitem__, default="ok")  # type: ignore[return-value]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+
+
+class Residual(_Model):
+    """A residual of the sensor's data against other sensors' scene, at the prior and now."""
+
+    before: float
+    """At the prior (the calibration the run started from)."""
+    after: float
+    """At the result."""
+    samples: int
+    """Residual entries it is computed over (pixels x channels, or LiDAR rays)."""
+
+
+class Spread(_Model):
+    """A size per parameter group: rotation (deg), translation (cm), time (ms).
+
+    ``None`` where it is unknown (no evidence) or, for time, where the offset was not estimated.
+    """
+
+    rotation_deg: float | None
+    translation_cm: float | None
+    time_ms: float | None
+
+
+class SensorQuality(_Model):
+    verdict: Verdict
+    reasons: list[str]
+    """Why, in words; the first reason is the decisive one."""
+    photometric_rmse: Residual | None = None
+    """Cameras: RMS colour residual (0..1) of its pixels rendered by the other NeRFs, in the
+    space those NeRFs were trained on."""
+    own_fit_rmse: float | None = None
+    """Cameras (SOAC): the same residual of its own NeRF on its own pixels, the floor."""
+    depth_l1_m: Residual | None = None
+    """LiDARs: mean absolute range residual against the NeRFs."""
+    overlap_fraction: float
+    """Share of its probe rays that land in space another sensor's NeRF was trained on."""
+    last_epoch_change: Spread
+    """How far the estimate still moved over the last epoch."""
+    statistical: Spread
+    """Cluster-robust (per patch or scan) standard deviation of the probe's estimate."""
+    optimum_offset: Spread
+    """Distance from the estimate to the local optimum of the probe residual (Gauss-Newton)."""
+    uncertainty: Spread
+    """One standard deviation per parameter group."""
+    time_offset: Literal["estimated", "kept-prior"]
+    time_signature_mps: float | None = None
+    """How much of a time offset's effect no constant correction can absorb (observability)."""

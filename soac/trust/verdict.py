@@ -1,0 +1,134 @@
+"""From evidence to a per-sensor verdict: ``ok``, ``review`` or ``unreliable``, with reasons.
+
+``ok`` means: three standard deviations of every estimated parameter lie within the
+tolerance, the residual against the other sensors' scene did not get worse, the estimate has
+settled, and nothing about the drive (an unobservable time offset, an open scene, no overlap)
+leaves a parameter unverified. ``unreliable`` means the evidence speaks against the estimate
+(it fits worse than the prior, hit a correction bound, or is unconstrained by a wide margin);
+``review`` is everything in between.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from soac.trust.schema import Residual, Spread
+
+UNRELIABLE_FACTOR = 5.0
+"""Three sigma beyond this many tolerances is unreliable, not merely worth a review."""
+WORSE_FIT = 1.02
+"""A residual more than 2% above the prior's, after moving, is a fit that got worse."""
+MIN_OVERLAP = 0.1
+"""Below this share of probe rays in trained space the evidence is thin."""
+SETTLED_SHARE = 1 / 3
+"""Movement over the last epoch above this share of the tolerance: not settled."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    rotation_deg: float
+    translation_cm: float
+    time_ms: float
+
+    def exceeded(self, s: Spread, factor: float = 1.0) -> list[str]:
+        out = []
+        if s.rotation_deg is not None and s.rotation_deg > factor * self.rotation_deg:
+            out.append(f"rotation {s.rotation_deg:.3g}° > {factor * self.rotation_deg:.3g}°")
+        if s.translation_cm is not None and s.translation_cm > factor * self.translation_cm:
+            out.append(
+                f"translation {s.translation_cm:.3g} cm > {factor * self.translation_cm:.3g} cm"
+            )
+        if s.time_ms is not None and s.time_ms > factor * self.time_ms:
+            out.append(f"time {s.time_ms:.3g} ms > {factor * self.time_ms:.3g} ms")
+        return out
+
+
+def combine(*spreads: Spread, scale: float = 1.0) -> Spread:
+    """Root-sum-square of independent error sources, times ``scale``."""
+
+    def rss(values: list[float | None]) -> float | None:
+        if any(v is None for v in values):
+            return None
+        return scale * math.sqrt(sum(float(v) ** 2 for v in values))  # type: ignore[arg-type]
+
+    return Spread(
+        rotation_deg=rss([s.rotation_deg for s in spreads]),
+        translation_cm=rss([s.translation_cm for s in spreads]),
+        time_ms=rss([s.time_ms for s in spreads]),
+    )
+
+
+def three_sigma(s: Spread) -> Spread:
+    def x3(v: float | None) -> float | None:
+        return None if v is None else 3 * v
+
+    return Spread(
+        rotation_deg=x3(s.rotation_deg), translation_cm=x3(s.translation_cm), time_ms=x3(s.time_ms)
+    )
+
+
+def judge(
+    *,
+    residual: Residual | None,
+    residual_name: str,
+    overlap_fraction: float,
+    uncertainty: Spread,
+    last_epoch_change: Spread,
+    change_from_prior: Spread,
+    at_bound: list[str],
+    time_kept: bool,
+    time_note: str,
+    open_scene: str | None,
+    tolerance: Tolerance,
+) -> tuple[str, list[str]]:
+    """The verdict and its reasons, most decisive first."""
+    unreliable: list[str] = []
+    review: list[str] = []
+    if residual is None or not math.isfinite(residual.after) or residual.samples == 0:
+        unreliable.append(
+            "no evidence: none of its observations fall in space another sensor's NeRF "
+            "was trained on"
+        )
+    else:
+        moved = bool(tolerance.exceeded(change_from_prior, 0.5))
+        if moved and residual.after > WORSE_FIT * residual.before:
+            unreliable.append(
+                f"{residual_name} got worse than at the prior "
+                f"({residual.before:.4g} → {residual.after:.4g}) after moving away from it"
+            )
+        if overlap_fraction < MIN_OVERLAP:
+            review.append(
+                f"thin evidence: {100 * overlap_fraction:.0f}% of its probe rays fall in "
+                "space another sensor's NeRF was trained on"
+            )
+    if at_bound:
+        unreliable.append(
+            f"correction at its bound ({', '.join(at_bound)}): the prior may be further "
+            "off than the bound allows"
+        )
+    three = three_sigma(uncertainty)
+    far = tolerance.exceeded(three, UNRELIABLE_FACTOR)
+    if far:
+        unreliable.append(
+            f"poorly constrained: 3σ {'; '.join(far)} (×{UNRELIABLE_FACTOR:g} the tolerance)"
+        )
+    else:
+        near = tolerance.exceeded(three)
+        if near:
+            review.append(f"uncertain: 3σ {'; '.join(near)}")
+    still = tolerance.exceeded(last_epoch_change, SETTLED_SHARE)
+    if still:
+        review.append(f"not settled: moved {'; '.join(still)} over the last epoch")
+    if time_kept:
+        review.append(time_note)
+    if open_scene:
+        review.append(open_scene)
+    if unreliable:
+        return "unreliable", unreliable + review
+    if review:
+        return "review", review
+    ok = "3σ within tolerance"
+    if residual is not None:
+        ok = f"{residual_name} {residual.before:.4g} at the prior, {residual.after:.4g} now; " + ok
+    return "ok", [ok]
