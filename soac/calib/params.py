@@ -51,6 +51,7 @@ class CalibrationModel(nn.Module):
             self.register_buffer(f"prior_R_{sid}", T[:3, :3].clone())
             self.register_buffer(f"prior_t_{sid}", T[:3, 3].clone())
             self.register_buffer(f"prior_dt_{sid}", torch.tensor(pose.time_offset_s, dtype=dtype))
+        self.prior_offsets_s = {sid: pose.time_offset_s for sid, pose in priors.items()}
         self.fixed_time = frozenset(self.corrections) if not learn_time else fixed_time
         for sid in self.fixed_time:
             if sid in self.corrections:
@@ -119,7 +120,11 @@ class CalibrationModel(nn.Module):
         with torch.no_grad():
             return {
                 sid: matrix_to_pose(
-                    self.extrinsic(sid).double().cpu(), float(self.time_offset(sid))
+                    self.extrinsic(sid).double().cpu(),
+                    # A kept offset is the prior's to the digit, not its float32 rounding.
+                    float(self.time_offset(sid))
+                    if self.learns_time(sid)
+                    else self.prior_offsets_s[sid],
                 )
                 for sid in self.sensor_ids
             }

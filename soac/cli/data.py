@@ -18,6 +18,7 @@ from soac.log.validate import DEFAULT_TIME_BOUND_S
 from soac.perturb import PerturbError, perturb_manifest
 from soac.summary import summarize
 from soac.synth import SynthConfig, generate
+from soac.trust.observability import scene_structure, time_observability
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -119,6 +120,23 @@ def _print_summary(log: DriveLog) -> None:
     )
 
 
+def observability_json(log: DriveLog) -> dict[str, object]:
+    """What the drive can pin down: per-sensor time observability, per-LiDAR structure."""
+    return {
+        "time": {sid: asdict(o) for sid, o in time_observability(log).items()},
+        "scene": {lid: asdict(s) for lid, s in scene_structure(log).items()},
+    }
+
+
+def _print_observability(log: DriveLog) -> None:
+    for sid, o in time_observability(log).items():
+        style = "green" if o.observable else "yellow"
+        console.print(f"[{style}]{sid}[/]: {o.describe()}", soft_wrap=True)
+    for lid, s in scene_structure(log).items():
+        style = "yellow" if s.open_scene else "green"
+        console.print(f"[{style}]{lid}[/]: {s.describe()}", soft_wrap=True)
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     try:
         report = check_log(args.log, time_bound_s=args.time_bound_ms * 1e-3, decode=True)
@@ -141,6 +159,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             out = {"ok": report.ok, "problems": [p.as_dict() for p in report.problems]}
             if report.log is not None:
                 out["summary"] = asdict(summarize(report.log))
+                out["observability"] = observability_json(report.log)
             print(json.dumps(out, indent=2))
             return 0 if report.ok else 1
         for p in report.problems:
@@ -152,6 +171,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             console.print(f"[red]{args.log}: {len(report.errors)} errors[/]")
             return 1
         _print_summary(report.log)
+        _print_observability(report.log)
         console.print(f"[green]{args.log}: valid[/] ({len(report.warnings)} warnings)")
         return 0
     finally:

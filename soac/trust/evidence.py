@@ -203,11 +203,16 @@ def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool)
     H = J.T @ J
     ridge = 1e-12 * float(torch.diagonal(H).max().clamp_min(1e-30))
     H_inv = torch.linalg.inv(H + ridge * torch.eye(n_params, dtype=H.dtype, device=dev))
-    scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
-    scores.index_add_(0, cluster, J * r[:, None])
-    meat = scores.T @ scores * (base / max(base - 1, 1))
-    cov = H_inv @ meat @ H_inv
     step = -H_inv @ (J.T @ r)
+    # Scores at the probe's optimum: at the estimate they would also carry the offset to
+    # it, which the step already reports.
+    r_opt = r + J @ step
+    scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
+    scores.index_add_(0, cluster, J * r_opt[:, None])
+    # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
+    # sandwich biased low, G/(G-P) does not.
+    meat = scores.T @ scores * (base / max(base - n_params, 1))
+    cov = H_inv @ meat @ H_inv
     return Evidence(before, after, int(r.numel()), overlap, cov.cpu(), step.cpu())
 
 

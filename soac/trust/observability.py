@@ -145,12 +145,16 @@ def scene_structure(log: DriveLog, max_frames: int = 20) -> dict[str, SceneStruc
             p = log.load_points(lidar.id, int(k))[:, :3]
             r = np.linalg.norm(p, axis=1)
             ranges.append(r[r > 1.0])
-        r = np.concatenate(ranges) if ranges else np.zeros(0)
-        far = float((r > FAR_RANGE_M).mean()) if r.size else 1.0
-        out[lidar.id] = SceneStructure(
-            returns=int(r.size),
-            median_range_m=float(np.median(r)) if r.size else 0.0,
-            far_fraction=far,
-            open_scene=far > MAX_FAR_FRACTION,
-        )
+        out[lidar.id] = structure_of(np.concatenate(ranges) if ranges else np.zeros(0))
     return out
+
+
+def structure_of(ranges: np.ndarray) -> SceneStructure:
+    """The structure figures of LiDAR return ranges ``(M,)`` in metres."""
+    far = float((ranges > FAR_RANGE_M).mean()) if ranges.size else 1.0
+    return SceneStructure(
+        returns=int(ranges.size),
+        median_range_m=float(np.median(ranges)) if ranges.size else 0.0,
+        far_fraction=far,
+        open_scene=far > MAX_FAR_FRACTION,
+    )

@@ -61,6 +61,24 @@ def test_validate_json(tiny_log: Path, capsys) -> None:
     doc = json.loads(out)
     assert doc["ok"] is True
     assert doc["summary"]["sensors"][0]["id"] == "cam_front"
+    time = doc["observability"]["time"]
+    assert set(time) == {"cam_left", "lidar_top"}
+    assert all({"signature_mps", "observable", "threshold_mps"} <= set(v) for v in time.values())
+    assert set(doc["observability"]["scene"]) == {"lidar_top"}
+
+
+def test_validate_reports_a_straight_drive(tmp_path: Path, capsys) -> None:
+    log = tmp_path / "straight"
+    assert (
+        run(
+            ["synth", str(log), "--frames", "4", "--size", "32x20", "--motion", "straight"], capsys
+        )[0]
+        == 0
+    )
+    code, out, _ = run(["validate", str(log)], capsys)
+    assert code == 0
+    assert "time offset unobservable" in out and "looks like a translation" in out
+    assert "median range" in out
 
 
 def test_validate_archives(tiny_log: Path, tmp_path: Path, capsys) -> None:

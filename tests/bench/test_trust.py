@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from soac.bench.trust import run_trust, scenarios
+from soac.synth import SynthConfig
+from tests.calib.conftest import TINY_OVERRIDES
+
+BASE = SynthConfig(frames=6, width=64, height=40, supersample=1, seed=4)
+
+
+def test_scenarios_cover_the_failure_modes() -> None:
+    by_name = {s.name: s for s in scenarios(BASE)}
+    assert {"good", "straight", "dynamic-unmasked", "bad-prior", "low-overlap"} <= set(by_name)
+    assert by_name["straight"].synth.motion == "straight"
+    assert by_name["dynamic-unmasked"].synth.dynamic and not by_name["dynamic-unmasked"].synth.masks
+    rot, trans, _ = by_name["bad-prior"].perturbation
+    # Per-axis errors that compose to 20° and 2 m.
+    assert abs(rot * 3**0.5 - 20.0) < 1e-9 and abs(trans * 3**0.5 - 2.0) < 1e-9
+    assert by_name["low-overlap"].synth.cameras == 4
+
+
+def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
+    out = tmp_path / "trust"
+    summary = run_trust(
+        BASE,
+        1,
+        out,
+        preset="paper",
+        device="cpu",
+        only=["good", "straight"],
+        overrides=TINY_OVERRIDES,
+        log_line=lambda _: None,
+    )
+    assert [r["scenario"] for r in summary["runs"]] == ["good", "straight"]
+    # Six steps of training cannot calibrate: every run is bad, and every one is flagged.
+    assert summary["bad_runs"] == 2 and summary["bad_runs_flagged"] == 2
+    assert summary["sensor_runs"] == 6
+    straight = summary["runs"][1]["sensors"]
+    assert all(s["time_offset"] == "kept-prior" for s in straight.values())
+    table = (out / "trust.md").read_text()
+    assert "| straight | 0 |" in table and "flagged review or unreliable: 2" in table
+    assert json.loads((out / "trust.json").read_text())["bad_runs"] == 2
+    # Re-assessing from the kept checkpoints reproduces the estimates without retraining.
+    first = (out / "good" / "result_seed0.json").read_text()
+    again = run_trust(
+        BASE,
+        1,
+        out,
+        preset="paper",
+        device="cpu",
+        only=["good"],
+        overrides=TINY_OVERRIDES,
+        reassess=True,
+        log_line=lambda _: None,
+    )
+    a, b = json.loads(first), json.loads((out / "good" / "result_seed0.json").read_text())
+    for sid in a["sensors"]:
+        assert a["sensors"][sid]["matrix"] == b["sensors"][sid]["matrix"]
+    assert again["runs"][0]["sensors"].keys() == summary["runs"][0]["sensors"].keys()

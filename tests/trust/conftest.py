@@ -1,0 +1,27 @@
+from __future__ import annotations
+
+import pytest
+
+from soac.log import DriveLog, copy_log, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+
+def _log(tmp_path_factory: pytest.TempPathFactory, motion: str) -> DriveLog:
+    root = tmp_path_factory.mktemp(f"trust-{motion}")
+    cfg = SynthConfig(frames=6, width=64, height=40, supersample=1, seed=3, motion=motion)
+    clean = read_log(generate(root / "clean", cfg).root)
+    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=1)
+    return read_log(copy_log(clean, root / "perturbed", manifest))
+
+
+@pytest.fixture(scope="session")
+def curve_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    """3 cameras + LiDAR on a weaving drive with speed changes, priors perturbed."""
+    return _log(tmp_path_factory, "curve")
+
+
+@pytest.fixture(scope="session")
+def straight_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    """The same rig on a straight line at constant speed, priors perturbed."""
+    return _log(tmp_path_factory, "straight")

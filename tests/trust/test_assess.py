@@ -1,0 +1,88 @@
+"""Quality blocks of real (tiny) calibration runs."""
+
+from __future__ import annotations
+
+import json
+
+from soac.calib import calibrate
+from soac.log import DriveLog
+from soac.log.schema import CalibrationResult
+from soac.trust.schema import SensorQuality
+from tests.calib.conftest import tiny_config
+
+
+def run(log: DriveLog, **overrides: object) -> CalibrationResult:
+    return calibrate(log, tiny_config(**overrides))
+
+
+def test_every_sensor_gets_evidence_uncertainty_and_a_verdict(curve_log: DriveLog) -> None:
+    result = run(curve_log)
+    extra = result.model_extra or {}
+    verdicts = []
+    for sid, r in result.sensors.items():
+        q = r.quality
+        assert q["verdict"] in ("ok", "review", "unreliable") and q["reasons"]
+        verdicts.append(q["verdict"])
+        if sid == curve_log.reference:
+            continue
+        parsed = SensorQuality.model_validate(q)
+        assert parsed.time_offset == "estimated"
+        assert 0.0 <= parsed.overlap_fraction <= 1.0
+        assert parsed.last_epoch_change.rotation_deg is not None
+        if sid.startswith("cam"):
+            assert parsed.photometric_rmse is not None and parsed.depth_l1_m is None
+            assert parsed.own_fit_rmse is not None
+        else:
+            assert parsed.depth_l1_m is not None and parsed.photometric_rmse is None
+    order = {"ok": 0, "review": 1, "unreliable": 2}
+    assert extra["verdict"] == max(verdicts, key=order.__getitem__)
+    assert all(v["observable"] for v in extra["observability"]["time"].values())
+    assert set(extra["observability"]["scene"]) == {"lidar_top"}
+    # The quality block is plain JSON (no NaN or infinity), as the spec's result must be.
+    json.dumps(result.model_dump(mode="json"), allow_nan=False)
+
+
+def test_untrained_fields_are_never_trusted(curve_log: DriveLog) -> None:
+    result = run(curve_log, epochs=1, steps_per_epoch=1)
+    for sid, r in result.sensors.items():
+        if sid != curve_log.reference:
+            assert r.quality["verdict"] != "ok", (sid, r.quality["reasons"])
+
+
+def test_straight_drive_keeps_the_prior_time_offsets(straight_log: DriveLog) -> None:
+    result = run(straight_log)
+    priors = straight_log.priors()
+    extra = result.model_extra or {}
+    assert any("unobservable" in w for w in extra["warnings"])
+    for sid, r in result.sensors.items():
+        if sid == straight_log.reference:
+            continue
+        assert r.time_offset_s == priors[sid].time_offset_s
+        q = r.quality
+        assert q["time_offset"] == "kept-prior"
+        assert q["uncertainty"]["time_ms"] is None
+        assert q["verdict"] != "ok"
+        assert any("unobservable" in reason for reason in q["reasons"])
+        assert extra["observability"]["time"][sid]["time_offset"] == "kept-prior"
+
+
+def test_learning_time_anyway_is_a_choice(straight_log: DriveLog) -> None:
+    result = run(straight_log, unobservable_time="learn")
+    priors = straight_log.priors()
+    moved = [
+        sid
+        for sid, r in result.sensors.items()
+        if sid != straight_log.reference and r.time_offset_s != priors[sid].time_offset_s
+    ]
+    assert moved
+    assert all(
+        r.quality["time_offset"] == "estimated"
+        for s, r in result.sensors.items()
+        if s != straight_log.reference
+    )
+
+
+def test_quality_can_be_switched_off(curve_log: DriveLog) -> None:
+    result = run(curve_log, quality=False)
+    assert all(r.quality == {} for r in result.sensors.values())
+    assert "verdict" not in (result.model_extra or {})

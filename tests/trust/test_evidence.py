@@ -1,0 +1,103 @@
+from __future__ import annotations
+
+import math
+
+import torch
+
+from soac.calib.params import CalibrationModel
+from soac.geometry.se3 import pose_to_matrix
+from soac.geometry.trajectory import Trajectory
+from soac.log import DriveLog
+from soac.trust.evidence import Probe, delta_to, evaluate, perturbed_poses, spread_of
+
+
+def linear_probe(
+    A: torch.Tensor, x_true: torch.Tensor, x_hat: torch.Tensor, gen: torch.Generator
+) -> Probe:
+    """Residuals ``A (x_hat + Δ) - b`` with noise shared within clusters of 20 rows."""
+    n = A.shape[0]
+    clusters = torch.arange(n) // 20
+    shared = torch.randn(int(clusters.max()) + 1, generator=gen, dtype=torch.float64)[clusters]
+    b = A @ x_true + 0.05 * shared + 0.01 * torch.randn(n, generator=gen, dtype=torch.float64)
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        return A @ (x_hat + delta) - b
+
+    return Probe("linear", "photometric", residual, clusters, n)
+
+
+def test_gauss_newton_step_and_sandwich_covariance_match_a_linear_problem() -> None:
+    gen = torch.Generator().manual_seed(0)
+    # Rows of one cluster look alike, as neighbouring pixels of a patch do.
+    per_cluster = torch.randn(30, 7, generator=gen, dtype=torch.float64)
+    A = per_cluster.repeat_interleave(20, 0) + 0.2 * torch.randn(
+        600, 7, generator=gen, dtype=torch.float64
+    )
+    x_true = torch.zeros(7, dtype=torch.float64)
+    x_hat = torch.full((7,), 0.01, dtype=torch.float64)
+    estimates, covs = [], []
+    for _ in range(300):
+        probe = linear_probe(A, x_true, x_hat, gen)
+        ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
+        assert ev.step is not None and ev.covariance is not None
+        # Linear: the step lands exactly on the least-squares optimum.
+        estimates.append(x_hat + ev.step.double())
+        covs.append(ev.covariance)
+    est = torch.stack(estimates)
+    empirical = est.var(0)
+    predicted = torch.stack(covs).mean(0).diagonal()
+    ratio = predicted / empirical
+    assert bool(((ratio > 0.7) & (ratio < 1.4)).all()), ratio
+    # Treating every row as independent would claim far more certainty than there is.
+    naive = (0.05**2 + 0.01**2) * torch.linalg.inv(A.T @ A).diagonal()
+    assert bool((predicted > 5 * naive).all())
+
+
+def test_before_after_overlap_and_units() -> None:
+    gen = torch.Generator().manual_seed(1)
+    A = torch.randn(200, 7, generator=gen, dtype=torch.float64)
+    probe = linear_probe(
+        A, torch.zeros(7, dtype=torch.float64), torch.zeros(7, dtype=torch.float64), gen
+    )
+    back = torch.full((7,), 0.5, dtype=torch.float64)
+    ev = evaluate([probe], back, learn_time=False)
+    assert ev.before > 5 * ev.after
+    assert ev.samples == 200 and math.isclose(ev.overlap_fraction, 200 / 3 / 200)
+    assert ev.covariance is not None and ev.covariance.shape == (6, 6)
+    s = spread_of(ev.covariance, False, covariance=True)
+    assert s["time_ms"] is None and s["rotation_deg"] is not None
+    step = spread_of(
+        torch.tensor([0.0, 0.0, math.radians(2.0), 0.03, 0.04, 0.0, 0.005], dtype=torch.float64),
+        True,
+        covariance=False,
+    )
+    assert math.isclose(step["rotation_deg"], 2.0) and math.isclose(step["translation_cm"], 5.0)
+    assert math.isclose(step["time_ms"], 5.0)
+
+
+def test_no_probe_data_means_no_evidence() -> None:
+    empty = Probe(
+        "x",
+        "depth",
+        lambda d: torch.zeros(0, dtype=torch.float64),
+        torch.zeros(0, dtype=torch.long),
+        100,
+    )
+    ev = evaluate([empty], torch.zeros(7, dtype=torch.float64), learn_time=True)
+    assert ev.covariance is None and ev.samples == 0 and ev.overlap_fraction == 0.0
+
+
+def test_delta_to_the_prior_reproduces_the_prior_poses(curve_log: DriveLog) -> None:
+    s = curve_log.trajectory_samples
+    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float64)
+    priors = curve_log.priors()
+    truth = curve_log.ground_truth()
+    assert truth is not None
+    # Start the model at ground truth, then ask for the Δ that leads to the prior.
+    model = CalibrationModel(truth, curve_log.reference, traj, 2.0, 0.5)
+    sid = "cam_front_left"
+    t = traj.time_s([f.t_us for f in curve_log.frames[sid]])
+    delta = delta_to(model, sid, priors[sid])
+    got = perturbed_poses(model, sid, t, delta)
+    want = traj(t + priors[sid].time_offset_s) @ pose_to_matrix(priors[sid])
+    assert torch.allclose(got, want, atol=1e-9)
