@@ -56,12 +56,44 @@ def drift(result: CalibrationResult, current: VehicleCalibration | None) -> dict
     }
 
 
-def accept(vehicle: VehicleRecord, job: JobRecord, result: CalibrationResult) -> None:
+class UnreliableResult(ValueError):
+    """A result whose verdict is ``unreliable``, accepted without an override."""
+
+
+def unreliable_reasons(result: CalibrationResult) -> list[str]:
+    """``sensor: first reason`` for every sensor whose verdict is ``unreliable``."""
+    return [
+        f"{sid}: {(s.quality.get('reasons') or ['unreliable'])[0]}"
+        for sid, s in result.sensors.items()
+        if s.quality.get("verdict") == "unreliable"
+    ]
+
+
+def accept(
+    vehicle: VehicleRecord,
+    job: JobRecord,
+    result: CalibrationResult,
+    override: str | None = None,
+) -> None:
+    """Make ``result`` the vehicle's current calibration.
+
+    An ``unreliable`` result is refused unless ``override`` says why it is accepted anyway;
+    the override is kept in the vehicle's history.
+    """
+    bad = unreliable_reasons(result)
+    if bad and not override:
+        raise UnreliableResult(
+            "the result's verdict is unreliable ("
+            + "; ".join(bad)
+            + "); accept with an override and a reason to make it current anyway"
+        )
     cal = VehicleCalibration(
         job_id=job.id,
         drive_log_id=job.drive_log_id,
         accepted_at=utcnow(),
         sensors=result_poses(result),
+        verdict=(result.model_extra or {}).get("verdict"),
+        override=override if bad else None,
     )
     vehicle.current = cal
     vehicle.history.append(cal)

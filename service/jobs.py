@@ -195,6 +195,8 @@ class Jobs:
             result_url=f"{base}/v1/jobs/{rec.id}/result" if succeeded else None,
             previews_url=f"{base}/v1/jobs/{rec.id}/previews" if succeeded else None,
             webhooks=rec.webhooks,
+            verdict=rec.verdict,
+            sensor_verdicts=rec.sensor_verdicts,
         )
 
     # -- cancel --------------------------------------------------------------------------
@@ -223,15 +225,18 @@ class Jobs:
         return rec
 
     # -- accept --------------------------------------------------------------------------
-    def accept(self, rec: JobRecord) -> JobRecord:
+    def accept(self, rec: JobRecord, override: str | None = None) -> JobRecord:
         """Make ``rec``'s result its vehicle's current calibration (tenant checked by the
-        caller)."""
+        caller); an ``unreliable`` one only with an ``override`` reason."""
         if rec.state is not JobState.succeeded:
             raise Conflict(f"job {rec.id} is {rec.state.value}; a result exists once it succeeded")
         if rec.vehicle_id is None:
             raise Conflict(f"job {rec.id}: its drive log names no vehicle_id")
         result = CalibrationResult.model_validate_json(self.storage.result_path(rec.id).read_text())
-        self.storage.update_vehicle(
-            rec.tenant, rec.vehicle_id, lambda v: fleet.accept(v, rec, result)
-        )
+        try:
+            self.storage.update_vehicle(
+                rec.tenant, rec.vehicle_id, lambda v: fleet.accept(v, rec, result, override)
+            )
+        except fleet.UnreliableResult as exc:
+            raise Conflict(f"job {rec.id}: {exc}") from exc
         return self.storage.update_job(rec.id, lambda r: setattr(r, "accepted_at", utcnow()))

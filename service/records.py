@@ -134,6 +134,9 @@ class JobRecord(_Record):
     previews: list[str] = Field(default_factory=list)
     accepted_at: datetime | None = None
     webhooks: list[WebhookStatus] = Field(default_factory=list)
+    verdict: str | None = None
+    """The result's overall trust verdict (``ok``, ``review``, ``unreliable``)."""
+    sensor_verdicts: dict[str, str] = Field(default_factory=dict)
 
 
 class VehicleCalibration(_Record):
@@ -143,6 +146,10 @@ class VehicleCalibration(_Record):
     drive_log_id: str
     accepted_at: datetime
     sensors: dict[str, SensorPose]
+    verdict: str | None = None
+    """The result's trust verdict when it was accepted."""
+    override: str | None = None
+    """Why an ``unreliable`` result was accepted anyway; ``None`` when no override was needed."""
 
 
 class VehicleRecord(_Record):

@@ -175,6 +175,29 @@ class JobOut(BaseModel):
     result_url: str | None
     previews_url: str | None
     webhooks: list[WebhookStatus]
+    verdict: str | None = Field(
+        None, description="the result's trust verdict once succeeded: ok, review or unreliable"
+    )
+    sensor_verdicts: dict[str, str] = Field(
+        default_factory=dict, description="per-sensor verdicts once succeeded"
+    )
+
+
+class AcceptIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"override": "checked the LiDAR overlay by hand; the rig was re-mounted"}]
+        },
+    )
+
+    override: str | None = Field(
+        None,
+        min_length=3,
+        max_length=500,
+        description="why a result whose verdict is unreliable is accepted anyway; "
+        "without it such a result is refused (409)",
+    )
 
 
 class JobPage(BaseModel):

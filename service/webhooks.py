@@ -78,6 +78,8 @@ def event_body(record: JobRecord, event: str, base_url: str = "") -> bytes:
         "vehicle_id": record.vehicle_id,
         "error": record.error,
         "result_url": f"{base_url}/v1/jobs/{record.id}/result",
+        "verdict": record.verdict,
+        "sensor_verdicts": record.sensor_verdicts,
     }
     payload = {"type": event, "timestamp": utcnow().isoformat(), "data": data}
     return json.dumps(payload, separators=(",", ":")).encode()

@@ -169,9 +169,15 @@ def run_calibration(job_id: str) -> dict[str, Any]:
     write_json_atomic(storage.result_path(job_id), result.model_dump_json(indent=2))
     previews = _previews(storage, job_id, drive_log, priors, result_poses(result))
 
+    extra = result.model_extra or {}
+
     def succeed(r: JobRecord) -> None:
         _end(r, JobState.succeeded, reporter, None)
         r.previews = previews
+        r.verdict = extra.get("verdict")
+        r.sensor_verdicts = {
+            sid: s.quality["verdict"] for sid, s in result.sensors.items() if "verdict" in s.quality
+        }
 
     rec = storage.update_job(job_id, succeed)
     _publish_state(conn, rec)

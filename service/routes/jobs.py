@@ -13,7 +13,15 @@ from service import queue as jobqueue
 from service.deps import Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError
 from service.records import JobState
-from service.schemas import ErrorOut, JobCreate, JobOut, JobPage, PreviewList, PreviewOut
+from service.schemas import (
+    AcceptIn,
+    ErrorOut,
+    JobCreate,
+    JobOut,
+    JobPage,
+    PreviewList,
+    PreviewOut,
+)
 from service.storage import NotFound
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
@@ -110,9 +118,17 @@ def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
     responses={**_404, **_409},
     summary="Make a succeeded job's result its vehicle's current calibration",
 )
-def accept_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JobOut:
+def accept_job(
+    job_id: str,
+    body: AcceptIn | None = None,
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> JobOut:
+    """A result whose verdict is ``unreliable`` is refused (409, naming the sensors and
+    reasons) unless the body gives an ``override`` reason, which the vehicle's history keeps."""
     try:
-        return p.jobs.present(p.jobs.accept(_job(p, who, job_id)))
+        override = body.override if body is not None else None
+        return p.jobs.present(p.jobs.accept(_job(p, who, job_id), override))
     except Conflict as exc:
         raise HTTPException(409, str(exc)) from exc
 

@@ -43,3 +43,36 @@ def test_request_then_vehicle_then_log(tiny_log: Path) -> None:
     d = drift(moved, vehicle.current)["sensors"]["cam_left"]
     assert d["translation_m"] > 0.5 and d["time_offset_ms"] == pytest.approx(40.0)
     assert drift(moved, None) is None
+
+
+def test_unreliable_result_needs_an_override(tiny_log: Path) -> None:
+    from service.fleet import UnreliableResult
+
+    log = read_log(tiny_log)
+    quality = {
+        "cam_left": {"verdict": "review", "reasons": ["uncertain"]},
+        "lidar_top": {"verdict": "unreliable", "reasons": ["correction at its bound (time)"]},
+    }
+    result = build_result(
+        log, log.priors(), method="soac", runtime_s=1.0, device="cpu", quality=quality,
+        verdict="unreliable",
+    )  # fmt: skip
+    job = JobRecord(
+        id="job_2", tenant="acme", drive_log_id="log_1", vehicle_id="veh-001",
+        request=JobRequestRecord(drive_log_id="log_1"),
+    )  # fmt: skip
+    vehicle = VehicleRecord(vehicle_id="veh-001", tenant="acme")
+    with pytest.raises(UnreliableResult, match=r"lidar_top: correction at its bound"):
+        accept(vehicle, job, result)
+    assert vehicle.current is None and vehicle.history == []
+    accept(vehicle, job, result, override="re-mounted, checked by hand")
+    assert vehicle.current is not None and vehicle.current.override == "re-mounted, checked by hand"
+    assert vehicle.current.verdict == "unreliable"
+    # A result that is merely worth a review needs no override, and records none.
+    quality["lidar_top"] = {"verdict": "review", "reasons": ["open scene"]}
+    fine = build_result(
+        log, log.priors(), method="soac", runtime_s=1.0, device="cpu", quality=quality,
+        verdict="review",
+    )  # fmt: skip
+    accept(vehicle, job, fine, override="not needed")
+    assert vehicle.current.override is None and vehicle.current.verdict == "review"

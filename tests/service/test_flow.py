@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from soac.log.schema import CalibrationResult
-from tests.service.conftest import Service, start_job, wait_state
+from tests.service.conftest import TINY, Service, start_job, wait_state
 
 pytestmark = pytest.mark.slow
 
@@ -74,15 +74,36 @@ def test_accepted_result_becomes_the_vehicles_start_and_drift_is_reported(
     service: Service, drive_log: dict[str, Any]
 ) -> None:
     with service.client() as c:
-        first = wait_state(c, start_job(c, drive_log["id"])["id"], ("succeeded", "failed"))
+        # A tolerance nothing can meet makes every sensor's verdict unreliable.
+        strict = {**TINY, "ok_tolerance": [1e-9, 1e-9, 1e-9]}
+        first = wait_state(
+            c, start_job(c, drive_log["id"], config=strict)["id"], ("succeeded", "failed")
+        )
         assert first["state"] == "succeeded"
         assert first["prior_source"] in ("log", "vehicle")
-        accepted = c.post(f"/v1/jobs/{first['id']}:accept")
+        assert first["verdict"] == "unreliable"
+        assert first["sensor_verdicts"]["cam_front"] == "ok"
+        assert first["sensor_verdicts"]["lidar_top"] == "unreliable"
+        before = c.get("/v1/vehicles/synth-0002/calibrations")
+        refused = c.post(f"/v1/jobs/{first['id']}:accept")
+        assert refused.status_code == 409
+        assert "unreliable" in refused.text and "lidar_top" in refused.text
+        assert "override" in refused.text
+        after = c.get("/v1/vehicles/synth-0002/calibrations")
+        assert after.status_code == before.status_code and after.text == before.text
+        assert c.get(f"/v1/jobs/{first['id']}").json()["accepted_at"] is None
+        bad = c.post(f"/v1/jobs/{first['id']}:accept", json={"override": 5})
+        assert bad.status_code == 422 and "override" in bad.text
+        accepted = c.post(
+            f"/v1/jobs/{first['id']}:accept", json={"override": "overlay checked by hand"}
+        )
         assert accepted.status_code == 200, accepted.text
         assert accepted.json()["accepted_at"] is not None
 
         history = c.get("/v1/vehicles/synth-0002/calibrations").json()
         assert history["current"]["job_id"] == first["id"]
+        assert history["current"]["verdict"] == "unreliable"
+        assert history["current"]["override"] == "overlay checked by hand"
         assert history["calibrations"][0]["job_id"] == first["id"]
         assert history["calibrations"][0]["current"] is True
         first_result = c.get(first["result_url"]).json()
@@ -105,8 +126,12 @@ def test_accepted_result_becomes_the_vehicles_start_and_drift_is_reported(
             drift["sensors"]["lidar_top"]["rotation_deg"], abs=1e-3
         )
 
-        assert c.post(f"/v1/jobs/{second['id']}:accept").status_code == 200
+        accept = c.post(f"/v1/jobs/{second['id']}:accept", json={"override": "test run"})
+        assert accept.status_code == 200, accept.text
         history = c.get("/v1/vehicles/synth-0002/calibrations").json()
+        # An override is kept only where it was needed.
+        needed = second["verdict"] == "unreliable"
+        assert history["current"]["override"] == ("test run" if needed else None)
         assert [h["job_id"] for h in history["calibrations"][:2]] == [second["id"], first["id"]]
         assert [h["current"] for h in history["calibrations"][:2]] == [True, False]
         assert {first["id"], second["id"]} <= set(history["jobs"])

@@ -94,6 +94,15 @@ def test_success_webhook_is_signed_and_retried(service: Service, drive_log: dict
             assert payload["type"] == "job.succeeded"
             assert payload["data"]["job_id"] == job["id"]
             assert payload["data"]["state"] == "succeeded"
+            # The verdict travels with the event, so a fleet system can act without polling.
+            assert payload["data"]["verdict"] in ("ok", "review", "unreliable")
+            assert payload["data"]["sensor_verdicts"]["cam_front"] == "ok"
+            assert set(payload["data"]["sensor_verdicts"]) == {
+                "cam_front",
+                "cam_front_left",
+                "cam_front_right",
+                "lidar_top",
+            }
         times = [t for _, _, t in receiver.deliveries]
         gaps = [b - a for a, b in itertools.pairwise(times)]
         # Back-off of 0.3 s doubling (the tests' setting): each gap at least its delay.
