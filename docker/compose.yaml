@@ -10,7 +10,7 @@ services:
   redis:
     image: redis:7.2-alpine
     # Jobs must survive a restart (AOF) and must never be evicted under memory pressure.
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec",
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "always",
               "--maxmemory-policy", "noeviction", "--save", ""]
     volumes:
       - redis-data:/data

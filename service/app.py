@@ -6,13 +6,13 @@ import asyncio
 import contextlib
 from collections.abc import AsyncIterator
 
-import redis.asyncio as aredis
 from fastapi import FastAPI
 
 from service import queue as jobqueue
 from service.auth import KeyRing
 from service.deps import Parts
 from service.jobs import Jobs
+from service.reaper import Reaper
 from service.routes import drive_logs, health, jobs, vehicles
 from service.settings import ServiceSettings
 from service.storage import Storage
@@ -44,14 +44,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             keys=KeyRing(storage.keys_file),
             jobs=Jobs(settings, storage, conn),
         )
-        app.state.aconn = aredis.Redis.from_url(url)
+        app.state.aconn = jobqueue.aconnect(url)
         stop = asyncio.Event()
         delivery = asyncio.create_task(Deliverer(settings, conn, storage).run(stop))
+        reaper = asyncio.create_task(Reaper(settings, conn, storage).run(stop))
         try:
             yield
         finally:
             stop.set()
             await delivery
+            await reaper
             await app.state.aconn.aclose()
             conn.close()
 

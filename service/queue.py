@@ -11,6 +11,10 @@ from datetime import UTC, datetime
 from typing import Any
 
 from redis import Redis
+from redis import asyncio as aredis
+from redis.asyncio.retry import Retry as AsyncRetry
+from redis.backoff import ExponentialBackoff
+from redis.retry import Retry as RedisRetry
 from rq import Queue, Retry, Worker
 from rq.job import Job, JobStatus
 from rq.serializers import JSONSerializer
@@ -29,7 +33,25 @@ def events_key(job_id: str) -> str:
 
 
 def connect(url: str) -> Redis:
-    return Redis.from_url(url, health_check_interval=30)
+    """A connection that rides out a Redis restart (AOF reload takes a second or two):
+    commands that meet a connection or timeout error (a loading Redis included) are retried
+    with a growing back-off for about half a minute.
+
+    Only ``retry`` is set, not ``retry_on_error``: ``SpawnWorker`` rebuilds the connection in
+    each horse from the ``repr`` of its keyword arguments, dropping ``retry`` but choking on
+    a list of exception classes.
+    """
+    return Redis.from_url(
+        url, health_check_interval=30, retry=RedisRetry(ExponentialBackoff(cap=4.0, base=0.1), 12)
+    )
+
+
+def aconnect(url: str) -> aredis.Redis:
+    """The asyncio twin of :func:`connect`, for the event streams."""
+    return aredis.Redis.from_url(
+        url,
+        retry=AsyncRetry(ExponentialBackoff(cap=4.0, base=0.1), 12),
+    )
 
 
 def queue(conn: Redis, name: str) -> Queue:

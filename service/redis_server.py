@@ -43,9 +43,11 @@ class RedisServer:
             "--bind", "127.0.0.1",
             "--port", str(self.port),
             "--dir", str(self.data_dir.resolve()),
-            # Jobs and queue state must survive a restart and must never be evicted.
+            # Jobs and queue state must survive a restart, a crash included (an accepted
+            # job must never vanish: fsync on every write, cheap at a job queue's rates),
+            # and must never be evicted.
             "--appendonly", "yes",
-            "--appendfsync", "everysec",
+            "--appendfsync", "always",
             "--maxmemory-policy", "noeviction",
             "--save", "",
             "--protected-mode", "yes",
@@ -77,6 +79,12 @@ class RedisServer:
         try:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would: no final flush."""
+        if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
 

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -53,12 +54,17 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
         "SOAC_JOB_TIMEOUT_S": str(settings.job_timeout_s),
     }
     gpus = gpu_count() if settings.workers else 0
-    workers = []
+    workers: list[subprocess.Popen[bytes]] = []
+    stopping = threading.Event()
     try:
         for i in range(settings.workers):
             cmd = worker_command(i, gpus)
             workers.append(subprocess.Popen(cmd, env=env, start_new_session=True))
             say(f"worker {i + 1}/{settings.workers} on {'GPU ' + str(i % gpus) if gpus else 'CPU'}")
+        if workers:
+            threading.Thread(
+                target=_supervise, args=(workers, gpus, env, stopping, say), daemon=True
+            ).start()
         config = uvicorn.Config(
             create_app(settings),
             host=settings.host,
@@ -74,6 +80,7 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
         server.run()
         return 0
     finally:
+        stopping.set()
         stop_workers(workers)
         if redis is not None:
             redis.stop()
@@ -94,6 +101,25 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0
             pass
         time.sleep(0.2)
     raise RuntimeError(f"service at {url} not ready after {timeout_s:.0f} s")
+
+
+def _supervise(
+    workers: list[subprocess.Popen[bytes]],
+    gpus: int,
+    env: dict[str, str],
+    stopping: threading.Event,
+    say: Callable[[str], None],
+    poll_s: float = 1.0,
+) -> None:
+    """Restart a worker that died (killed, lost its Redis for too long): its job, if any, is
+    retried by the API's reaper from its checkpoint."""
+    while not stopping.wait(poll_s):
+        for i, w in enumerate(workers):
+            if w.poll() is not None and not stopping.is_set():
+                say(f"worker {i + 1} exited with {w.returncode}; restarting it")
+                workers[i] = subprocess.Popen(
+                    worker_command(i, gpus), env=env, start_new_session=True
+                )
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:

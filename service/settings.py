@@ -54,8 +54,11 @@ class ServiceSettings(BaseSettings):
     """How long an ``Idempotency-Key`` is remembered."""
     sse_heartbeat_s: float = Field(15.0, gt=0)
     """Interval of keep-alive comments on the server-sent event stream."""
-    worker_heartbeat_s: int = Field(30, gt=0)
-    """How often a worker proves it is alive; ``/readyz`` counts live workers."""
+    worker_heartbeat_s: int = Field(10, gt=0)
+    """How often a worker proves it is alive; ``/readyz`` counts live workers, and a
+    running job whose worker missed two beats is treated as abandoned."""
+    reaper_interval_s: float = Field(3.0, gt=0)
+    """How often the API looks for jobs abandoned by dead workers."""
 
     def redis_url_or_fail(self) -> str:
         if not self.redis_url:

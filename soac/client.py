@@ -176,7 +176,15 @@ class SoacClient:
             except httpx.HTTPError:
                 pass  # the stream broke: poll instead
             while True:
-                job = self.job(job_id)
+                try:
+                    job = self.job(job_id)
+                except httpx.TransportError:
+                    # The API is restarting or briefly unreachable: nothing is lost on the
+                    # server side, so keep asking until the deadline.
+                    if deadline is not None and time.monotonic() > deadline:
+                        raise
+                    time.sleep(1.0)
+                    continue
                 if job["state"] in TERMINAL:
                     return job
                 if deadline is not None and time.monotonic() > deadline:

@@ -12,7 +12,7 @@ import os
 import time
 from typing import Any
 
-from redis import Redis
+from redis import Redis, RedisError
 from rq import get_current_job
 from rq.job import Job
 
@@ -27,6 +27,7 @@ from soac.calib.progress import CalibrationStopped, ProgressEvent
 from soac.log import read_log
 from soac.log.drivelog import DriveLog
 from soac.log.schema import CameraSensor, SensorPose
+from worker.lifeline import die_with_parent
 
 log = logging.getLogger("soac.worker")
 META_EVERY_S = 0.5
@@ -61,17 +62,26 @@ class _Reporter:
     def progress(self, event: ProgressEvent) -> None:
         data = event.as_dict()
         self.last = data
-        jobqueue.publish(self.conn, self.job_id, "progress", data)
         now = time.monotonic()
-        if self.job is not None and (now - self._meta_at >= META_EVERY_S or event.phase != "train"):
-            self.job.meta["progress"] = data
-            self.job.save_meta()
-            self._meta_at = now
+        # Progress is best-effort: a Redis restart must not cost an hour of calibration.
+        try:
+            jobqueue.publish(self.conn, self.job_id, "progress", data)
+            if self.job is not None and (
+                now - self._meta_at >= META_EVERY_S or event.phase != "train"
+            ):
+                self.job.meta["progress"] = data
+                self.job.save_meta()
+                self._meta_at = now
+        except RedisError:
+            log.warning("job %s: progress not published (Redis unavailable)", self.job_id)
 
     def should_stop(self) -> bool:
         now = time.monotonic()
         if not self._stop and now - self._stop_at >= STOP_POLL_S:
-            self._stop = jobqueue.cancel_requested(self.conn, self.job_id)
+            try:
+                self._stop = jobqueue.cancel_requested(self.conn, self.job_id)
+            except RedisError:
+                log.warning("job %s: cancel flag unreadable (Redis unavailable)", self.job_id)
             self._stop_at = now
         return self._stop
 
@@ -103,7 +113,12 @@ def _previews(
     return done
 
 
+class _Superseded(Exception):
+    """A newer attempt of the job has begun (or the job ended): this one must not finish it."""
+
+
 def run_calibration(job_id: str) -> dict[str, Any]:
+    die_with_parent()
     settings = ServiceSettings()
     storage = Storage(settings.data_dir)
     conn = jobqueue.connect(settings.redis_url_or_fail())
@@ -126,6 +141,12 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         rec = storage.update_job(job_id, begin)
     except _Skip:
         return {"state": "skipped"}
+    attempt = rec.attempts
+
+    def still_mine(r: JobRecord) -> None:
+        if r.state.terminal or r.attempts != attempt:
+            raise _Superseded
+
     _publish_state(conn, rec)
     if rec.state is JobState.cancelled:
         return {"state": rec.state.value}
@@ -155,12 +176,25 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         retrying = bool(job is not None and job.should_retry)
         state = JobState.queued if retrying else JobState.failed
         message = f"{type(exc).__name__}: {exc}"
-        rec = storage.update_job(job_id, lambda r: _end(r, state, reporter, message))
+
+        def end(r: JobRecord) -> None:
+            still_mine(r)
+            _end(r, state, reporter, message)
+
+        try:
+            rec = storage.update_job(job_id, end)
+        except _Superseded:
+            raise exc from None
         _publish_state(conn, rec)
         if not retrying:
             webhooks.schedule(conn, storage, rec, "job.failed")
         raise
 
+    try:
+        storage.update_job(job_id, still_mine)
+    except _Superseded:
+        log.warning("job %s: attempt %d superseded; its result is dropped", job_id, attempt)
+        return {"state": "superseded"}
     current = vehicle.current if vehicle is not None else None
     # The result's model allows extra fields; these are the service's additions to the spec.
     result.job_id = job_id
@@ -172,6 +206,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
     extra = result.model_extra or {}
 
     def succeed(r: JobRecord) -> None:
+        still_mine(r)
         _end(r, JobState.succeeded, reporter, None)
         r.previews = previews
         r.verdict = extra.get("verdict")
@@ -179,7 +214,10 @@ def run_calibration(job_id: str) -> dict[str, Any]:
             sid: s.quality["verdict"] for sid, s in result.sensors.items() if "verdict" in s.quality
         }
 
-    rec = storage.update_job(job_id, succeed)
+    try:
+        rec = storage.update_job(job_id, succeed)
+    except _Superseded:
+        return {"state": "superseded"}
     _publish_state(conn, rec)
     webhooks.schedule(conn, storage, rec, "job.succeeded")
     return {"state": rec.state.value}

@@ -12,7 +12,7 @@ from rich.table import Table
 from soac.calib.config import PRESETS, ConfigError, load_config_file, make_config
 from soac.calib.progress import CalibrationStopped, ProgressEvent
 from soac.calibration import calibration_from
-from soac.cli.common import CommandError, console, open_log
+from soac.cli.common import CommandError, console, open_log, print_verdicts
 from soac.evaluate import calibration_errors
 
 
@@ -116,5 +116,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             )
         table.add_row(*row)
     console.print(table)
+    print_verdicts(result.model_dump(mode="json"))
     console.print(f"wrote {args.out}")
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -35,3 +36,33 @@ def parse_size(text: str) -> tuple[int, int]:
     if not (16 <= w <= 8192 and 16 <= h <= 8192):
         raise CommandError(f"--size {text!r}: width and height must be 16 to 8192")
     return w, h
+
+
+_VERDICT_STYLE = {"ok": "green", "review": "yellow", "unreliable": "red"}
+
+
+def print_verdicts(result: dict[str, Any]) -> None:
+    """The trust verdict per sensor, its 1σ uncertainty and its decisive reason."""
+    if "verdict" not in result:
+        return
+    style = _VERDICT_STYLE.get(result["verdict"], "white")
+    console.print(f"verdict: [{style}]{result['verdict']}[/]")
+    for sid, s in result["sensors"].items():
+        q = s.get("quality") or {}
+        if "verdict" not in q or sid == result.get("reference_sensor"):
+            continue
+        u = q.get("uncertainty") or {}
+
+        def f(v: float | None, unit: str) -> str:
+            return "–" if v is None else f"{v:.2g}{unit}"
+
+        sigma = (
+            f"σ {f(u.get('rotation_deg'), '°')} {f(u.get('translation_cm'), 'cm')} "
+            f"{f(u.get('time_ms'), 'ms')}"
+        )
+        style = _VERDICT_STYLE.get(q["verdict"], "white")
+        console.print(
+            f"  {sid}: [{style}]{q['verdict']}[/] ({sigma}) {q['reasons'][0]}", soft_wrap=True
+        )
+    for w in result.get("warnings") or []:
+        console.print(f"  [yellow]warning[/]: {w}", soft_wrap=True)

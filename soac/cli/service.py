@@ -14,7 +14,7 @@ from typing import Any
 
 from rich.table import Table
 
-from soac.cli.common import CommandError, console, err_console
+from soac.cli.common import CommandError, console, err_console, print_verdicts
 
 
 def _settings(args: argparse.Namespace) -> Any:
@@ -207,3 +207,4 @@ def print_result(result: dict[str, Any], errors: dict[str, Any] | None = None) -
             )
         table.add_row(*row)
     console.print(table)
+    print_verdicts(result)

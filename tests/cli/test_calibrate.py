@@ -59,6 +59,9 @@ def test_calibrate_writes_a_result(log_dir: Path, tmp_path: Path, capsys) -> Non
     assert doc["format"] == "soac.calibration-result" and doc["method"] == "moisst"
     assert set(doc["sensors"]) == {"cam_front", "cam_front_left", "cam_front_right", "lidar_top"}
     assert "error vs ground truth" in text
+    # MOISST results are judged the same way, and the command line says so.
+    assert f"verdict: {doc['verdict']}" in text
+    assert f"lidar_top: {doc['sensors']['lidar_top']['quality']['verdict']} (σ" in text
     assert (ckpt / "checkpoint.pt").is_file()
     assert main(["evaluate", str(out), str(log_dir), "--json"]) == 0
 

@@ -1,0 +1,158 @@
+"""A whole service on one machine whose parts can be killed and restarted one by one.
+
+Redis (a real ``redis-server`` with AOF on a fixed port, so that a restart keeps its URL),
+the API (``soac serve --workers 0``) and any number of ``soac worker`` processes, each in its
+own session so that SIGKILL to its process group takes the worker and its horse, as losing
+the machine would. Used by the fault tests and by ``benchmarks/chaos.py``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TypeVar
+
+import httpx
+
+from service.auth import create_key
+from service.redis_server import RedisServer, free_port
+from service.storage import Storage
+
+T = TypeVar("T")
+
+
+@dataclass
+class Cluster:
+    root: Path
+    env_extra: dict[str, str] = field(default_factory=dict)
+    redis: RedisServer = field(init=False)
+    api: subprocess.Popen[bytes] | None = field(init=False, default=None)
+    workers: dict[int, subprocess.Popen[bytes]] = field(init=False, default_factory=dict)
+    port: int = field(init=False)
+    key: str = field(init=False)
+    _next_worker: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.redis = RedisServer(self.root / "redis")
+        self.port = free_port()
+        self.key = create_key(Storage(self.data_dir), "acme")
+
+    @property
+    def data_dir(self) -> Path:
+        return self.root / "data"
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def env(self) -> dict[str, str]:
+        return {
+            **os.environ,
+            "SOAC_REDIS_URL": self.redis.url,
+            "SOAC_DATA_DIR": str(self.data_dir),
+            **self.env_extra,
+        }
+
+    def client(self, timeout_s: float = 30.0) -> httpx.Client:
+        return httpx.Client(
+            base_url=self.url,
+            headers={"Authorization": f"Bearer {self.key}"},
+            timeout=timeout_s,
+        )
+
+    # -- parts ---------------------------------------------------------------------------
+    def start(self, workers: int = 1) -> Cluster:
+        self.redis.start()
+        self.start_api()
+        for _ in range(workers):
+            self.start_worker()
+        return self
+
+    def start_api(self) -> None:
+        log = (self.root / "api.log").open("ab")
+        cmd = [sys.executable, "-m", "soac.cli.main", "serve", "--workers", "0"]
+        self.api = subprocess.Popen(
+            [*cmd, "--port", str(self.port)], env=self.env(), stdout=log, stderr=subprocess.STDOUT
+        )
+        # /readyz also wants a live worker, and workers may come later: /healthz it is.
+        api = self.api
+        wait_for(lambda: api.poll() is not None or self._healthy(), 90, "the API")
+        if api.poll() is not None:
+            raise RuntimeError(f"soac serve exited with {api.returncode}; see {self.root}/api.log")
+
+    def _healthy(self) -> bool:
+        try:
+            return httpx.get(f"{self.url}/healthz", timeout=2.0).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    def stop_api(self, kill: bool = False) -> None:
+        if self.api is None:
+            return
+        self.api.send_signal(signal.SIGKILL if kill else signal.SIGTERM)
+        self.api.wait(30)
+        self.api = None
+
+    def start_worker(self) -> int:
+        i = self._next_worker
+        self._next_worker += 1
+        log = (self.root / f"worker{i}.log").open("ab")
+        self.workers[i] = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "worker", "--name", f"chaos-{i}-{os.getpid()}"],
+            env=self.env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        return i
+
+    def kill_worker(self, i: int) -> None:
+        """SIGKILL to the worker's whole process group: the worker and its horse."""
+        proc = self.workers.pop(i)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+
+    def kill_worker_only(self, i: int) -> None:
+        """SIGKILL to the worker process alone; its horse must follow it by itself."""
+        proc = self.workers.pop(i)
+        proc.kill()
+        proc.wait(10)
+
+    def restart_redis(self, crash: bool = False) -> None:
+        if crash:
+            self.redis.kill()
+        else:
+            self.redis.stop()
+        self.redis.start()
+
+    def stop(self) -> None:
+        for i in list(self.workers):
+            self.kill_worker(i)
+        self.stop_api()
+        self.redis.stop()
+
+
+def horses() -> list[int]:
+    out = subprocess.run(["pgrep", "-f", "main_work_horse"], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: float = 0.2) -> T:
+    """``predicate()``'s first truthy value, polled until ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(poll_s)

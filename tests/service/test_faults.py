@@ -1,0 +1,180 @@
+"""Faults: workers SIGKILLed mid-job, Redis and the API restarted, all while jobs run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from redis import Redis
+
+from soac.client import SoacClient
+from tests.service.cluster import Cluster, horses, wait_for
+from tests.service.conftest import TINY, upload
+
+pytestmark = pytest.mark.slow
+
+LONG = {**TINY, "epochs": 30, "steps_per_epoch": 4}
+FAST_FAULTS = {
+    "SOAC_WORKER_HEARTBEAT_S": "2",
+    "SOAC_REAPER_INTERVAL_S": "0.5",
+    "SOAC_JOB_RETRY_DELAYS_S": "[0]",
+}
+
+
+@pytest.fixture
+def cluster(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Cluster]:
+    retries = getattr(request, "param", 3)
+    c = Cluster(tmp_path / "cluster", {**FAST_FAULTS, "SOAC_JOB_RETRIES": str(retries)})
+    try:
+        yield c.start(workers=0)
+    finally:
+        c.stop()
+
+
+def _job(c: Cluster, log_id: str, config: dict[str, Any] | None = None) -> str:
+    with c.client() as http:
+        resp = http.post(
+            "/v1/jobs", json={"drive_log_id": log_id, "preset": "paper", "config": config or LONG}
+        )
+        assert resp.status_code == 202, resp.text
+        return str(resp.json()["id"])
+
+
+def _get(c: Cluster, job_id: str) -> dict[str, Any]:
+    with c.client() as http:
+        return dict(http.get(f"/v1/jobs/{job_id}").json())
+
+
+def _step(c: Cluster, job_id: str) -> int:
+    return int((_get(c, job_id)["progress"] or {}).get("step", 0))
+
+
+def _events(c: Cluster, job_id: str) -> list[tuple[str, dict[str, Any]]]:
+    r = Redis.from_url(c.redis.url)
+    return [
+        (f[b"event"].decode(), json.loads(f[b"data"])) for _, f in r.xrange(f"soac:events:{job_id}")
+    ]
+
+
+def _ends(c: Cluster, job_id: str) -> list[str]:
+    return [d["state"] for e, d in _events(c, job_id) if e == "state"
+            and d["state"] in ("succeeded", "failed", "cancelled")]  # fmt: skip
+
+
+def _worker_of_horse(c: Cluster) -> int:
+    (horse,) = wait_for(horses, 30, "a work horse")
+    ppid = int(subprocess.run(["ps", "-o", "ppid=", "-p", str(horse)], capture_output=True,
+                              text=True).stdout)  # fmt: skip
+    return next(i for i, p in c.workers.items() if p.pid == ppid)
+
+
+@pytest.fixture
+def log_id(cluster: Cluster, log_archive: Path) -> str:
+    with cluster.client() as http:
+        return str(upload(http, log_archive)["id"])
+
+
+def test_killed_worker_is_detected_in_seconds_and_the_job_resumes_elsewhere(
+    cluster: Cluster, log_id: str
+) -> None:
+    cluster.start_worker()
+    cluster.start_worker()
+    job = _job(cluster, log_id)
+    wait_for(lambda: _step(cluster, job) >= 8, 90, "two checkpoints")
+    victim = _worker_of_horse(cluster)
+    killed_at = time.monotonic()
+    cluster.kill_worker(victim)
+    # Abandonment is noticed and the job handed on within seconds, not RQ's minutes.
+    wait_for(lambda: _get(cluster, job)["attempts"] >= 2, 60, "the second attempt")
+    detected_s = time.monotonic() - killed_at
+    assert detected_s < 30, detected_s
+    done = wait_for(lambda: (j := _get(cluster, job))["state"] in ("succeeded", "failed") and j,
+                    120, "the end")  # fmt: skip
+    assert done["state"] == "succeeded", done
+    assert done["attempts"] == 2
+    events = _events(cluster, job)
+    starts = [i for i, (e, d) in enumerate(events) if e == "state" and d["state"] == "running"]
+    resumed = next(d for e, d in events[starts[-1] :] if e == "progress")
+    assert resumed["step"] >= 8, resumed
+    assert _ends(cluster, job) == ["succeeded"]
+
+    # The resumed result matches an uninterrupted run of the same job.
+    clean = _job(cluster, log_id)
+    again = wait_for(lambda: (j := _get(cluster, clean))["state"] in ("succeeded", "failed") and j,
+                     120, "the clean run")  # fmt: skip
+    assert again["state"] == "succeeded"
+    with cluster.client() as http:
+        a = http.get(f"/v1/jobs/{job}/result").json()["sensors"]
+        b = http.get(f"/v1/jobs/{clean}/result").json()["sensors"]
+    for sid in a:
+        for x, y in zip(a[sid]["translation"], b[sid]["translation"], strict=True):
+            assert abs(x - y) < 5e-3, (sid, a[sid], b[sid])
+        assert abs(a[sid]["time_offset_s"] - b[sid]["time_offset_s"]) < 5e-4
+
+
+def test_a_worker_killed_alone_takes_its_horse_with_it(cluster: Cluster, log_id: str) -> None:
+    cluster.start_worker()
+    job = _job(cluster, log_id)
+    wait_for(lambda: _step(cluster, job) >= 4, 90, "progress")
+    (horse,) = horses()
+    victim = _worker_of_horse(cluster)
+    cluster.kill_worker_only(victim)
+    wait_for(lambda: horse not in horses(), 10, "the orphaned horse to die")
+    cluster.start_worker()
+    done = wait_for(lambda: (j := _get(cluster, job))["state"] in ("succeeded", "failed") and j,
+                    120, "the end")  # fmt: skip
+    assert done["state"] == "succeeded" and done["attempts"] == 2
+    assert _ends(cluster, job) == ["succeeded"]
+
+
+@pytest.mark.parametrize("cluster", [0], indirect=True)
+def test_without_retries_a_lost_worker_fails_the_job_clearly(cluster: Cluster, log_id: str) -> None:
+    cluster.start_worker()
+    job = _job(cluster, log_id)
+    wait_for(lambda: _step(cluster, job) >= 4, 90, "progress")
+    cluster.kill_worker(_worker_of_horse(cluster))
+    done = wait_for(lambda: (j := _get(cluster, job))["state"] in ("succeeded", "failed") and j,
+                    60, "the failure")  # fmt: skip
+    assert done["state"] == "failed"
+    assert "worker lost" in done["error"]
+    assert _ends(cluster, job) == ["failed"]
+
+
+@pytest.mark.parametrize("crash", [False, True], ids=["restart", "crash"])
+def test_queued_and_running_jobs_survive_a_redis_restart(
+    cluster: Cluster, log_id: str, crash: bool
+) -> None:
+    cluster.start_worker()
+    running = _job(cluster, log_id)
+    queued = _job(cluster, log_id, {**TINY})
+    wait_for(lambda: _step(cluster, running) >= 4, 90, "progress")
+    assert _get(cluster, queued)["state"] == "queued"
+    cluster.restart_redis(crash=crash)
+    for job in (running, queued):
+        done = wait_for(lambda j=job: (g := _get(cluster, j))["state"] in ("succeeded", "failed")
+                        and g, 180, f"{job} to end")  # fmt: skip
+        assert done["state"] == "succeeded", done
+        assert _ends(cluster, job) == ["succeeded"]
+
+
+def test_clients_ride_out_an_api_restart(cluster: Cluster, log_id: str) -> None:
+    cluster.start_worker()
+    job = _job(cluster, log_id)
+    wait_for(lambda: _step(cluster, job) >= 2, 90, "progress")
+    client = SoacClient(cluster.url, cluster.key)
+    cluster.stop_api(kill=True)
+    import threading
+
+    got: dict[str, Any] = {}
+    waiter = threading.Thread(target=lambda: got.update(client.wait(job, timeout_s=180)))
+    waiter.start()
+    time.sleep(2.0)
+    cluster.start_api()
+    waiter.join(200)
+    assert got.get("state") == "succeeded", got
+    assert _ends(cluster, job) == ["succeeded"]
