@@ -12,6 +12,7 @@ from service import queue as jobqueue
 from service.auth import KeyRing
 from service.deps import Parts
 from service.jobs import Jobs
+from service.limits import BodyLimit
 from service.reaper import Reaper
 from service.routes import drive_logs, health, jobs, vehicles
 from service.settings import ServiceSettings
@@ -65,4 +66,5 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     )
     for r in (drive_logs.router, jobs.router, vehicles.router, health.router):
         app.include_router(r)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_json_bytes)
     return app

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from redis import Redis
 from rq.job import Job, JobStatus
 
-from service import fleet
+from service import fleet, webhooks
 from service import queue as jobqueue
 from service.records import (
     DriveLogRecord,
@@ -59,6 +59,15 @@ class Jobs:
             unknown = sorted(set(body.priors) - known)
             if unknown:
                 raise JobRequestError(f"priors.{unknown[0]}", "no such sensor in the drive log")
+        if body.callback_url is not None and not webhooks.host_allowed(
+            str(body.callback_url), self.settings.webhook_allowed_hosts
+        ):
+            allowed = ", ".join(self.settings.webhook_allowed_hosts) or "none"
+            raise JobRequestError(
+                "callback_url",
+                f"host {body.callback_url.host!r} is not on the webhook allow-list ({allowed}; "
+                "SOAC_WEBHOOK_ALLOWED_HOSTS)",
+            )
         request = JobRequestRecord(
             drive_log_id=body.drive_log_id,
             method=body.method,

@@ -48,6 +48,12 @@ class ServiceSettings(BaseSettings):
     """First retry delay of a webhook; each later one doubles, up to ``webhook_backoff_max_s``."""
     webhook_backoff_max_s: float = Field(600.0, gt=0)
     """Longest delay between two deliveries of one webhook."""
+    webhook_allowed_hosts: list[str] = Field(default_factory=list)
+    """Hosts a job's ``callback_url`` may name: exact names, or ``*.example.com`` for a
+    domain's subdomains. Empty: no webhooks. An allow-list, because the API would otherwise
+    send requests wherever a caller asks (internal addresses included)."""
+    max_json_bytes: int = Field(1 << 20, gt=0)
+    """Largest request body of every route but the drive-log upload (413 beyond)."""
     webhook_timeout_s: float = Field(10.0, gt=0)
     """Time one webhook delivery may take."""
     idempotency_ttl_s: int = Field(24 * 3600, gt=0)

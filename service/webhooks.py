@@ -20,6 +20,7 @@ import logging
 import secrets
 import time
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 from redis import Redis
@@ -68,6 +69,19 @@ def verify(secret: str, headers: dict[str, str], body: bytes, tolerance_s: float
         return False
     expected = sign(secret, msg_id, ts, body)
     return any(hmac.compare_digest(expected, g) for g in given)
+
+
+def host_allowed(url: str, allowed: list[str]) -> bool:
+    """Whether ``url``'s host is on the allow-list (``*.d`` allows the subdomains of ``d``)."""
+    host = (urlsplit(url).hostname or "").lower().rstrip(".")
+    for entry in allowed:
+        entry = entry.lower().rstrip(".")
+        if entry.startswith("*."):
+            if host.endswith(entry[1:]) and host != entry[2:]:
+                return True
+        elif host == entry:
+            return True
+    return False
 
 
 def event_body(record: JobRecord, event: str, base_url: str = "") -> bytes:
@@ -157,6 +171,10 @@ class Deliverer:
         error: str | None = None
         if secret is None:
             error = f"tenant {tenant!r} has no webhook secret"
+        elif not host_allowed(url, self.settings.webhook_allowed_hosts):
+            # The list may have shrunk since the job was accepted.
+            error = "host no longer on the webhook allow-list"
+            attempts = self.settings.webhook_max_attempts
         else:
             ts = int(time.time())
             headers = {

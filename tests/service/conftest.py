@@ -64,6 +64,7 @@ def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
         "SOAC_DATA_DIR": str(data_dir),
         "SOAC_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
         "SOAC_WEBHOOK_BACKOFF_S": "0.3",
+        "SOAC_WEBHOOK_ALLOWED_HOSTS": '["127.0.0.1"]',
         "SOAC_JOB_RETRIES": "1",
         "SOAC_JOB_RETRY_DELAYS_S": "[0]",
         "SOAC_SSE_HEARTBEAT_S": "1",
