@@ -40,7 +40,8 @@ def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
     "",
     status_code=202,
     response_model=JobOut,
-    responses={422: {"model": ErrorOut}},
+    # 422 is FastAPI's validation-error shape, for the body's own checks and for ours
+    # (unknown drive log or sensor, a bad config field, a callback host not allowed).
     summary="Start a calibration job",
 )
 def create_job(

@@ -200,7 +200,19 @@ def _drop_uncovered(
     return kept, len(frames) - len(kept)
 
 
-def _extra_entries(root: Path, known: set[str], problems: list[Problem]) -> None:
+MAX_LISTED_EXTRAS = 20
+
+
+def _extra_entries(
+    root: Path, known: set[str], frames: dict[str, list[Frame]], problems: list[Problem]
+) -> None:
+    """Warn about what the log holds but no part of the spec names (the spec allows it, so
+    it is no error; it is never read)."""
+    extras: list[str] = [
+        p.name
+        for p in sorted(root.iterdir())
+        if p.name not in ("manifest.json", "trajectory.csv", "sensors")
+    ]
     sensors_dir = root / "sensors"
     if sensors_dir.is_dir():
         for child in sorted(sensors_dir.iterdir()):
@@ -212,6 +224,24 @@ def _extra_entries(root: Path, known: set[str], problems: list[Problem]) -> None
                         "warning",
                     )
                 )
+                continue
+            if not child.is_dir():
+                continue
+            named = {"frames.csv"}
+            for f in frames.get(child.name, []):
+                named.add(str(Path(f.path)))
+                if f.mask:
+                    named.add(str(Path(f.mask)))
+            for path in sorted(child.rglob("*")):
+                rel = str(path.relative_to(child))
+                if path.is_file() and rel not in named:
+                    extras.append(f"sensors/{child.name}/{rel}")
+    for name in extras[:MAX_LISTED_EXTRAS]:
+        problems.append(Problem(name, "not named by the manifest or any frames.csv; ignored",
+                                "warning"))  # fmt: skip
+    if len(extras) > MAX_LISTED_EXTRAS:
+        problems.append(Problem("(log)", f"{len(extras) - MAX_LISTED_EXTRAS} more unnamed files; "
+                                "ignored", "warning"))  # fmt: skip
 
 
 def validate_log(
@@ -273,7 +303,7 @@ def validate_log(
                         )
                     )
         frames[shape.id] = got
-    _extra_entries(root, {s.id for s in shapes}, problems)
+    _extra_entries(root, {s.id for s in shapes}, frames, problems)
     if manifest is not None and traj is not None and not report.errors:
         report.log = DriveLog(
             root=root, manifest=manifest, trajectory_samples=traj, frames=frames, dropped=dropped

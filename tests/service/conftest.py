@@ -27,6 +27,7 @@ from soac.synth import SynthConfig, generate
 from tests.calib.conftest import TINY_OVERRIDES
 
 UPLOAD_CAP = 6 << 20
+UNPACK_CAP = 32 << 20
 
 #: Two epochs of three steps with the smallest fields: a job takes about a second.
 TINY: dict[str, Any] = dict(TINY_OVERRIDES)
@@ -63,6 +64,8 @@ def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
         "SOAC_REDIS_URL": redis_url,
         "SOAC_DATA_DIR": str(data_dir),
         "SOAC_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
+        "SOAC_MAX_UNPACKED_BYTES": str(UNPACK_CAP),
+        "SOAC_MAX_ARCHIVE_MEMBERS": "2000",
         "SOAC_WEBHOOK_BACKOFF_S": "0.3",
         "SOAC_WEBHOOK_ALLOWED_HOSTS": '["127.0.0.1"]',
         "SOAC_JOB_RETRIES": "1",

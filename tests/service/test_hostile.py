@@ -1,0 +1,66 @@
+"""Hostile uploads: every case of the corpus is refused with a 4xx that names the problem,
+nothing lands outside the data directory, and no partial drive log becomes visible."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from tests.service.conftest import Service
+from tests.service.hostile import CASES, build_case
+
+pytestmark = pytest.mark.slow
+
+REFUSED = sorted(n for n in CASES)
+
+
+def _snapshot(service: Service) -> tuple[set[str], list[Path], set[str]]:
+    logs = {p.name for p in (service.data_dir / "drive-logs").iterdir()}
+    staging = list((service.data_dir / "uploads").iterdir())
+    beside = {p.name for p in service.data_dir.parent.iterdir()}
+    return logs, staging, beside
+
+
+@pytest.mark.parametrize("name", REFUSED)
+def test_hostile_upload_is_refused_and_leaves_nothing(
+    service: Service, tmp_path: Path, name: str
+) -> None:
+    here = Path.cwd()
+    try:
+        body = build_case(name, tmp_path / "case")
+    finally:
+        os.chdir(here)
+    before = _snapshot(service)
+    with service.client() as c:
+        listed = c.get("/v1/drive-logs", params={"limit": 500}).json()["total"]
+        resp = c.post("/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip"})
+        assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.text)
+        text = resp.text.lower()
+        for word in CASES[name].words:
+            assert word.lower() in text, (name, word, resp.text)
+        assert c.get("/v1/drive-logs", params={"limit": 500}).json()["total"] == listed
+    after = _snapshot(service)
+    assert after[0] == before[0], name  # no drive log, partial or whole
+    assert after[1] == [], name  # the staging area is cleaned up
+    assert after[2] == before[2], name  # nothing written beside the data directory
+    assert not list((tmp_path / "case").rglob("escaped.txt"))
+    assert not Path("/tmp/soac-absolute-escape.txt").exists()
+    assert not (service.data_dir.parent.parent / "escaped.txt").exists()
+
+
+def test_unnamed_extra_files_are_accepted_with_a_warning(service: Service, tmp_path: Path) -> None:
+    # The spec does not forbid them, so refusing them would break its readers' promise.
+    from tests.helpers import write_tiny_log
+    from tests.service.hostile import tar_of
+
+    root = write_tiny_log(tmp_path / "log")
+    (root / "sensors" / "cam_left" / "notes.exe").write_bytes(b"MZ")
+    with service.client() as c:
+        resp = c.post("/v1/drive-logs", content=tar_of(root),
+                      headers={"Content-Type": "application/gzip"})  # fmt: skip
+        assert resp.status_code == 201, resp.text
+        warnings = resp.json()["warnings"]
+        assert any("sensors/cam_left/notes.exe" in w and "ignored" in w for w in warnings)
+        c.delete(f"/v1/drive-logs/{resp.json()['id']}")
