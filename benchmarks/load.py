@@ -1,0 +1,216 @@
+"""Load on one machine: pollers and uploads together, then one 2 GB upload's memory.
+
+    .venv/bin/python benchmarks/load.py [--pollers 50] [--uploaders 4] [--seconds 60]
+                                        [--big-gb 2] [--no-big]
+
+Starts a private redis-server and ``soac serve --workers 0`` in a temporary directory, then
+
+1. for ``--seconds``: ``--pollers`` clients poll ``GET /v1/jobs/{id}`` and ``--uploaders``
+   clients post a small valid drive log (and delete it) in a loop; prints per kind the
+   request count, errors (non-2xx or transport failures), median and 99th percentile;
+2. streams one ``--big-gb`` archive (the small log plus an unnamed padding member, which the
+   spec allows) to ``POST /v1/drive-logs`` while sampling the API process's resident memory
+   every 20 ms; prints the peak growth over the idle process (the target: under 100 MB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import io
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service.auth import create_key
+from service.redis_server import RedisServer, free_port
+from service.storage import Storage
+from soac.log import copy_log, pack_directory, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+
+def pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
+
+
+def rss_bytes(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+async def mixed_load(
+    url: str, key: str, job_id: str, archive: bytes, pollers: int, uploaders: int, seconds: float
+) -> dict[str, dict[str, float]]:
+    stats: dict[str, list[float]] = {"poll": [], "upload": []}
+    errors = {"poll": 0, "upload": 0}
+    limits = httpx.Limits(max_connections=pollers + uploaders + 4)
+    async with httpx.AsyncClient(
+        base_url=url, headers={"Authorization": f"Bearer {key}"}, limits=limits, timeout=120
+    ) as c:
+        stop = time.monotonic() + seconds
+
+        async def poller() -> None:
+            while time.monotonic() < stop:
+                t0 = time.perf_counter()
+                try:
+                    r = await c.get(f"/v1/jobs/{job_id}")
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                stats["poll"].append(time.perf_counter() - t0)
+                errors["poll"] += not ok
+
+        async def uploader() -> None:
+            while time.monotonic() < stop:
+                t0 = time.perf_counter()
+                try:
+                    r = await c.post("/v1/drive-logs", content=archive,
+                                     headers={"Content-Type": "application/gzip"})  # fmt: skip
+                    ok = r.status_code == 201
+                    if ok:
+                        await c.delete(f"/v1/drive-logs/{r.json()['id']}")
+                except httpx.HTTPError:
+                    ok = False
+                stats["upload"].append(time.perf_counter() - t0)
+                errors["upload"] += not ok
+
+        await asyncio.gather(*(poller() for _ in range(pollers)),
+                             *(uploader() for _ in range(uploaders)))  # fmt: skip
+    out = {}
+    for kind, lat in stats.items():
+        ms = [v * 1e3 for v in lat]
+        out[kind] = {
+            "requests": len(ms),
+            "errors": errors[kind],
+            "median_ms": statistics.median(ms) if ms else float("nan"),
+            "p99_ms": pct(ms, 99) if ms else float("nan"),
+        }
+    return out
+
+
+def big_archive(small_folder: Path, path: Path, size: int) -> Path:
+    """An uncompressed tar: the small log and one ``size``-byte unnamed member."""
+    with tarfile.open(path, "w") as tf:
+        for p in sorted(small_folder.rglob("*")):
+            tf.add(p, arcname=str(p.relative_to(small_folder)), recursive=False)
+        info = tarfile.TarInfo("sensors/cam_front/padding.bin")
+        info.size = size
+
+        class Noise(io.RawIOBase):
+            left = size
+            block = os.urandom(1 << 20)
+
+            def readinto(self, b: bytearray) -> int:  # type: ignore[override]
+                n = min(len(b), self.left, len(self.block))
+                b[:n] = self.block[:n]
+                self.left -= n
+                return n
+
+        tf.addfile(info, io.BufferedReader(Noise(), 1 << 20))
+    return path
+
+
+def stream(path: Path, chunk: int = 1 << 20) -> Iterator[bytes]:
+    with path.open("rb") as f:
+        while data := f.read(chunk):
+            yield data
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pollers", type=int, default=50)
+    ap.add_argument("--uploaders", type=int, default=4)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--big-gb", type=float, default=2.0)
+    ap.add_argument("--no-big", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="soac-load-", dir=os.environ.get("TMPDIR")) as tmp:
+        root = Path(tmp)
+        cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1)
+        clean = read_log(generate(root / "clean", cfg).root)
+        folder = copy_log(clean, root / "log", perturb_manifest(clean.manifest, 5, 0.5, 100, 0))
+        archive = pack_directory(folder, root / "log.tar.gz").read_bytes()
+        redis = RedisServer(root / "redis").start()
+        data = root / "data"
+        key = create_key(Storage(data), "load")
+        port = free_port()
+        url = f"http://127.0.0.1:{port}"
+        env = {**os.environ, "SOAC_REDIS_URL": redis.url, "SOAC_DATA_DIR": str(data)}
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
+             "--workers", "0"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {key}"},
+                              timeout=600) as c:  # fmt: skip
+                while True:
+                    try:
+                        if c.get("/healthz").status_code == 200:
+                            break
+                    except httpx.HTTPError:
+                        pass
+                    time.sleep(0.2)
+                log = c.post("/v1/drive-logs", content=archive,
+                             headers={"Content-Type": "application/gzip"}).json()  # fmt: skip
+                # No worker runs, so the job stays queued: polls read a live, queued job.
+                job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
+                res = asyncio.run(
+                    mixed_load(url, key, job["id"], archive, args.pollers, args.uploaders,
+                               args.seconds)
+                )  # fmt: skip
+                for kind, r in res.items():
+                    print(
+                        f"{kind}: {r['requests']} requests in {args.seconds:.0f} s, "
+                        f"{r['errors']} errors, median {r['median_ms']:.1f} ms, "
+                        f"p99 {r['p99_ms']:.1f} ms"
+                    )
+                if args.no_big:
+                    return 0
+                size = int(args.big_gb * (1 << 30))
+                big = big_archive(folder, root / "big.tar", size)
+                base = rss_bytes(proc.pid)
+                peak = [base]
+                done = threading.Event()
+
+                def sample() -> None:
+                    while not done.is_set():
+                        peak[0] = max(peak[0], rss_bytes(proc.pid))
+                        time.sleep(0.02)
+
+                threading.Thread(target=sample, daemon=True).start()
+                t0 = time.perf_counter()
+                r = c.post("/v1/drive-logs", content=stream(big),
+                           headers={"Content-Type": "application/x-tar"})  # fmt: skip
+                took = time.perf_counter() - t0
+                done.set()
+                print(
+                    f"{big.stat().st_size / (1 << 30):.2f} GiB upload: HTTP {r.status_code} in "
+                    f"{took:.1f} s; API resident memory {base / 2**20:.0f} MiB idle, peak "
+                    f"{peak[0] / 2**20:.0f} MiB, growth {(peak[0] - base) / 2**20:.1f} MiB"
+                )
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(60)
+            redis.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
