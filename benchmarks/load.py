@@ -19,9 +19,7 @@ import argparse
 import asyncio
 import io
 import os
-import signal
 import statistics
-import subprocess
 import sys
 import tarfile
 import tempfile
@@ -34,12 +32,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from service.auth import create_key
-from service.redis_server import RedisServer, free_port
-from service.storage import Storage
-from soac.log import copy_log, pack_directory, read_log
-from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+from benchmarks.private_service import serve, small_archive
 
 
 def pct(values: list[float], q: float) -> float:
@@ -142,73 +135,46 @@ def main() -> int:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="soac-load-", dir=os.environ.get("TMPDIR")) as tmp:
         root = Path(tmp)
-        cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1)
-        clean = read_log(generate(root / "clean", cfg).root)
-        folder = copy_log(clean, root / "log", perturb_manifest(clean.manifest, 5, 0.5, 100, 0))
-        archive = pack_directory(folder, root / "log.tar.gz").read_bytes()
-        redis = RedisServer(root / "redis").start()
-        data = root / "data"
-        key = create_key(Storage(data), "load")
-        port = free_port()
-        url = f"http://127.0.0.1:{port}"
-        env = {**os.environ, "SOAC_REDIS_URL": redis.url, "SOAC_DATA_DIR": str(data)}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
-             "--workers", "0"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        try:
-            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {key}"},
-                              timeout=600) as c:  # fmt: skip
-                while True:
-                    try:
-                        if c.get("/healthz").status_code == 200:
-                            break
-                    except httpx.HTTPError:
-                        pass
-                    time.sleep(0.2)
-                log = c.post("/v1/drive-logs", content=archive,
-                             headers={"Content-Type": "application/gzip"}).json()  # fmt: skip
-                # No worker runs, so the job stays queued: polls read a live, queued job.
-                job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
-                res = asyncio.run(
-                    mixed_load(url, key, job["id"], archive, args.pollers, args.uploaders,
-                               args.seconds)
-                )  # fmt: skip
-                for kind, r in res.items():
-                    print(
-                        f"{kind}: {r['requests']} requests in {args.seconds:.0f} s, "
-                        f"{r['errors']} errors, median {r['median_ms']:.1f} ms, "
-                        f"p99 {r['p99_ms']:.1f} ms"
-                    )
-                if args.no_big:
-                    return 0
-                size = int(args.big_gb * (1 << 30))
-                big = big_archive(folder, root / "big.tar", size)
-                base = rss_bytes(proc.pid)
-                peak = [base]
-                done = threading.Event()
-
-                def sample() -> None:
-                    while not done.is_set():
-                        peak[0] = max(peak[0], rss_bytes(proc.pid))
-                        time.sleep(0.02)
-
-                threading.Thread(target=sample, daemon=True).start()
-                t0 = time.perf_counter()
-                r = c.post("/v1/drive-logs", content=stream(big),
-                           headers={"Content-Type": "application/x-tar"})  # fmt: skip
-                took = time.perf_counter() - t0
-                done.set()
+        folder, archive = small_archive(root)
+        with serve(root, workers=0) as srv, srv.client(600) as c:
+            log = c.post("/v1/drive-logs", content=archive,
+                         headers={"Content-Type": "application/gzip"}).json()  # fmt: skip
+            # No worker runs, so the job stays queued: polls read a live, queued job.
+            job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
+            res = asyncio.run(
+                mixed_load(srv.url, srv.key, job["id"], archive, args.pollers, args.uploaders,
+                           args.seconds)
+            )  # fmt: skip
+            for kind, r in res.items():
                 print(
-                    f"{big.stat().st_size / (1 << 30):.2f} GiB upload: HTTP {r.status_code} in "
-                    f"{took:.1f} s; API resident memory {base / 2**20:.0f} MiB idle, peak "
-                    f"{peak[0] / 2**20:.0f} MiB, growth {(peak[0] - base) / 2**20:.1f} MiB"
+                    f"{kind}: {r['requests']} requests in {args.seconds:.0f} s, "
+                    f"{r['errors']} errors, median {r['median_ms']:.1f} ms, "
+                    f"p99 {r['p99_ms']:.1f} ms"
                 )
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(60)
-            redis.stop()
+            if args.no_big:
+                return 0
+            size = int(args.big_gb * (1 << 30))
+            big = big_archive(folder, root / "big.tar", size)
+            base = rss_bytes(srv.proc.pid)
+            peak = [base]
+            done = threading.Event()
+
+            def sample() -> None:
+                while not done.is_set():
+                    peak[0] = max(peak[0], rss_bytes(srv.proc.pid))
+                    time.sleep(0.02)
+
+            threading.Thread(target=sample, daemon=True).start()
+            t0 = time.perf_counter()
+            r = c.post("/v1/drive-logs", content=stream(big),
+                       headers={"Content-Type": "application/x-tar"})  # fmt: skip
+            took = time.perf_counter() - t0
+            done.set()
+            print(
+                f"{big.stat().st_size / (1 << 30):.2f} GiB upload: HTTP {r.status_code} in "
+                f"{took:.1f} s; API resident memory {base / 2**20:.0f} MiB idle, peak "
+                f"{peak[0] / 2**20:.0f} MiB, growth {(peak[0] - base) / 2**20:.1f} MiB"
+            )
     return 0
 
 

@@ -17,10 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
-import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -29,12 +26,9 @@ from pathlib import Path
 
 import httpx
 
-from service.auth import create_key
-from service.redis_server import RedisServer, free_port
-from service.storage import Storage
-from soac.log import copy_log, pack_directory, read_log
-from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.private_service import serve, small_archive
 
 TINY = {
     "epochs": 2, "steps_per_epoch": 3, "patch_size": 4, "patches_per_camera": 4,
@@ -96,66 +90,39 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory(prefix="soac-bench-") as tmp:
         root = Path(tmp)
-        cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1)
-        clean = read_log(generate(root / "clean", cfg).root)
-        folder = copy_log(clean, root / "log", perturb_manifest(clean.manifest, 5, 0.5, 100, 0))
-        archive = pack_directory(folder, root / "log.tar.gz")
-        redis = RedisServer(root / "redis").start()
-        data = root / "data"
-        key = create_key(Storage(data), "bench")
-        port = free_port()
-        url = f"http://127.0.0.1:{port}"
-        env = {**os.environ, "SOAC_REDIS_URL": redis.url, "SOAC_DATA_DIR": str(data)}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
-             "--workers", "1"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        try:
-            with httpx.Client(
-                base_url=url, headers={"Authorization": f"Bearer {key}"}, timeout=60
-            ) as c:
-                while True:
-                    try:
-                        if c.get("/readyz").status_code == 200:
-                            break
-                    except httpx.HTTPError:
-                        pass
-                    time.sleep(0.2)
-                log = c.post(
-                    "/v1/drive-logs", content=archive.read_bytes(),
-                    headers={"Content-Type": "application/gzip"},
-                ).json()  # fmt: skip
-                starts = []
-                for _ in range(args.starts):
-                    time.sleep(1.0)  # the worker is idle, waiting on the queue
-                    body = {"drive_log_id": log["id"], "preset": "paper", "config": TINY}
-                    job = c.post("/v1/jobs", json=body).json()
-                    job = wait_state(c, job["id"], {"succeeded", "failed"})
-                    created = datetime.fromisoformat(job["created_at"])
-                    started = datetime.fromisoformat(job["started_at"])
-                    starts.append((started - created).total_seconds())
-                print(
-                    f"POST /v1/jobs -> running on an idle worker over {len(starts)} jobs: "
-                    f"median {statistics.median(starts):.2f} s, "
-                    f"min {min(starts):.2f} s, max {max(starts):.2f} s"
-                )
-                lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
-                report(lat, args, "a finished job, idle worker")
-                long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
-                job = c.post(
-                    "/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper",
-                                      "config": long},
-                ).json()  # fmt: skip
-                wait_state(c, job["id"], {"running"})
-                lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
-                c.post(f"/v1/jobs/{job['id']}:cancel")
-                report(lat, args, "a running job, the worker training on the same cores")
-                wait_state(c, job["id"], {"cancelled", "failed", "succeeded"})
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(60)
-            redis.stop()
+        _, archive = small_archive(root)
+        with serve(root, workers=1) as srv, srv.client() as c:
+            url, key = srv.url, srv.key
+            log = c.post(
+                "/v1/drive-logs", content=archive,
+                headers={"Content-Type": "application/gzip"},
+            ).json()  # fmt: skip
+            starts = []
+            for _ in range(args.starts):
+                time.sleep(1.0)  # the worker is idle, waiting on the queue
+                body = {"drive_log_id": log["id"], "preset": "paper", "config": TINY}
+                job = c.post("/v1/jobs", json=body).json()
+                job = wait_state(c, job["id"], {"succeeded", "failed"})
+                created = datetime.fromisoformat(job["created_at"])
+                started = datetime.fromisoformat(job["started_at"])
+                starts.append((started - created).total_seconds())
+            print(
+                f"POST /v1/jobs -> running on an idle worker over {len(starts)} jobs: "
+                f"median {statistics.median(starts):.2f} s, "
+                f"min {min(starts):.2f} s, max {max(starts):.2f} s"
+            )
+            lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+            report(lat, args, "a finished job, idle worker")
+            long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
+            job = c.post(
+                "/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper",
+                                  "config": long},
+            ).json()  # fmt: skip
+            wait_state(c, job["id"], {"running"})
+            lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+            c.post(f"/v1/jobs/{job['id']}:cancel")
+            report(lat, args, "a running job, the worker training on the same cores")
+            wait_state(c, job["id"], {"cancelled", "failed", "succeeded"})
     return 0
 
 

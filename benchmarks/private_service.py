@@ -1,0 +1,82 @@
+"""A private ``soac serve`` for the benchmarks: its own redis-server, data directory and key."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service.auth import create_key
+from service.redis_server import RedisServer, free_port
+from service.storage import Storage
+from soac.log import copy_log, pack_directory, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+
+@dataclass
+class Served:
+    url: str
+    key: str
+    proc: subprocess.Popen[bytes]
+
+    def client(self, timeout_s: float = 60.0) -> httpx.Client:
+        return httpx.Client(
+            base_url=self.url, headers={"Authorization": f"Bearer {self.key}"}, timeout=timeout_s
+        )
+
+
+def small_log(root: Path) -> Path:
+    """A folder log: 3 cameras + LiDAR, 6 frames of 64x40, perturbed priors."""
+    cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1)
+    clean = read_log(generate(root / "clean", cfg).root)
+    return copy_log(clean, root / "log", perturb_manifest(clean.manifest, 5, 0.5, 100, 0))
+
+
+def small_archive(root: Path) -> tuple[Path, bytes]:
+    folder = small_log(root)
+    return folder, pack_directory(folder, root / "log.tar.gz").read_bytes()
+
+
+@contextlib.contextmanager
+def serve(root: Path, workers: int) -> Iterator[Served]:
+    """``soac serve --workers N`` on a free port; ready when ``/readyz`` (with workers) or
+    ``/healthz`` (without) answers 200."""
+    redis = RedisServer(root / "redis").start()
+    data = root / "data"
+    key = create_key(Storage(data), "bench")
+    port = free_port()
+    env = {**os.environ, "SOAC_REDIS_URL": redis.url, "SOAC_DATA_DIR": str(data)}
+    cmd = [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port)]
+    proc = subprocess.Popen(
+        [*cmd, "--workers", str(workers)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    served = Served(f"http://127.0.0.1:{port}", key, proc)
+    ready = "/readyz" if workers else "/healthz"
+    try:
+        with served.client() as c:
+            while True:
+                with contextlib.suppress(httpx.HTTPError):
+                    if c.get(ready).status_code == 200:
+                        break
+                if proc.poll() is not None:
+                    raise RuntimeError(f"soac serve exited with {proc.returncode}")
+                time.sleep(0.2)
+        yield served
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+        redis.stop()
