@@ -59,6 +59,11 @@ class SoacCalibrator(Calibrator):
             if n != sensor_id and self.pair_overlap[(sensor_id, n)] >= self.cfg.min_pair_overlap
         ]
 
+    def self_trained(self, sensor_id: str) -> bool:
+        # Every NeRF learns depth from the LiDARs (Eq. 5); cameras are checked against
+        # NeRFs of other cameras only.
+        return sensor_id in self.lidars
+
     def own_target(self, camera_id: str) -> Target | None:
         return Target(camera_id, self.renderers[camera_id], self.grids[camera_id])
 

@@ -218,6 +218,12 @@ class Calibrator(ABC):
     def registration_targets(self, sensor_id: str) -> list[Target]:
         """The NeRFs a sensor's estimate is checked against (as it was registered)."""
 
+    def self_trained(self, sensor_id: str) -> bool:
+        """Whether every NeRF the sensor is checked against was also trained on its own
+        data (at its moving pose): then a wrong pose can fit them, and their residual is no
+        independent evidence."""
+        return True
+
     def own_target(self, camera_id: str) -> Target | None:
         """The camera's own NeRF, where the method has one: the floor of its residual."""
         return None

@@ -125,6 +125,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             time_note=time_note,
             open_scene=open_scene,
             tolerance=tol,
+            self_trained=cal.self_trained(sid),
         )
         q = SensorQuality(
             verdict=verdict,  # type: ignore[arg-type]

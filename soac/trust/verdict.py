@@ -81,6 +81,7 @@ def judge(
     time_note: str,
     open_scene: str | None,
     tolerance: Tolerance,
+    self_trained: bool = False,
 ) -> tuple[str, list[str]]:
     """The verdict and its reasons, most decisive first."""
     unreliable: list[str] = []
@@ -120,6 +121,11 @@ def judge(
     still = tolerance.exceeded(last_epoch_change, SETTLED_SHARE)
     if still:
         review.append(f"not settled: moved {'; '.join(still)} over the last epoch")
+    if self_trained:
+        review.append(
+            "no independent evidence: every NeRF it is checked against also learned from its "
+            "own data at its moving pose, so a wrong pose can fit them"
+        )
     if time_kept:
         review.append(time_note)
     if open_scene:

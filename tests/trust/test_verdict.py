@@ -72,6 +72,8 @@ def test_bound_no_evidence_and_drive_limits() -> None:
     assert verdict == "review" and reasons[0].startswith("thin evidence")
     verdict, reasons = case(last_epoch_change=spread(0.5, 0.1, 0.1))
     assert verdict == "review" and reasons[0].startswith("not settled")
+    verdict, reasons = case(self_trained=True)
+    assert verdict == "review" and reasons[0].startswith("no independent evidence")
 
 
 def test_combine_and_worst() -> None:
