@@ -52,6 +52,12 @@ async def mixed_load(
 ) -> dict[str, dict[str, float]]:
     stats: dict[str, list[float]] = {"poll": [], "upload": []}
     errors = {"poll": 0, "upload": 0}
+    kinds: dict[str, dict[str, int]] = {"poll": {}, "upload": {}}
+
+    def failed(kind: str, what: str) -> None:
+        errors[kind] += 1
+        kinds[kind][what] = kinds[kind].get(what, 0) + 1
+
     limits = httpx.Limits(max_connections=pollers + uploaders + 4)
     async with httpx.AsyncClient(
         base_url=url, headers={"Authorization": f"Bearer {key}"}, limits=limits, timeout=120
@@ -63,11 +69,11 @@ async def mixed_load(
                 t0 = time.perf_counter()
                 try:
                     r = await c.get(f"/v1/jobs/{job_id}")
-                    ok = r.status_code == 200
-                except httpx.HTTPError:
-                    ok = False
+                    if r.status_code != 200:
+                        failed("poll", f"HTTP {r.status_code}")
+                except httpx.HTTPError as exc:
+                    failed("poll", type(exc).__name__)
                 stats["poll"].append(time.perf_counter() - t0)
-                errors["poll"] += not ok
 
         async def uploader() -> None:
             while time.monotonic() < stop:
@@ -75,13 +81,13 @@ async def mixed_load(
                 try:
                     r = await c.post("/v1/drive-logs", content=archive,
                                      headers={"Content-Type": "application/gzip"})  # fmt: skip
-                    ok = r.status_code == 201
-                    if ok:
+                    if r.status_code == 201:
                         await c.delete(f"/v1/drive-logs/{r.json()['id']}")
-                except httpx.HTTPError:
-                    ok = False
+                    else:
+                        failed("upload", f"HTTP {r.status_code}")
+                except httpx.HTTPError as exc:
+                    failed("upload", type(exc).__name__)
                 stats["upload"].append(time.perf_counter() - t0)
-                errors["upload"] += not ok
 
         await asyncio.gather(*(poller() for _ in range(pollers)),
                              *(uploader() for _ in range(uploaders)))  # fmt: skip
@@ -91,6 +97,7 @@ async def mixed_load(
         out[kind] = {
             "requests": len(ms),
             "errors": errors[kind],
+            "error_kinds": kinds[kind],
             "median_ms": statistics.median(ms) if ms else float("nan"),
             "p99_ms": pct(ms, 99) if ms else float("nan"),
         }
@@ -108,6 +115,9 @@ def big_archive(small_folder: Path, path: Path, size: int) -> Path:
         class Noise(io.RawIOBase):
             left = size
             block = os.urandom(1 << 20)
+
+            def readable(self) -> bool:
+                return True
 
             def readinto(self, b: bytearray) -> int:  # type: ignore[override]
                 n = min(len(b), self.left, len(self.block))
@@ -148,7 +158,8 @@ def main() -> int:
             for kind, r in res.items():
                 print(
                     f"{kind}: {r['requests']} requests in {args.seconds:.0f} s, "
-                    f"{r['errors']} errors, median {r['median_ms']:.1f} ms, "
+                    f"{r['errors']} errors {r['error_kinds'] or ''}, "
+                    f"median {r['median_ms']:.1f} ms, "
                     f"p99 {r['p99_ms']:.1f} ms"
                 )
             if args.no_big:
