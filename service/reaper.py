@@ -80,14 +80,18 @@ def _settle(conn: Redis, storage: Storage, job_id: str) -> None:
     job = jobqueue.fetch(conn, job_id)
     failed = job is None or jobqueue.rq_status(job, refresh=True) == JobStatus.FAILED
     message = "worker lost: it stopped responding mid-job and no retries are left"
+    ended = changed = False
 
     def change(r: JobRecord) -> None:
+        nonlocal ended, changed
         if r.state.terminal:
             return
+        changed = True
         if failed:
             r.state = JobState.failed
             r.error = message
             r.finished_at = utcnow()
+            ended = True
         else:
             r.state = JobState.queued
             r.error = "worker lost; retrying from the last checkpoint"
@@ -96,13 +100,16 @@ def _settle(conn: Redis, storage: Storage, job_id: str) -> None:
         rec = storage.update_job(job_id, change)
     except NotFound:
         return
+    if not changed:
+        return
     jobqueue.publish(
         conn,
         job_id,
         "state",
         {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
     )
-    if failed and rec.state is JobState.failed and rec.error == message:
+    # Only the reaper that ended the job announces it: several API processes may reap at once.
+    if ended:
         webhooks.schedule(conn, storage, rec, "job.failed")
 
 
