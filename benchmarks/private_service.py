@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from service.auth import create_key
 from service.redis_server import RedisServer, free_port
+from service.serve import wait_ready
 from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
@@ -65,16 +65,8 @@ def serve(root: Path, workers: int) -> Iterator[Served]:
         stderr=subprocess.DEVNULL,
     )
     served = Served(f"http://127.0.0.1:{port}", key, proc)
-    ready = "/readyz" if workers else "/healthz"
     try:
-        with served.client() as c:
-            while True:
-                with contextlib.suppress(httpx.HTTPError):
-                    if c.get(ready).status_code == 200:
-                        break
-                if proc.poll() is not None:
-                    raise RuntimeError(f"soac serve exited with {proc.returncode}")
-                time.sleep(0.2)
+        wait_ready(served.url, proc, path="/readyz" if workers else "/healthz")
         yield served
     finally:
         proc.send_signal(signal.SIGTERM)

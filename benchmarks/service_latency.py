@@ -29,13 +29,9 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.private_service import serve, small_archive
+from tests.calib.conftest import TINY_OVERRIDES
 
-TINY = {
-    "epochs": 2, "steps_per_epoch": 3, "patch_size": 4, "patches_per_camera": 4,
-    "lidar_rays": 64, "resolutions": [16, 32], "features": 4, "hidden": 16,
-    "proposal_resolutions": [[8, 16]], "proposal_samples": [16], "fine_samples": 8,
-    "visibility_resolution": 8, "warmup_epochs": 0, "lidar_delay_fraction": 0.0,
-}  # fmt: skip
+TINY = TINY_OVERRIDES
 
 
 def percentile(values: list[float], q: float) -> float:

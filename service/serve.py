@@ -86,8 +86,11 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
             redis.stop()
 
 
-def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0) -> None:
-    """Block until ``GET url/readyz`` answers 200 (Redis up, a worker alive)."""
+def wait_ready(
+    url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0, path: str = "/readyz"
+) -> None:
+    """Block until ``GET url/readyz`` answers 200 (Redis up, a worker alive); ``/healthz``
+    for an API whose workers come later."""
     import httpx
 
     deadline = time.monotonic() + timeout_s
@@ -95,7 +98,7 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0
         if proc.poll() is not None:
             raise RuntimeError(f"soac serve exited with status {proc.returncode}")
         try:
-            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
+            if httpx.get(f"{url}{path}", timeout=2.0).status_code == 200:
                 return
         except httpx.HTTPError:
             pass

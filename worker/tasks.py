@@ -191,7 +191,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         raise
 
     try:
-        storage.update_job(job_id, still_mine)
+        still_mine(storage.job(job_id))
     except _Superseded:
         log.warning("job %s: attempt %d superseded; its result is dropped", job_id, attempt)
         return {"state": "superseded"}

@@ -104,7 +104,7 @@ class Calibrator(ABC):
         self.step = 0
         self.losses: dict[str, float] = {}
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
-        """The estimate at the end of each epoch, for the last-epoch movement."""
+        """The estimates at the end of the last two epochs, for the last-epoch movement."""
 
     # --- building blocks ------------------------------------------------------------------
 
@@ -302,7 +302,7 @@ class Calibrator(ABC):
             self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
-                self.epoch_estimates.append(self.estimates_json())
+                self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
                 emit("checkpoint" if checkpoint_dir is not None else "train")

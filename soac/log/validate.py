@@ -236,12 +236,12 @@ def _extra_entries(
                 rel = str(path.relative_to(child))
                 if path.is_file() and rel not in named:
                     extras.append(f"sensors/{child.name}/{rel}")
+    unnamed = "not named by the manifest or any frames.csv; ignored"
     for name in extras[:MAX_LISTED_EXTRAS]:
-        problems.append(Problem(name, "not named by the manifest or any frames.csv; ignored",
-                                "warning"))  # fmt: skip
+        problems.append(Problem(name, unnamed, "warning"))
     if len(extras) > MAX_LISTED_EXTRAS:
-        problems.append(Problem("(log)", f"{len(extras) - MAX_LISTED_EXTRAS} more unnamed files; "
-                                "ignored", "warning"))  # fmt: skip
+        more = f"{len(extras) - MAX_LISTED_EXTRAS} more files {unnamed}"
+        problems.append(Problem("(log)", more, "warning"))
 
 
 def validate_log(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING, Any
 
@@ -30,15 +31,24 @@ PROBE_SEED_OFFSET = 7_654_321
 """Probes are drawn apart from the training batches, and the same on resume."""
 
 
-def _last_epoch_change(cal: Calibrator, sid: str) -> Spread:
+def _between(a: SensorPose, b: SensorPose, with_time: bool = True) -> Spread:
+    rot, tr, dt = pose_difference(a, b)
+    return Spread(
+        rotation_deg=rot, translation_cm=100 * tr, time_ms=1e3 * dt if with_time else None
+    )
+
+
+def _last_epoch_change(cal: Calibrator, sid: str, with_time: bool) -> Spread:
     hist = cal.epoch_estimates
     if not hist or sid not in hist[-1]:
         return Spread(rotation_deg=None, translation_cm=None, time_ms=None)
     # After a single epoch, all of the movement so far happened in the last one.
     a = SensorPose.model_validate(hist[-2][sid]) if len(hist) > 1 else cal.priors[sid]
-    b = SensorPose.model_validate(hist[-1][sid])
-    rot, tr, dt = pose_difference(a, b)
-    return Spread(rotation_deg=rot, translation_cm=100 * tr, time_ms=1e3 * dt)
+    return _between(a, SensorPose.model_validate(hist[-1][sid]), with_time)
+
+
+def _time_state(cal: Calibrator, sid: str) -> str:
+    return "estimated" if cal.calib.learns_time(sid) else "kept-prior"
 
 
 def _own_fit(cal: Calibrator, cid: str, patches: Any) -> float | None:
@@ -48,8 +58,7 @@ def _own_fit(cal: Calibrator, cid: str, patches: Any) -> float | None:
     p = camera_probe(cal.calib, cal.cameras[cid], own, patches, cal.cfg.visibility_min_fraction)
     if p.clusters.numel() == 0:
         return None
-    r = p.residual(torch.zeros(7, dtype=torch.float64, device=p.clusters.device))
-    return float(r.pow(2).mean().sqrt())
+    return float(p.at_zero().pow(2).mean().sqrt())
 
 
 def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
@@ -101,13 +110,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         )
         statistical = Spread(**spread_of(ev.covariance, learn_time, covariance=True))
         offset = Spread(**spread_of(ev.step, learn_time, covariance=False))
-        moved = _last_epoch_change(cal, sid)
-        if not learn_time:
-            moved = Spread(
-                rotation_deg=moved.rotation_deg, translation_cm=moved.translation_cm, time_ms=None
-            )
+        moved = _last_epoch_change(cal, sid, learn_time)
         uncertainty = combine(statistical, offset, moved, scale=cfg.uncertainty_scale)
-        rot, tr, dt = pose_difference(estimate[sid], cal.priors[sid])
         obs = cal.time_observability.get(sid)
         time_note = (
             f"time offset unobservable on this drive ({obs.describe() if obs else ''}); "
@@ -119,7 +123,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             overlap_fraction=ev.overlap_fraction,
             uncertainty=uncertainty,
             last_epoch_change=moved,
-            change_from_prior=Spread(rotation_deg=rot, translation_cm=100 * tr, time_ms=1e3 * dt),
+            change_from_prior=_between(estimate[sid], cal.priors[sid]),
             at_bound=cal.calib.at_bound(sid),
             time_kept=not learn_time,
             time_note=time_note,
@@ -138,7 +142,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             statistical=statistical,
             optimum_offset=offset,
             uncertainty=uncertainty,
-            time_offset="estimated" if learn_time else "kept-prior",
+            time_offset=_time_state(cal, sid),  # type: ignore[arg-type]
             time_signature_mps=obs.signature_mps if obs else None,
         )
         out[sid] = q.model_dump(mode="json")
@@ -149,22 +153,12 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     extras = {
         "verdict": worst([q["verdict"] for q in out.values()]),
         "observability": {
+            # The figures `soac validate` prints, plus what the run did with each offset.
             "time": {
-                sid: {
-                    "signature_mps": o.signature_mps,
-                    "observable": o.observable,
-                    "time_offset": "estimated" if cal.calib.learns_time(sid) else "kept-prior",
-                }
+                sid: {**dataclasses.asdict(o), "time_offset": _time_state(cal, sid)}
                 for sid, o in cal.time_observability.items()
             },
-            "scene": {
-                lid: {
-                    "median_range_m": s.median_range_m,
-                    "far_fraction": s.far_fraction,
-                    "open_scene": s.open_scene,
-                }
-                for lid, s in structure.items()
-            },
+            "scene": {lid: dataclasses.asdict(s) for lid, s in structure.items()},
         },
         "warnings": warnings,
     }

@@ -61,6 +61,14 @@ class Probe:
     """``(M,)`` cluster of each residual (patch or scan)."""
     rays: int
     """Probe rays, before the filter to trained space."""
+    at_estimate: torch.Tensor | None = None
+    """``residual(0)`` where building the probe already rendered it."""
+
+    def at_zero(self) -> torch.Tensor:
+        if self.at_estimate is None:
+            zero = torch.zeros(7, dtype=torch.float64, device=self.clusters.device)
+            self.at_estimate = self.residual(zero)
+        return self.at_estimate
 
 
 @dataclass
@@ -131,7 +139,7 @@ def camera_probe(
     """Photometric residuals of ``cam``'s ``patches`` rendered by ``target``."""
     zero = torch.zeros(7, dtype=torch.float64, device=cam.images.device)
     o, d = camera_rays(perturbed_poses(calib, cam.id, cam.t_rel, zero), cam, patches)
-    _, _, pts, w = _render(target.renderer, o, d)
+    rgb0, _, pts, w = _render(target.renderer, o, d)
     keep = patches.valid.reshape(-1).clone()
     if target.grid is not None:
         keep &= target.grid.weight_fraction(pts, w) >= min_seen
@@ -144,7 +152,11 @@ def camera_probe(
         rgb, _, _, _ = _render(target.renderer, o[keep], d[keep])
         return (rgb - want).reshape(-1).double()
 
-    return Probe(target.name, "photometric", residual, cluster.repeat_interleave(3), b * p * p)
+    # The filter's render is the estimate's: each ray renders alone, so its rows are residual(0).
+    at_estimate = (rgb0[keep] - want).reshape(-1).double()
+    return Probe(
+        target.name, "photometric", residual, cluster.repeat_interleave(3), b * p * p, at_estimate
+    )
 
 
 def lidar_probe(
@@ -173,8 +185,7 @@ def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool)
     if not probes:
         return Evidence(math.nan, math.nan, 0, 0.0, None, None)
     dev = probes[0].clusters.device
-    zero = torch.zeros(7, dtype=torch.float64, device=dev)
-    r = torch.cat([p.residual(zero) for p in probes])
+    r = torch.cat([p.at_zero() for p in probes])
     r_prior = torch.cat([p.residual(back_to_prior.to(dev)) for p in probes])
     kind = probes[0].kind
     if kind == "photometric":

@@ -109,8 +109,7 @@ def time_observability(
     lever arm ``t_ref_s``.
     """
     priors = priors or log.priors()
-    s = log.trajectory_samples
-    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float64)
+    traj = log.trajectory
     out: dict[str, TimeObservability] = {}
     for sensor in log.manifest.sensors:
         if sensor.id == log.reference:

@@ -9,23 +9,9 @@ import pytest
 
 from soac.cli.main import main
 from soac.synth import SynthConfig, generate
+from tests.calib.conftest import TINY_OVERRIDES
 
-TINY = {
-    "preset": "cpu",
-    "epochs": 2,
-    "steps_per_epoch": 2,
-    "patches_per_camera": 4,
-    "lidar_rays": 32,
-    "resolutions": [16, 32],
-    "features": 4,
-    "hidden": 16,
-    "proposal_resolutions": [[8, 16]],
-    "proposal_samples": [16],
-    "fine_samples": 8,
-    "visibility_resolution": 8,
-    "warmup_epochs": 0,
-    "device": "cpu",
-}
+TINY = {"preset": "cpu", **TINY_OVERRIDES, "device": "cpu"}
 
 
 @pytest.fixture(scope="module")

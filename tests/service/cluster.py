@@ -23,6 +23,7 @@ import httpx
 
 from service.auth import create_key
 from service.redis_server import RedisServer, free_port
+from service.serve import wait_ready
 from service.storage import Storage
 
 T = TypeVar("T")
@@ -83,16 +84,10 @@ class Cluster:
             [*cmd, "--port", str(self.port)], env=self.env(), stdout=log, stderr=subprocess.STDOUT
         )
         # /readyz also wants a live worker, and workers may come later: /healthz it is.
-        api = self.api
-        wait_for(lambda: api.poll() is not None or self._healthy(), 90, "the API")
-        if api.poll() is not None:
-            raise RuntimeError(f"soac serve exited with {api.returncode}; see {self.root}/api.log")
-
-    def _healthy(self) -> bool:
         try:
-            return httpx.get(f"{self.url}/healthz", timeout=2.0).status_code == 200
-        except httpx.HTTPError:
-            return False
+            wait_ready(self.url, self.api, 90.0, path="/healthz")
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc}; see {self.root}/api.log") from exc
 
     def stop_api(self, kill: bool = False) -> None:
         if self.api is None:
