@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from soac.calib.config import PRESETS
-from soac.cli.common import console, parse_size
+from soac.cli.common import CommandError, console, parse_size
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -41,11 +41,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_trust(args: argparse.Namespace) -> int:
-    from soac.bench.trust import run_trust
+    from soac.bench.trust import run_trust, scenarios
     from soac.synth import SynthConfig
 
     w, h = parse_size(args.size)
     base = SynthConfig(cameras=args.cameras, frames=args.frames, width=w, height=h)
+    known = [s.name for s in scenarios(base)]
+    unknown = [n for n in (args.scenarios or "").split(",") if n and n not in known]
+    if unknown:
+        raise CommandError(
+            f"--scenarios: unknown {', '.join(unknown)}; choose from {', '.join(known)}"
+        )
     summary = run_trust(
         base,
         args.seeds,

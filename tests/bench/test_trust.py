@@ -59,3 +59,11 @@ def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
     for sid in a["sensors"]:
         assert a["sensors"][sid]["matrix"] == b["sensors"][sid]["matrix"]
     assert again["runs"][0]["sensors"].keys() == summary["runs"][0]["sensors"].keys()
+
+
+def test_unknown_scenario_is_named(tmp_path: Path, capsys) -> None:
+    from soac.cli.main import main
+
+    code = main(["bench", "--trust", "--scenarios", "good,nope", "--out", str(tmp_path)])
+    assert code != 0
+    assert "nope" in capsys.readouterr().err
