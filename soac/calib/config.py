@@ -64,12 +64,23 @@ class CalibConfig(BaseModel):
     """Calibration learning rate at the start."""
     lr_calib_end: float = Field(1e-4, gt=0)
     """Calibration learning rate at the end (exponential decay)."""
+    lr_translation_scale: float = Field(1.0, gt=0)
+    """Factor on the calibration learning rate for translation corrections. Adam moves a
+    parameter by about its learning rate per step, whatever the gradient's size; one unit of
+    the bounded translation parameter is about a metre, one of rotation a radian (57°), so
+    at equal rates a 0.5 m error takes six times the steps of a 5° one."""
+    lr_time_scale: float = Field(1.0, gt=0)
+    """Factor on the calibration learning rate for time-offset corrections."""
     w_photo: float = 1.0
     """Weight of the photometric L2 loss (L_C and L_Cam)."""
     w_dssim: float = 0.1
     """Weight of the patch DSSIM loss."""
     w_depth: float = 1.0
     """Weight of the LiDAR depth L1 loss (L_D), in metres."""
+    w_depth_scene: float | None = None
+    """Weight of the LiDAR depth loss when it trains the NeRFs (scene step); ``None`` uses
+    ``w_depth``. Below it, the cameras' photometric consistency keeps more say over the
+    NeRFs' geometry, which a LiDAR with a wrong extrinsic would otherwise bend to fit it."""
     w_smooth: float = 1e-4
     """Weight of the depth smoothness loss."""
     w_interlevel: float = 1.0
@@ -101,6 +112,11 @@ class CalibConfig(BaseModel):
     delay_epochs: dict[str, int] | None = None
     """Per-sensor NeRF delay (cameras: when their NeRF joins registration; LiDARs: when they
     are first used). Sensors not named get a delay derived from measured overlap."""
+    lidar_depth_delay_epochs: int = Field(0, ge=0)
+    """Epochs, after a LiDAR is first used, during which it is only registered against the
+    NeRFs (Eq. 7) and does not yet train them (Eq. 5): depth cast from a badly wrong
+    extrinsic would bend every NeRF's geometry towards it, and the cameras registering
+    against that geometry with it. 0 is the paper's schedule."""
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
@@ -151,6 +167,18 @@ PRESETS: dict[str, dict[str, Any]] = {
         # (3 seeds) and 1.5e-2 (which let some sensors run away) on the overall medians.
         "lr_calib_start": 8e-3,
         "lr_calib_end": 8e-4,
+        # On seed 0 of the bench (3 cameras + LiDAR, 5° / 0.5 m / 100 ms), translation still
+        # fell steadily at the last epoch at the rotation's rate; three times it converged
+        # further without noise at the end.
+        "lr_translation_scale": 3.0,
+        "lr_time_scale": 1.5,
+        # These NeRFs (about 19 dB PSNR on the 40-frame log) hold too little geometry of
+        # their own to resist a LiDAR that is 0.5 m / 5° off: at full depth weight, or when
+        # the LiDAR joined at 30% of the epochs, they bent to it and the cameras followed
+        # (1.4 m translation error from 0.3 m). The cameras settle first, the LiDAR's depth
+        # trains the NeRFs at a tenth of its registration weight.
+        "lidar_delay_fraction": 0.5,
+        "w_depth_scene": 0.1,
         "visibility_resolution": 32,
     },
     "gpu": {

@@ -116,6 +116,19 @@ class CalibrationModel(nn.Module):
             if p.requires_grad
         ]
 
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """The learnable corrections by kind (``rotation``, ``translation``, ``time``), so
+        each kind can have its own learning rate."""
+        kinds = {"rotation": "rotvec", "translation": "u_translation", "time": "v_time"}
+        return {
+            kind: [
+                getattr(c, name)
+                for c in self.corrections.values()
+                if getattr(c, name).requires_grad
+            ]
+            for kind, name in kinds.items()
+        }
+
     def estimate(self) -> dict[str, SensorPose]:
         with torch.no_grad():
             return {

@@ -78,6 +78,7 @@ class SoacCalibrator(Calibrator):
         lid: str,
         batch: Any,
         detach_pose: bool,
+        weight: float,
     ) -> torch.Tensor | None:
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
@@ -86,8 +87,7 @@ class SoacCalibrator(Calibrator):
             return None
         out = renderer(o[keep], d[keep], train=True, guide_m=rng[keep])
         return (
-            self.cfg.w_depth * losses.depth_l1(out.depth, rng[keep])
-            + self.cfg.w_interlevel * out.interlevel
+            weight * losses.depth_l1(out.depth, rng[keep]) + self.cfg.w_interlevel * out.interlevel
         )
 
     def train_step(self, step: int) -> dict[str, float]:
@@ -109,6 +109,9 @@ class SoacCalibrator(Calibrator):
             if epoch >= self.delays[lid]
         }
         moving_lidars = set(lidar_batches) if calibrating else set()
+        depth_teachers = [
+            lid for lid in lidar_batches if epoch >= self.delays[lid] + cfg.lidar_depth_delay_epochs
+        ]
         for r in self.renderers.values():
             r.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         log: dict[str, float] = {}
@@ -124,9 +127,14 @@ class SoacCalibrator(Calibrator):
             total = total + loss + cfg.w_interlevel * out.interlevel
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
-            for lid, batch in lidar_batches.items():
+            for lid in depth_teachers:
                 ld = self._lidar_through(
-                    renderer, self.grids[cid], lid, batch, detach_pose=lid not in moving_lidars
+                    renderer,
+                    self.grids[cid],
+                    lid,
+                    lidar_batches[lid],
+                    detach_pose=lid not in moving_lidars,
+                    weight=cfg.w_depth if cfg.w_depth_scene is None else cfg.w_depth_scene,
                 )
                 if ld is not None:
                     total = total + ld
@@ -167,7 +175,12 @@ class SoacCalibrator(Calibrator):
                 continue
             for nid in usable:
                 ld = self._lidar_through(
-                    self.renderers[nid], self.grids[nid], lid, batch, detach_pose=False
+                    self.renderers[nid],
+                    self.grids[nid],
+                    lid,
+                    batch,
+                    detach_pose=False,
+                    weight=cfg.w_depth,
                 )
                 if ld is not None:
                     total = total + ld

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding
@@ -23,6 +22,15 @@ def make_encoding(
             max_res=max(resolutions) * 2,
         )
     raise ValueError(f"encoding must be 'triplane' or 'hashgrid', got {kind!r}")
+
+
+def density_activation(h: torch.Tensor) -> torch.Tensor:
+    """Density per metre from a raw network output: exponential, as in Instant-NGP and
+    nerfacto. A surface needs densities in the hundreds per metre; under a softplus the
+    network would have to output hundreds too, which a small MLP over small features
+    reaches only after thousands of steps, and until then every ray renders the grey
+    average of a fog. The clamp keeps a large output from overflowing."""
+    return torch.exp((h - 1.0).clamp(max=12.0))
 
 
 class RadianceField(nn.Module):
@@ -46,7 +54,7 @@ class RadianceField(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N,)`` density per metre and ``(N, 3)`` colour in [0, 1]."""
         h = self.density_net(self.encoding(x))
-        sigma = F.softplus(h[:, 0] - 4.0)
+        sigma = density_activation(h[:, 0])
         rgb = torch.sigmoid(self.color_net(h[:, 1:]))
         return sigma, rgb
 
@@ -62,4 +70,4 @@ class DensityField(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.softplus(self.net(self.encoding(x))[:, 0] - 4.0)
+        return density_activation(self.net(self.encoding(x))[:, 0])

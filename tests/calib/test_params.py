@@ -61,3 +61,22 @@ def test_time_can_be_frozen(small_log: DriveLog) -> None:
     traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
     m = CalibrationModel(small_log.priors(), small_log.reference, traj, 2.0, 0.5, learn_time=False)
     assert len(m.calibration_parameters()) == 2 * (len(small_log.priors()) - 1)
+
+
+def test_parameter_groups_split_by_kind_and_skip_frozen_time(small_log: DriveLog) -> None:
+    from soac.geometry.trajectory import Trajectory
+
+    s = small_log.trajectory_samples
+    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
+    movable = len(small_log.priors()) - 1
+    m = CalibrationModel(
+        small_log.priors(), small_log.reference, traj, 2.0, 0.5, fixed_time=frozenset({"lidar_top"})
+    )
+    groups = m.parameter_groups()
+    assert {k: len(v) for k, v in groups.items()} == {
+        "rotation": movable,
+        "translation": movable,
+        "time": movable - 1,
+    }
+    frozen = m.corrections["lidar_top"].v_time
+    assert all(p is not frozen for p in groups["time"])

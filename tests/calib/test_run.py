@@ -78,3 +78,52 @@ def test_config_errors_name_the_field() -> None:
 def test_unknown_delay_sensor_is_refused(small_log: DriveLog) -> None:
     with pytest.raises(ValueError, match="delay_epochs"):
         calibrate(small_log, tiny_config(delay_epochs={"cam_back": 2}))
+
+
+def test_each_correction_kind_gets_its_scaled_learning_rate(small_log: DriveLog) -> None:
+    from soac.calib.soac_method import SoacCalibrator
+
+    cfg = tiny_config(lr_translation_scale=3.0, lr_time_scale=0.5)
+    cal = SoacCalibrator(small_log, cfg)
+    cal.set_lr(0)
+    lrs = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
+    assert lrs == pytest.approx(
+        {
+            "rotation": cfg.lr_calib_start,
+            "translation": 3.0 * cfg.lr_calib_start,
+            "time": 0.5 * cfg.lr_calib_start,
+        }
+    )
+
+
+def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -> dict:
+    from soac.calib.soac_method import SoacCalibrator
+
+    priors = dict(log.priors())
+    p = priors["lidar_top"]
+    priors["lidar_top"] = p.model_copy(
+        update={"translation": [p.translation[0] + lidar_prior_shift_m, *p.translation[1:]]}
+    )
+    # Warm-up over the whole run: no registration, so the random draws of both runs match
+    # and only the scene step can tell the two LiDAR priors apart.
+    cfg = tiny_config(lidar_depth_delay_epochs=depth_delay, warmup_epochs=2)
+    cal = SoacCalibrator(log, cfg, priors)
+    cal.run()
+    return {k: r.state_dict() for k, r in cal.renderers.items()}
+
+
+def test_a_lidar_in_its_depth_delay_teaches_no_nerf(small_log: DriveLog) -> None:
+    a = _fields_after(small_log, 0.0, depth_delay=5)
+    b = _fields_after(small_log, 0.4, depth_delay=5)
+    for cid in a:
+        for name, t in a[cid].items():
+            assert torch.equal(t, b[cid][name]), f"{cid}.{name}"
+    # On the paper's schedule its depth trains them, so its prior shows in them.
+    c = _fields_after(small_log, 0.0, depth_delay=0)
+    d = _fields_after(small_log, 0.4, depth_delay=0)
+    assert any(not torch.equal(t, d[cid][name]) for cid in c for name, t in c[cid].items())
+
+
+def test_a_lidar_in_its_depth_delay_is_still_registered(small_log: DriveLog) -> None:
+    result = calibrate(small_log, tiny_config(lidar_depth_delay_epochs=5))
+    assert result.sensors["lidar_top"].change_from_prior.rotation_deg > 0

@@ -129,3 +129,15 @@ def test_depth_losses() -> None:
     assert float(losses.depth_smoothness(torch.full((2, 4, 4), 5.0))) == 0.0
     ramp = torch.arange(4.0).expand(1, 4, 4)
     assert float(losses.depth_smoothness(ramp)) == pytest.approx(1.0)
+
+
+def test_density_activation_reaches_surface_densities_and_stays_finite() -> None:
+    from soac.nerf.field import density_activation
+
+    h = torch.tensor([-10.0, 0.0, 6.0, 1e4], requires_grad=True)
+    sigma = density_activation(h)
+    assert bool(torch.isfinite(sigma).all()) and float(sigma[0]) < 1e-4
+    # A raw output of a few units is already an opaque surface over a few centimetres.
+    assert float(sigma[2]) > 100.0
+    sigma.sum().backward()
+    assert h.grad is not None and bool(torch.isfinite(h.grad).all())
