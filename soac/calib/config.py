@@ -81,6 +81,9 @@ class CalibConfig(BaseModel):
     """Weight of the LiDAR depth loss when it trains the NeRFs (scene step); ``None`` uses
     ``w_depth``. Below it, the cameras' photometric consistency keeps more say over the
     NeRFs' geometry, which a LiDAR with a wrong extrinsic would otherwise bend to fit it."""
+    w_line_of_sight: float = Field(0.0, ge=0)
+    """Weight of a line-of-sight loss on LiDAR rays in the scene step (no weight before the
+    measured range, all of it near it); 0 is the paper's expected-depth L1 alone."""
     w_smooth: float = 1e-4
     """Weight of the depth smoothness loss."""
     w_interlevel: float = 1.0

@@ -79,6 +79,7 @@ class SoacCalibrator(Calibrator):
         batch: Any,
         detach_pose: bool,
         weight: float,
+        scene: bool = False,
     ) -> torch.Tensor | None:
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
@@ -86,9 +87,13 @@ class SoacCalibrator(Calibrator):
         if int(keep.sum()) < 8:
             return None
         out = renderer(o[keep], d[keep], train=True, guide_m=rng[keep])
-        return (
-            weight * losses.depth_l1(out.depth, rng[keep]) + self.cfg.w_interlevel * out.interlevel
-        )
+        depth = losses.depth_l1(out.depth, rng[keep])
+        loss = weight * depth + self.cfg.w_interlevel * out.interlevel
+        if scene and self.cfg.w_line_of_sight > 0 and out.distances is not None:
+            margin = (0.05 * rng[keep]).clamp(0.3, 2.0)
+            los = losses.line_of_sight(out.weights, out.distances, rng[keep], margin)
+            loss = loss + self.cfg.w_line_of_sight * los
+        return loss
 
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
@@ -135,6 +140,7 @@ class SoacCalibrator(Calibrator):
                     lidar_batches[lid],
                     detach_pose=lid not in moving_lidars,
                     weight=cfg.w_depth if cfg.w_depth_scene is None else cfg.w_depth_scene,
+                    scene=True,
                 )
                 if ld is not None:
                     total = total + ld

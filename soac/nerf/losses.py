@@ -59,3 +59,21 @@ def depth_smoothness(depth: torch.Tensor) -> torch.Tensor:
     dx = depth[:, :, 1:] - depth[:, :, :-1]
     dy = depth[:, 1:, :] - depth[:, :-1, :]
     return (dx**2).mean() + (dy**2).mean()
+
+
+def line_of_sight(
+    weights: torch.Tensor, distances: torch.Tensor, target: torch.Tensor, margin: torch.Tensor
+) -> torch.Tensor:
+    """Urban Radiance Fields' line-of-sight loss on ``(R, S)`` LiDAR-ray weights.
+
+    The expected depth alone is satisfied by a fog whose mean lies at the measured range;
+    this asks for no weight in the free space before ``target - margin`` (``(R,)`` metres)
+    and for all of it within ``margin`` of the range: a surface.
+    """
+    if weights.numel() == 0:
+        return weights.sum()
+    t = target[:, None]
+    m = margin[:, None]
+    empty = (weights * (distances < t - m)).pow(2).sum(-1)
+    near = (weights * ((distances - t).abs() <= m)).sum(-1)
+    return (empty + (1.0 - near).pow(2)).mean()

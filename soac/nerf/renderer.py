@@ -27,6 +27,8 @@ class RenderOutput:
     """``(R, S)`` transmittance before each fine sample (detached)."""
     interlevel: torch.Tensor
     """Scalar proposal loss."""
+    distances: torch.Tensor | None = None
+    """``(R, S)`` metres along each ray of the fine samples' midpoints (detached)."""
 
 
 def _weights(sigma: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,4 +129,4 @@ class VolumeRenderer(nn.Module):
         if train and interlevel:
             for s_p, w_p in history:
                 loss = loss + interlevel_loss(s_fine, w, s_p, w_p)
-        return RenderOutput(color, depth, acc, w, x.detach(), trans.detach(), loss)
+        return RenderOutput(color, depth, acc, w, x.detach(), trans.detach(), loss, mid.detach())

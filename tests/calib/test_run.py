@@ -127,3 +127,15 @@ def test_a_lidar_in_its_depth_delay_teaches_no_nerf(small_log: DriveLog) -> None
 def test_a_lidar_in_its_depth_delay_is_still_registered(small_log: DriveLog) -> None:
     result = calibrate(small_log, tiny_config(lidar_depth_delay_epochs=5))
     assert result.sensors["lidar_top"].change_from_prior.rotation_deg > 0
+
+
+def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
+    from soac.calib.soac_method import SoacCalibrator
+
+    states = []
+    for w in (0.0, 1.0):
+        cal = SoacCalibrator(small_log, tiny_config(warmup_epochs=2, w_line_of_sight=w))
+        cal.run()
+        states.append({k: r.state_dict() for k, r in cal.renderers.items()})
+    a, b = states
+    assert any(not torch.equal(t, b[cid][name]) for cid in a for name, t in a[cid].items())

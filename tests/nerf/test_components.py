@@ -141,3 +141,17 @@ def test_density_activation_reaches_surface_densities_and_stays_finite() -> None
     assert float(sigma[2]) > 100.0
     sigma.sum().backward()
     assert h.grad is not None and bool(torch.isfinite(h.grad).all())
+
+
+def test_line_of_sight_prefers_a_surface_at_the_range_to_a_fog_with_the_same_mean() -> None:
+    t = torch.linspace(1.0, 19.0, 19)[None]  # sample midpoints, metres
+    target = torch.tensor([10.0])
+    margin = torch.tensor([0.5])
+    surface = (t == 10.0).float()
+    fog = torch.full_like(t, 1.0 / 19)  # expected depth 10 m as well
+    early = (t == 6.0).float()
+    s = losses.line_of_sight(surface, t, target, margin)
+    assert float(s) == pytest.approx(0.0)
+    assert float((fog * t).sum()) == pytest.approx(10.0)
+    assert float(losses.line_of_sight(fog, t, target, margin)) > 0.5
+    assert float(losses.line_of_sight(early, t, target, margin)) > 1.5
