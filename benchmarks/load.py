@@ -32,12 +32,8 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.private_service import serve, small_archive
-
-
-def pct(values: list[float], q: float) -> float:
-    s = sorted(values)
-    return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
+from benchmarks.private_service import Served, percentile, serve, small_archive
+from tests.service.hostile import Filler
 
 
 def rss_bytes(pid: int) -> int:
@@ -48,7 +44,7 @@ def rss_bytes(pid: int) -> int:
 
 
 async def mixed_load(
-    url: str, key: str, job_id: str, archive: bytes, pollers: int, uploaders: int, seconds: float
+    srv: Served, job_id: str, archive: bytes, pollers: int, uploaders: int, seconds: float
 ) -> dict[str, dict[str, float]]:
     stats: dict[str, list[float]] = {"poll": [], "upload": []}
     errors = {"poll": 0, "upload": 0}
@@ -58,10 +54,7 @@ async def mixed_load(
         errors[kind] += 1
         kinds[kind][what] = kinds[kind].get(what, 0) + 1
 
-    limits = httpx.Limits(max_connections=pollers + uploaders + 4)
-    async with httpx.AsyncClient(
-        base_url=url, headers={"Authorization": f"Bearer {key}"}, limits=limits, timeout=120
-    ) as c:
+    async with srv.async_client(pollers + uploaders + 4, 120.0) as c:
         stop = time.monotonic() + seconds
 
         async def poller() -> None:
@@ -99,7 +92,7 @@ async def mixed_load(
             "errors": errors[kind],
             "error_kinds": kinds[kind],
             "median_ms": statistics.median(ms) if ms else float("nan"),
-            "p99_ms": pct(ms, 99) if ms else float("nan"),
+            "p99_ms": percentile(ms, 99) if ms else float("nan"),
         }
     return out
 
@@ -111,21 +104,7 @@ def big_archive(small_folder: Path, path: Path, size: int) -> Path:
             tf.add(p, arcname=str(p.relative_to(small_folder)), recursive=False)
         info = tarfile.TarInfo("sensors/cam_front/padding.bin")
         info.size = size
-
-        class Noise(io.RawIOBase):
-            left = size
-            block = os.urandom(1 << 20)
-
-            def readable(self) -> bool:
-                return True
-
-            def readinto(self, b: bytearray) -> int:  # type: ignore[override]
-                n = min(len(b), self.left, len(self.block))
-                b[:n] = self.block[:n]
-                self.left -= n
-                return n
-
-        tf.addfile(info, io.BufferedReader(Noise(), 1 << 20))
+        tf.addfile(info, io.BufferedReader(Filler(size, os.urandom(1 << 20)), 1 << 20))
     return path
 
 
@@ -152,8 +131,7 @@ def main() -> int:
             # No worker runs, so the job stays queued: polls read a live, queued job.
             job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
             res = asyncio.run(
-                mixed_load(srv.url, srv.key, job["id"], archive, args.pollers, args.uploaders,
-                           args.seconds)
+                mixed_load(srv, job["id"], archive, args.pollers, args.uploaders, args.seconds)
             )  # fmt: skip
             for kind, r in res.items():
                 print(

@@ -31,9 +31,24 @@ class Served:
     proc: subprocess.Popen[bytes]
 
     def client(self, timeout_s: float = 60.0) -> httpx.Client:
-        return httpx.Client(
-            base_url=self.url, headers={"Authorization": f"Bearer {self.key}"}, timeout=timeout_s
+        return httpx.Client(base_url=self.url, headers=self.auth, timeout=timeout_s)
+
+    def async_client(self, connections: int, timeout_s: float) -> httpx.AsyncClient:
+        """One pooled client for many concurrent coroutines, a connection each."""
+        limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
+        return httpx.AsyncClient(
+            base_url=self.url, headers=self.auth, limits=limits, timeout=timeout_s
         )
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.key}"}
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The nearest-rank ``q``-th percentile of a non-empty list."""
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
 
 
 def small_log(root: Path) -> Path:

@@ -28,16 +28,8 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.private_service import serve, small_archive
-from tests.calib.conftest import TINY_OVERRIDES
-
-TINY = TINY_OVERRIDES
-
-
-def percentile(values: list[float], q: float) -> float:
-    s = sorted(values)
-    k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
-    return s[k]
+from benchmarks.private_service import Served, percentile, serve, small_archive
+from tests.calib.conftest import TINY_OVERRIDES as TINY
 
 
 def wait_state(c: httpx.Client, job_id: str, states: set[str]) -> dict:
@@ -48,12 +40,9 @@ def wait_state(c: httpx.Client, job_id: str, states: set[str]) -> dict:
         time.sleep(0.1)
 
 
-async def poll(url: str, key: str, job_id: str, n: int, seconds: float) -> list[float]:
+async def poll(srv: Served, job_id: str, n: int, seconds: float) -> list[float]:
     lat: list[float] = []
-    limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
-    async with httpx.AsyncClient(
-        base_url=url, headers={"Authorization": f"Bearer {key}"}, limits=limits, timeout=30
-    ) as c:
+    async with srv.async_client(n, 30.0) as c:
         stop = time.monotonic() + seconds
 
         async def one() -> None:
@@ -88,7 +77,6 @@ def main() -> int:
         root = Path(tmp)
         _, archive = small_archive(root)
         with serve(root, workers=1) as srv, srv.client() as c:
-            url, key = srv.url, srv.key
             log = c.post(
                 "/v1/drive-logs", content=archive,
                 headers={"Content-Type": "application/gzip"},
@@ -107,7 +95,7 @@ def main() -> int:
                 f"median {statistics.median(starts):.2f} s, "
                 f"min {min(starts):.2f} s, max {max(starts):.2f} s"
             )
-            lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+            lat = asyncio.run(poll(srv, job["id"], args.pollers, args.seconds))
             report(lat, args, "a finished job, idle worker")
             long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
             job = c.post(
@@ -115,7 +103,7 @@ def main() -> int:
                                   "config": long},
             ).json()  # fmt: skip
             wait_state(c, job["id"], {"running"})
-            lat = asyncio.run(poll(url, key, job["id"], args.pollers, args.seconds))
+            lat = asyncio.run(poll(srv, job["id"], args.pollers, args.seconds))
             c.post(f"/v1/jobs/{job['id']}:cancel")
             report(lat, args, "a running job, the worker training on the same cores")
             wait_state(c, job["id"], {"cancelled", "failed", "succeeded"})

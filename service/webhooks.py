@@ -77,7 +77,7 @@ def host_allowed(url: str, allowed: list[str]) -> bool:
     for entry in allowed:
         entry = entry.lower().rstrip(".")
         if entry.startswith("*."):
-            if host.endswith(entry[1:]) and host != entry[2:]:
+            if host.endswith(entry[1:]):
                 return True
         elif host == entry:
             return True

@@ -144,6 +144,10 @@ class CalibConfig(BaseModel):
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
 
     @property
+    def depth_weight_scene(self) -> float:
+        return self.w_depth if self.w_depth_scene is None else self.w_depth_scene
+
+    @property
     def total_steps(self) -> int:
         return self.epochs * self.steps_per_epoch
 

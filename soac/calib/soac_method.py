@@ -18,7 +18,7 @@ from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
-from soac.nerf.renderer import VolumeRenderer
+from soac.nerf.renderer import VolumeRenderer, guide_half_width
 from soac.trust.evidence import Target
 
 
@@ -78,8 +78,8 @@ class SoacCalibrator(Calibrator):
         lid: str,
         batch: Any,
         detach_pose: bool,
-        weight: float,
-        scene: bool = False,
+        depth_weight: float,
+        los_weight: float = 0.0,
     ) -> torch.Tensor | None:
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
@@ -88,11 +88,11 @@ class SoacCalibrator(Calibrator):
             return None
         out = renderer(o[keep], d[keep], train=True, guide_m=rng[keep])
         depth = losses.depth_l1(out.depth, rng[keep])
-        loss = weight * depth + self.cfg.w_interlevel * out.interlevel
-        if scene and self.cfg.w_line_of_sight > 0 and out.distances is not None:
-            margin = (0.05 * rng[keep]).clamp(0.3, 2.0)
+        loss = depth_weight * depth + self.cfg.w_interlevel * out.interlevel
+        if los_weight > 0:
+            margin = guide_half_width(rng[keep])
             los = losses.line_of_sight(out.weights, out.distances, rng[keep], margin)
-            loss = loss + self.cfg.w_line_of_sight * los
+            loss = loss + los_weight * los
         return loss
 
     def train_step(self, step: int) -> dict[str, float]:
@@ -139,8 +139,8 @@ class SoacCalibrator(Calibrator):
                     lid,
                     lidar_batches[lid],
                     detach_pose=lid not in moving_lidars,
-                    weight=cfg.w_depth if cfg.w_depth_scene is None else cfg.w_depth_scene,
-                    scene=True,
+                    depth_weight=cfg.depth_weight_scene,
+                    los_weight=cfg.w_line_of_sight,
                 )
                 if ld is not None:
                     total = total + ld
@@ -186,7 +186,7 @@ class SoacCalibrator(Calibrator):
                     lid,
                     batch,
                     detach_pose=False,
-                    weight=cfg.w_depth,
+                    depth_weight=cfg.w_depth,
                 )
                 if ld is not None:
                     total = total + ld

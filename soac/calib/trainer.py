@@ -97,14 +97,14 @@ class Calibrator(ABC):
         }
         self.box = SceneBox.around(torch.from_numpy(s.translations), config.box_margin_m)
         self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
-        self.lr_scales = {
+        scales = {
             "rotation": 1.0,
             "translation": config.lr_translation_scale,
             "time": config.lr_time_scale,
         }
         self.calib_opt = torch.optim.Adam(
             [
-                {"params": params, "kind": kind}
+                {"params": params, "kind": kind, "lr_scale": scales[kind]}
                 for kind, params in self.calib.parameter_groups().items()
                 if params
             ],
@@ -214,7 +214,7 @@ class Calibrator(ABC):
         cfg = self.cfg
         lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
         for g in self.calib_opt.param_groups:
-            g["lr"] = lr_c * self.lr_scales[g["kind"]]
+            g["lr"] = lr_c * g["lr_scale"]
         lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
         for opt in self.field_optimizers():
             for g in opt.param_groups:

@@ -27,8 +27,15 @@ class RenderOutput:
     """``(R, S)`` transmittance before each fine sample (detached)."""
     interlevel: torch.Tensor
     """Scalar proposal loss."""
-    distances: torch.Tensor | None = None
+    distances: torch.Tensor
     """``(R, S)`` metres along each ray of the fine samples' midpoints (detached)."""
+
+
+def guide_half_width(range_m: torch.Tensor) -> torch.Tensor:
+    """Half-width (metres) of the band around each measured range ``(R,)`` that guided
+    sampling covers: 5% of the range, between 0.3 m and 2 m (LiDAR noise and beam width grow
+    with range)."""
+    return (0.05 * range_m).clamp(0.3, 2.0)
 
 
 def _weights(sigma: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -112,7 +119,7 @@ class VolumeRenderer(nn.Module):
         s_fine = sample_pdf(s_bins, history[-1][1], self.fine_samples, train, self.anneal)
         if guide_m is not None:
             span = torch.linspace(-1.0, 1.0, guide_samples + 1, device=dev)
-            half = (0.05 * guide_m).clamp(0.3, 2.0)
+            half = guide_half_width(guide_m)
             t_g = guide_m.detach()[:, None] + span[None] * half[:, None]
             s_g = self.spacing.to_s(t_g)
             s_fine = torch.sort(torch.cat([s_fine, s_g], dim=-1), dim=-1).values

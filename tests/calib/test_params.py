@@ -7,12 +7,12 @@ from soac.calibration import pose_difference
 from soac.log import DriveLog
 
 
-def _model(log: DriveLog) -> CalibrationModel:
+def _model(log: DriveLog, **kwargs: object) -> CalibrationModel:
     from soac.geometry.trajectory import Trajectory
 
     s = log.trajectory_samples
     traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
-    return CalibrationModel(log.priors(), log.reference, traj, 2.0, 0.5)
+    return CalibrationModel(log.priors(), log.reference, traj, 2.0, 0.5, **kwargs)  # type: ignore[arg-type]
 
 
 def test_starts_at_the_prior(small_log: DriveLog) -> None:
@@ -64,14 +64,8 @@ def test_time_can_be_frozen(small_log: DriveLog) -> None:
 
 
 def test_parameter_groups_split_by_kind_and_skip_frozen_time(small_log: DriveLog) -> None:
-    from soac.geometry.trajectory import Trajectory
-
-    s = small_log.trajectory_samples
-    traj = Trajectory(s.t_us, s.translations, s.quats_wxyz, dtype=torch.float32)
     movable = len(small_log.priors()) - 1
-    m = CalibrationModel(
-        small_log.priors(), small_log.reference, traj, 2.0, 0.5, fixed_time=frozenset({"lidar_top"})
-    )
+    m = _model(small_log, fixed_time=frozenset({"lidar_top"}))
     groups = m.parameter_groups()
     assert {k: len(v) for k, v in groups.items()} == {
         "rotation": movable,

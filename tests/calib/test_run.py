@@ -10,6 +10,7 @@ import torch
 from soac.calib import CalibrationStopped, calibrate
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
+from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from tests.calib.conftest import tiny_config
 
@@ -81,8 +82,6 @@ def test_unknown_delay_sensor_is_refused(small_log: DriveLog) -> None:
 
 
 def test_each_correction_kind_gets_its_scaled_learning_rate(small_log: DriveLog) -> None:
-    from soac.calib.soac_method import SoacCalibrator
-
     cfg = tiny_config(lr_translation_scale=3.0, lr_time_scale=0.5)
     cal = SoacCalibrator(small_log, cfg)
     cal.set_lr(0)
@@ -96,9 +95,15 @@ def test_each_correction_kind_gets_its_scaled_learning_rate(small_log: DriveLog)
     )
 
 
-def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -> dict:
-    from soac.calib.soac_method import SoacCalibrator
+def _nerfs(cal: SoacCalibrator) -> dict[str, dict[str, torch.Tensor]]:
+    return {k: r.state_dict() for k, r in cal.renderers.items()}
 
+
+def _differ(a: dict[str, dict[str, torch.Tensor]], b: dict[str, dict[str, torch.Tensor]]) -> bool:
+    return any(not torch.equal(t, b[cid][name]) for cid in a for name, t in a[cid].items())
+
+
+def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -> dict:
     priors = dict(log.priors())
     p = priors["lidar_top"]
     priors["lidar_top"] = p.model_copy(
@@ -109,7 +114,7 @@ def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -
     cfg = tiny_config(lidar_depth_delay_epochs=depth_delay, warmup_epochs=2)
     cal = SoacCalibrator(log, cfg, priors)
     cal.run()
-    return {k: r.state_dict() for k, r in cal.renderers.items()}
+    return _nerfs(cal)
 
 
 def test_a_lidar_in_its_depth_delay_teaches_no_nerf(small_log: DriveLog) -> None:
@@ -121,7 +126,7 @@ def test_a_lidar_in_its_depth_delay_teaches_no_nerf(small_log: DriveLog) -> None
     # On the paper's schedule its depth trains them, so its prior shows in them.
     c = _fields_after(small_log, 0.0, depth_delay=0)
     d = _fields_after(small_log, 0.4, depth_delay=0)
-    assert any(not torch.equal(t, d[cid][name]) for cid in c for name, t in c[cid].items())
+    assert _differ(c, d)
 
 
 def test_a_lidar_in_its_depth_delay_is_still_registered(small_log: DriveLog) -> None:
@@ -130,12 +135,9 @@ def test_a_lidar_in_its_depth_delay_is_still_registered(small_log: DriveLog) -> 
 
 
 def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
-    from soac.calib.soac_method import SoacCalibrator
-
     states = []
     for w in (0.0, 1.0):
         cal = SoacCalibrator(small_log, tiny_config(warmup_epochs=2, w_line_of_sight=w))
         cal.run()
-        states.append({k: r.state_dict() for k, r in cal.renderers.items()})
-    a, b = states
-    assert any(not torch.equal(t, b[cid][name]) for cid in a for name, t in a[cid].items())
+        states.append(_nerfs(cal))
+    assert _differ(*states)

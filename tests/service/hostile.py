@@ -6,9 +6,9 @@ folder, and to the words the refusal must contain (the field or file it names).
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import io
-import os
 import shutil
 import stat
 import tarfile
@@ -24,6 +24,23 @@ from tests.helpers import edit_manifest, write_tiny_log
 
 Build = Callable[[Path, Path], bytes]
 """``(valid log folder to mutate, scratch folder) -> upload bytes``."""
+
+
+class Filler(io.RawIOBase):
+    """``size`` bytes of ``block`` over and over (zeros by default), never held at once."""
+
+    def __init__(self, size: int, block: bytes = bytes(1 << 16)) -> None:
+        self.left = size
+        self.block = block
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b: bytearray) -> int:  # type: ignore[override]
+        n = min(len(b), self.left, len(self.block))
+        b[:n] = self.block[:n]
+        self.left -= n
+        return n
 
 
 def tar_of(root: Path, extra: Callable[[tarfile.TarFile], None] | None = None) -> bytes:
@@ -106,17 +123,8 @@ def _tar_bomb(root: Path, tmp: Path) -> bytes:
         info = tarfile.TarInfo("manifest.json")
         size = 64 << 20  # far past the tests' unpack cap, a few dozen KB compressed
 
-        class Zeros(io.RawIOBase):
-            left = size
-
-            def readinto(self, b: bytearray) -> int:  # type: ignore[override]
-                n = min(len(b), self.left)
-                b[:n] = bytes(n)
-                self.left -= n
-                return n
-
         info.size = size
-        tf.addfile(info, Zeros())
+        tf.addfile(info, Filler(size))
     return buf.getvalue()
 
 
@@ -275,5 +283,6 @@ def build_case(name: str, scratch: Path) -> bytes:
         shutil.rmtree(scratch)
     scratch.mkdir(parents=True)
     root = write_tiny_log(scratch / "log")
-    os.chdir(scratch)  # a path-escape that did land would land here, where it is looked for
-    return CASES[name].build(root, scratch)
+    # A path-escape that did land while building would land here, where it is looked for.
+    with contextlib.chdir(scratch):
+        return CASES[name].build(root, scratch)

@@ -3,7 +3,6 @@ nothing lands outside the data directory, and no partial drive log becomes visib
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -13,7 +12,7 @@ from tests.service.hostile import CASES, build_case
 
 pytestmark = pytest.mark.slow
 
-REFUSED = sorted(n for n in CASES)
+REFUSED = sorted(CASES)
 
 
 def _snapshot(service: Service) -> tuple[set[str], list[Path], set[str]]:
@@ -27,11 +26,7 @@ def _snapshot(service: Service) -> tuple[set[str], list[Path], set[str]]:
 def test_hostile_upload_is_refused_and_leaves_nothing(
     service: Service, tmp_path: Path, name: str
 ) -> None:
-    here = Path.cwd()
-    try:
-        body = build_case(name, tmp_path / "case")
-    finally:
-        os.chdir(here)
+    body = build_case(name, tmp_path / "case")
     before = _snapshot(service)
     with service.client() as c:
         listed = c.get("/v1/drive-logs", params={"limit": 500}).json()["total"]
