@@ -77,7 +77,7 @@ class CalibConfig(BaseModel):
     """Weight of the patch DSSIM loss."""
     w_depth: float = 1.0
     """Weight of the LiDAR depth L1 loss (L_D), in metres."""
-    w_depth_scene: float | None = None
+    w_depth_scene: float | None = Field(None, ge=0)
     """Weight of the LiDAR depth loss when it trains the NeRFs (scene step); ``None`` uses
     ``w_depth``. Below it, the cameras' photometric consistency keeps more say over the
     NeRFs' geometry, which a LiDAR with a wrong extrinsic would otherwise bend to fit it."""

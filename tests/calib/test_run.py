@@ -76,6 +76,18 @@ def test_config_errors_name_the_field() -> None:
         make_config("fast")
 
 
+def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
+    for field, bad in (
+        ("w_depth_scene", -0.1),
+        ("w_line_of_sight", -1.0),
+        ("lr_translation_scale", 0.0),
+        ("lr_time_scale", -2.0),
+        ("lidar_depth_delay_epochs", -1),
+    ):
+        with pytest.raises(ConfigError, match=field):
+            make_config("cpu", {field: bad})
+
+
 def test_unknown_delay_sensor_is_refused(small_log: DriveLog) -> None:
     with pytest.raises(ValueError, match="delay_epochs"):
         calibrate(small_log, tiny_config(delay_epochs={"cam_back": 2}))
