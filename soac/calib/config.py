@@ -120,6 +120,13 @@ class CalibConfig(BaseModel):
     NeRFs (Eq. 7) and does not yet train them (Eq. 5): depth cast from a badly wrong
     extrinsic would bend every NeRF's geometry towards it, and the cameras registering
     against that geometry with it. 0 is the paper's schedule."""
+    lidar_nerfs: Literal["all", "unshared"] = "all"
+    """Which NeRFs each LiDAR trains (Eq. 5) and is registered against (Eq. 7): every
+    camera's (the paper), or only those no camera is registered against (with three
+    cameras, the two diagonals' NeRFs; every NeRF where there are none). Depth cast from a
+    LiDAR whose extrinsic is still wrong bends the geometry it teaches, and a camera
+    registered against that NeRF follows it; ``unshared`` keeps the cameras' registration
+    targets photometric while the LiDAR is calibrated through the others."""
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
@@ -163,7 +170,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr_field": 3e-2,
         "warmup_epochs": 1,
         "proposal_warmup_steps": 100,
-        "resolutions": (64, 128, 256),
+        # What the registration sees is the NeRFs' sharpness. One camera's NeRF at the
+        # ground truth, 720 steps on the bench log, held-out PSNR: 19.9 dB with levels 64 to
+        # 256 and a 30 m margin (the inner box then fills half of each plane: 72 cm cells);
+        # 21.0 dB with a 15 m margin, 22.9 dB adding levels 32 and 512 (at 1.27x the
+        # time), 27.2 dB at half the image size (the pixel it fits is 2x2 of the log's;
+        # rotation still resolves to 0.6° per pixel before sub-pixel fitting).
+        "downscale": 2,
+        "box_margin_m": (15.0, 15.0, 8.0),
+        "resolutions": (32, 64, 128, 256, 512),
         "features": 8,
         "hidden": 32,
         "proposal_resolutions": ((32, 64), (64, 128)),
@@ -179,13 +194,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         # further without noise at the end.
         "lr_translation_scale": 3.0,
         "lr_time_scale": 1.5,
-        # These NeRFs (about 19 dB PSNR on the 40-frame log) hold too little geometry of
-        # their own to resist a LiDAR that is 0.5 m / 5° off: at full depth weight, or when
-        # the LiDAR joined at 30% of the epochs, they bent to it and the cameras followed
-        # (1.4 m translation error from 0.3 m). The cameras settle first, the LiDAR's depth
-        # trains the NeRFs at a tenth of its registration weight.
-        "lidar_delay_fraction": 0.5,
-        "w_depth_scene": 0.1,
+        # A LiDAR 0.5 m / 5° off bends the geometry of every NeRF it teaches, and cameras
+        # registered against those NeRFs follow it: on bench seed 1 the cameras stood at
+        # 0.75° / 23.5 cm and 0.07° / 7.8 cm when it joined, and ended at 0.22° / 40.6 cm and
+        # 0.58° / 24.8 cm even at a tenth of its depth weight. Taught only to the NeRFs no
+        # camera registers against, it leaves them alone (0.05° / 3.1 cm, 0.09° / 2.9 cm).
+        "lidar_nerfs": "unshared",
         "visibility_resolution": 32,
     },
     "gpu": {

@@ -32,6 +32,18 @@ class SoacCalibrator(Calibrator):
         self.grids = {
             cid: VisibilityGrid(self.cfg.visibility_resolution, self.device) for cid in self.cameras
         }
+        self.lidar_nerfs = self._lidar_nerfs()
+
+    def _lidar_nerfs(self) -> list[str]:
+        """The NeRFs the LiDARs train and are registered against (``cfg.lidar_nerfs``)."""
+        if self.cfg.lidar_nerfs == "all":
+            return list(self.cameras)
+        shared = {
+            nid
+            for (cid, nid), overlap in self.pair_overlap.items()
+            if cid != self.reference and overlap >= self.cfg.min_pair_overlap
+        }
+        return [n for n in self.cameras if n not in shared] or list(self.cameras)
 
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.field_opt]
@@ -52,7 +64,7 @@ class SoacCalibrator(Calibrator):
 
     def registration_targets(self, sensor_id: str) -> list[Target]:
         if sensor_id in self.lidars:
-            return [Target(n, r, self.grids[n]) for n, r in self.renderers.items()]
+            return [Target(n, self.renderers[n], self.grids[n]) for n in self.lidar_nerfs]
         return [
             Target(n, r, self.grids[n])
             for n, r in self.renderers.items()
@@ -132,7 +144,7 @@ class SoacCalibrator(Calibrator):
             total = total + loss + cfg.w_interlevel * out.interlevel
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
-            for lid in depth_teachers:
+            for lid in depth_teachers if cid in self.lidar_nerfs else ():
                 ld = self._lidar_through(
                     renderer,
                     self.grids[cid],
@@ -180,6 +192,8 @@ class SoacCalibrator(Calibrator):
             if lid not in moving_lidars:
                 continue
             for nid in usable:
+                if nid not in self.lidar_nerfs:
+                    continue
                 ld = self._lidar_through(
                     self.renderers[nid],
                     self.grids[nid],

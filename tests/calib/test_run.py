@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -83,6 +84,7 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
         ("lr_translation_scale", 0.0),
         ("lr_time_scale", -2.0),
         ("lidar_depth_delay_epochs", -1),
+        ("lidar_nerfs", "reference"),
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
@@ -153,3 +155,40 @@ def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
         cal.run()
         states.append(_nerfs(cal))
     assert _differ(*states)
+
+
+class _LidarPathRecorder(SoacCalibrator):
+    """Records which NeRFs the LiDAR is rendered through, per step kind."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.through: dict[str, set[str]] = {"teach": set(), "register": set()}
+
+    def _lidar_through(self, renderer: Any, grid: Any, lid: str, batch: Any, **kw: Any) -> Any:
+        name = next(n for n, r in self.renderers.items() if r is renderer)
+        kind = "teach" if kw["depth_weight"] == self.cfg.depth_weight_scene else "register"
+        self.through[kind].add(name)
+        return super()._lidar_through(renderer, grid, lid, batch, **kw)
+
+
+def test_an_unshared_lidar_keeps_to_nerfs_no_camera_registers_against(
+    small_log: DriveLog,
+) -> None:
+    # Distinct weights tell the scene step's LiDAR term from the registration's.
+    cfg = tiny_config(lidar_nerfs="unshared", w_depth=1.0, w_depth_scene=0.5)
+    cal = _LidarPathRecorder(small_log, cfg)
+    shared = {
+        nid
+        for (cid, nid), o in cal.pair_overlap.items()
+        if cid != cal.reference and o >= cfg.min_pair_overlap
+    }
+    assert cal.reference in shared
+    assert set(cal.lidar_nerfs) == set(cal.cameras) - shared
+    cal.run()
+    assert cal.through["teach"] == set(cal.lidar_nerfs)
+    assert cal.through["register"] <= set(cal.lidar_nerfs) and cal.through["register"]
+    assert {t.name for t in cal.registration_targets("lidar_top")} == set(cal.lidar_nerfs)
+    # The paper's schedule sends it through every NeRF.
+    every = _LidarPathRecorder(small_log, tiny_config(w_depth=1.0, w_depth_scene=0.5))
+    every.run()
+    assert every.through["teach"] == set(every.cameras)
