@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from soac.calib.config import make_config
 from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding
 from soac.nerf.field import DensityField, RadianceField
 from soac.nerf.renderer import VolumeRenderer
@@ -86,10 +87,13 @@ def measure(
 
 def compare(device: torch.device, rays: int = 1024, steps: int = 30) -> list[Throughput]:
     aspect = (40.0, 30.0, 12.0)
+    # The tri-plane the cpu preset trains, so the figure is the one calibration runs get.
+    cpu = make_config("cpu")
+    levels = ",".join(map(str, cpu.resolutions))
     return [
         measure(
-            "tri-plane (64,128,256) x 8",
-            TriPlaneEncoding((64, 128, 256), 8, aspect),
+            f"tri-plane ({levels}) x {cpu.features}",
+            TriPlaneEncoding(cpu.resolutions, cpu.features, aspect),
             device,
             rays,
             steps,
