@@ -136,9 +136,10 @@ def test_density_activation_reaches_surface_densities_and_stays_finite() -> None
 
     h = torch.tensor([-10.0, 0.0, 6.0, 1e4], requires_grad=True)
     sigma = density_activation(h)
-    assert bool(torch.isfinite(sigma).all()) and float(sigma[0]) < 1e-4
+    values = sigma.detach()
+    assert bool(torch.isfinite(values).all()) and float(values[0]) < 1e-4
     # A raw output of a few units is already an opaque surface over a few centimetres.
-    assert float(sigma[2]) > 100.0
+    assert float(values[2]) > 100.0
     sigma.sum().backward()
     assert h.grad is not None and bool(torch.isfinite(h.grad).all())
 
