@@ -5,7 +5,8 @@ LiDAR rays that fall in its seen space, while the LiDAR calibration learns from 
 loss (Eq. 2, 3, 5); then the same mini-batch registers each non-reference camera against
 every NeRF but its own, and each LiDAR against every NeRF, moving only the calibration
 (Eq. 4, 6, 7). Visibility grids keep registration to space a NeRF was trained on; NeRFs of
-cameras with little overlap join registration late.
+cameras with little overlap join registration late. With ``lidar_nerfs="unshared"`` the
+LiDARs train, and are registered against, only the NeRFs no camera registers against.
 """
 
 from __future__ import annotations
