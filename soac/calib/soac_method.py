@@ -33,6 +33,16 @@ class SoacCalibrator(Calibrator):
         self.grids = {
             cid: VisibilityGrid(self.cfg.visibility_resolution, self.device) for cid in self.cameras
         }
+        # Fixed at the priors, like the overlaps they come from.
+        self.camera_nerfs = {
+            cid: [
+                n
+                for n in self.cameras
+                if n != cid and self.pair_overlap[(cid, n)] >= self.cfg.min_pair_overlap
+            ]
+            for cid in self.cameras
+        }
+        """Per camera, the NeRFs it is registered against."""
         self.lidar_nerfs = self._lidar_nerfs()
 
     def _lidar_nerfs(self) -> list[str]:
@@ -40,9 +50,7 @@ class SoacCalibrator(Calibrator):
         if self.cfg.lidar_nerfs == "all":
             return list(self.cameras)
         shared = {
-            nid
-            for (cid, nid), overlap in self.pair_overlap.items()
-            if cid != self.reference and overlap >= self.cfg.min_pair_overlap
+            n for cid, nerfs in self.camera_nerfs.items() if cid != self.reference for n in nerfs
         }
         return [n for n in self.cameras if n not in shared] or list(self.cameras)
 
@@ -66,15 +74,11 @@ class SoacCalibrator(Calibrator):
     def registration_targets(self, sensor_id: str) -> list[Target]:
         if sensor_id in self.lidars:
             return [Target(n, self.renderers[n], self.grids[n]) for n in self.lidar_nerfs]
-        return [
-            Target(n, r, self.grids[n])
-            for n, r in self.renderers.items()
-            if n != sensor_id and self.pair_overlap[(sensor_id, n)] >= self.cfg.min_pair_overlap
-        ]
+        return [Target(n, self.renderers[n], self.grids[n]) for n in self.camera_nerfs[sensor_id]]
 
     def self_trained(self, sensor_id: str) -> bool:
-        # Every NeRF learns depth from the LiDARs (Eq. 5); cameras are checked against
-        # NeRFs of other cameras only.
+        # A LiDAR is checked against the NeRFs it taught (Eq. 5); cameras against NeRFs of
+        # other cameras only.
         return sensor_id in self.lidars
 
     def own_target(self, camera_id: str) -> Target | None:
@@ -173,8 +177,8 @@ class SoacCalibrator(Calibrator):
         for cid in self.cameras:
             if cid == self.reference:
                 continue
-            for nid in usable:
-                if nid == cid or self.pair_overlap[(cid, nid)] < cfg.min_pair_overlap:
+            for nid in self.camera_nerfs[cid]:
+                if nid not in usable:
                     continue
                 out = self.render_patches(
                     self.renderers[nid], cid, patches[cid], detach_pose=False, interlevel=False
@@ -192,8 +196,8 @@ class SoacCalibrator(Calibrator):
         for lid, batch in lidar_batches.items():
             if lid not in moving_lidars:
                 continue
-            for nid in usable:
-                if nid not in self.lidar_nerfs:
+            for nid in self.lidar_nerfs:
+                if nid not in usable:
                     continue
                 ld = self._lidar_through(
                     self.renderers[nid],
