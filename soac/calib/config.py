@@ -127,6 +127,20 @@ class CalibConfig(BaseModel):
     LiDAR whose extrinsic is still wrong bends the geometry it teaches, and a camera
     registered against that NeRF follows it; ``unshared`` keeps the cameras' registration
     targets photometric while the LiDAR is calibrated through the others."""
+    lidar_registration_loss: Literal["depth", "surface"] = "depth"
+    """What registers a LiDAR against a NeRF (Eq. 7): ``depth``, the L1 of the expected
+    depth to the measured range (the paper's); ``surface``, one minus the share of the ray's
+    weight at the measured range (:func:`soac.nerf.losses.surface_miss`), which keeps its
+    minimum at the true pose on NeRFs fitted to images alone."""
+    lidar_teaches: bool = True
+    """Whether the LiDARs' depth trains the NeRFs (Eq. 5, the paper). Off, a LiDAR is only
+    registered against NeRFs the cameras built: it cannot bend the geometry it is measured
+    against, nor fit its own wrong pose."""
+    lidar_seen_only: bool = False
+    """Register a LiDAR (Eq. 7) through each NeRF's density only where that NeRF's camera
+    has seen (its visibility grid): elsewhere the density is what the initialisation left,
+    and a LiDAR ray from behind and above the cameras crosses metres of it before the
+    surface it measured."""
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
@@ -195,11 +209,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr_translation_scale": 3.0,
         "lr_time_scale": 1.5,
         # A LiDAR 0.5 m / 5° off bends the geometry of every NeRF it teaches, and cameras
-        # registered against those NeRFs follow it: on bench seed 1 the cameras stood at
-        # 0.75° / 23.5 cm and 0.07° / 7.8 cm when it joined, and ended at 0.22° / 40.6 cm and
-        # 0.58° / 24.8 cm even at a tenth of its depth weight. Taught only to the NeRFs no
-        # camera registers against, it leaves them alone (0.05° / 3.1 cm, 0.09° / 2.9 cm).
-        "lidar_nerfs": "unshared",
+        # registered against those NeRFs follow it (bench seed 1: from 0.75° / 23.5 cm and
+        # 0.07° / 7.8 cm when it joined to 0.22° / 40.6 cm and 0.58° / 24.8 cm); taught only
+        # to NeRFs no camera registers against, it fits its own wrong pose (seed 1: 2.9° /
+        # 170 cm). So it does not teach, and is registered against the cameras' NeRFs by
+        # whether its points fall on their surfaces, through their seen space only. Those
+        # NeRFs, 360 steps at the truth, put a third of a LiDAR ray's weight at its range and
+        # the rest on half-transparent surfaces and behind: their expected depth is 8 to 12 m
+        # off (L1) and has no minimum at the truth (registered by it, the LiDAR walked from
+        # the truth to 10° / 137 cm), while the surface share fell for every 1-3° and 10-30
+        # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
+        # 0.4° / 16 cm / 10 ms, cameras unchanged.
+        "lidar_teaches": False,
+        "lidar_nerfs": "all",
+        "lidar_registration_loss": "surface",
+        "lidar_seen_only": True,
         "visibility_resolution": 32,
     },
     "gpu": {

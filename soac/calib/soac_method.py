@@ -77,9 +77,12 @@ class SoacCalibrator(Calibrator):
         return [Target(n, self.renderers[n], self.grids[n]) for n in self.camera_nerfs[sensor_id]]
 
     def self_trained(self, sensor_id: str) -> bool:
-        # A LiDAR is checked against the NeRFs it taught (Eq. 5); cameras against NeRFs of
-        # other cameras only.
-        return sensor_id in self.lidars
+        # A LiDAR that teaches (Eq. 5) is checked against NeRFs it taught; cameras, and
+        # LiDARs that only register, against NeRFs other cameras built.
+        return sensor_id in self.lidars and self.cfg.lidar_teaches
+
+    def lidar_check(self) -> tuple[str, bool]:
+        return self.cfg.lidar_registration_loss, self.cfg.lidar_seen_only
 
     def own_target(self, camera_id: str) -> Target | None:
         return Target(camera_id, self.renderers[camera_id], self.grids[camera_id])
@@ -97,15 +100,31 @@ class SoacCalibrator(Calibrator):
         detach_pose: bool,
         depth_weight: float,
         los_weight: float = 0.0,
+        register: bool = False,
     ) -> torch.Tensor | None:
+        """The LiDAR's loss through one NeRF: teaching it (Eq. 5) or, with ``register``,
+        registering against it (Eq. 7, with ``cfg.lidar_registration_loss`` and, where
+        ``cfg.lidar_seen_only``, through seen space only)."""
+        seen_only = register and self.cfg.lidar_seen_only
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
         keep = grid.query(self.box.contract(end.detach()))
         if int(keep.sum()) < 8:
             return None
-        out = renderer(o[keep], d[keep], train=True, guide_m=rng[keep])
-        depth = losses.depth_l1(out.depth, rng[keep])
-        loss = depth_weight * depth + self.cfg.w_interlevel * out.interlevel
+        out = renderer(
+            o[keep],
+            d[keep],
+            train=True,
+            interlevel=not register,
+            guide_m=rng[keep],
+            seen=grid.query if seen_only else None,
+        )
+        if not register or self.cfg.lidar_registration_loss == "depth":
+            fit = losses.depth_l1(out.depth, rng[keep])
+        else:
+            width = 0.5 * guide_half_width(rng[keep])
+            fit = losses.surface_miss(out.weights, out.distances, rng[keep], width)
+        loss = depth_weight * fit + (0.0 if register else self.cfg.w_interlevel) * out.interlevel
         if los_weight > 0:
             margin = guide_half_width(rng[keep])
             los = losses.line_of_sight(out.weights, out.distances, rng[keep], margin)
@@ -132,7 +151,9 @@ class SoacCalibrator(Calibrator):
         }
         moving_lidars = set(lidar_batches) if calibrating else set()
         depth_teachers = [
-            lid for lid in lidar_batches if epoch >= self.delays[lid] + cfg.lidar_depth_delay_epochs
+            lid
+            for lid in lidar_batches
+            if cfg.lidar_teaches and epoch >= self.delays[lid] + cfg.lidar_depth_delay_epochs
         ]
         for r in self.renderers.values():
             r.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
@@ -206,6 +227,7 @@ class SoacCalibrator(Calibrator):
                     batch,
                     detach_pose=False,
                     depth_weight=cfg.w_depth,
+                    register=True,
                 )
                 if ld is not None:
                     total = total + ld

@@ -234,6 +234,11 @@ class Calibrator(ABC):
         independent evidence."""
         return True
 
+    def lidar_check(self) -> tuple[str, bool]:
+        """How a LiDAR's evidence is rendered, as it was fitted: the probe kind (``depth`` or
+        ``surface``) and whether through seen space only."""
+        return "depth", False
+
     def own_target(self, camera_id: str) -> Target | None:
         """The camera's own NeRF, where the method has one: the floor of its residual."""
         return None

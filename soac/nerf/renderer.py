@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -89,6 +90,7 @@ class VolumeRenderer(nn.Module):
         interlevel: bool = True,
         guide_m: torch.Tensor | None = None,
         guide_samples: int = 8,
+        seen: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> RenderOutput:
         """``train`` jitters the samples; ``interlevel`` computes the proposal loss.
 
@@ -96,6 +98,11 @@ class VolumeRenderer(nn.Module):
         ray's measured range: LiDAR-guided sampling. Without it, a field whose proposals
         have not yet found a surface never samples it, and the depth loss can only pull
         density towards the samples it has, near the sensor.
+
+        ``seen`` maps ``(N, 3)`` contracted points to ``(N,)`` bool; density is zero where it
+        is False. A ray from another sensor crosses space its camera never saw (behind and
+        above it) where the density is whatever the initialisation left, enough to hide
+        the surface the ray measured.
         """
         if origins.shape != dirs.shape or origins.shape[-1] != 3 or origins.dim() != 2:
             raise ValueError(
@@ -113,6 +120,8 @@ class VolumeRenderer(nn.Module):
                 )
             x, _ = self._points(origins, dirs, self.spacing.to_t(s_bins))
             sigma_p = proposal(x.reshape(-1, 3)).view(r, -1)
+            if seen is not None:
+                sigma_p = sigma_p * seen(x.reshape(-1, 3)).view(r, -1).to(sigma_p.dtype)
             w_prop, _ = _weights(sigma_p, self.spacing.to_t(s_bins))
             history.append((s_bins, w_prop))
 
@@ -127,6 +136,8 @@ class VolumeRenderer(nn.Module):
         x, mid = self._points(origins, dirs, t_fine)
         sigma, rgb = self.field(x.reshape(-1, 3))
         sigma = sigma.view(r, -1)
+        if seen is not None:
+            sigma = sigma * seen(x.reshape(-1, 3)).view(r, -1).to(sigma.dtype)
         rgb = rgb.view(r, -1, 3)
         w, trans = _weights(sigma, t_fine)
         acc = w.sum(-1)

@@ -97,11 +97,13 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         else:
             lidar = cal.lidars[sid]
             batch = sample_lidar(lidar, cfg.quality_lidar_rays, gen)
+            kind, seen_only = cal.lidar_check()
             probes = [
-                lidar_probe(cal.calib, lidar, t, batch, cal.box)
+                lidar_probe(cal.calib, lidar, t, batch, cal.box, kind, seen_only)
                 for t in cal.registration_targets(sid)
             ]
-            name = "LiDAR depth L1 (m)"
+            name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
+        probes_kind = probes[0].kind if probes else "none"
         ev: Evidence = evaluate(probes, delta_to(cal.calib, sid, cal.priors[sid]), learn_time)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)
@@ -136,7 +138,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             reasons=reasons,
             photometric_rmse=residual if sid in cal.cameras else None,
             own_fit_rmse=own,
-            depth_l1_m=residual if sid in cal.lidars else None,
+            depth_l1_m=residual if sid in cal.lidars and probes_kind == "depth" else None,
+            surface_miss=residual if sid in cal.lidars and probes_kind == "surface" else None,
             overlap_fraction=ev.overlap_fraction,
             last_epoch_change=moved,
             statistical=statistical,

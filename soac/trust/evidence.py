@@ -32,7 +32,7 @@ from soac.calib.params import CalibrationModel
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
 from soac.log.schema import SensorPose
-from soac.nerf.renderer import RenderOutput, VolumeRenderer
+from soac.nerf.renderer import RenderOutput, VolumeRenderer, guide_half_width
 from soac.nerf.scenebox import SceneBox
 
 CHUNK_RAYS = 16384
@@ -54,7 +54,7 @@ class Target:
 class Probe:
     target: str
     kind: str
-    """``photometric`` or ``depth``."""
+    """``photometric``, ``depth`` or ``surface``."""
     residual: Callable[[torch.Tensor], torch.Tensor]
     """``Δ (7,)`` to ``(M,)`` residuals."""
     clusters: torch.Tensor
@@ -108,25 +108,35 @@ def delta_to(calib: CalibrationModel, sid: str, pose: SensorPose) -> torch.Tenso
 
 
 def _render(
-    renderer: VolumeRenderer, o: torch.Tensor, d: torch.Tensor, guide: torch.Tensor | None = None
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """rgb, depth, weight-in-grid inputs (points, weights) in chunks; no gradients."""
-    rgb, depth, pts, w = [], [], [], []
+    renderer: VolumeRenderer,
+    o: torch.Tensor,
+    d: torch.Tensor,
+    guide: torch.Tensor | None = None,
+    seen: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """rgb, depth, and the fine samples' points, weights and distances, in chunks; no
+    gradients."""
+    outs: list[RenderOutput] = []
     with torch.no_grad():
         for k in range(0, o.shape[0], CHUNK_RAYS):
             sl = slice(k, k + CHUNK_RAYS)
-            out: RenderOutput = renderer(
-                o[sl],
-                d[sl],
-                train=False,
-                interlevel=False,
-                guide_m=None if guide is None else guide[sl],
+            outs.append(
+                renderer(
+                    o[sl],
+                    d[sl],
+                    train=False,
+                    interlevel=False,
+                    guide_m=None if guide is None else guide[sl],
+                    seen=seen,
+                )
             )
-            rgb.append(out.rgb)
-            depth.append(out.depth)
-            pts.append(out.points)
-            w.append(out.weights)
-    return torch.cat(rgb), torch.cat(depth), torch.cat(pts), torch.cat(w)
+    return (
+        torch.cat([x.rgb for x in outs]),
+        torch.cat([x.depth for x in outs]),
+        torch.cat([x.points for x in outs]),
+        torch.cat([x.weights for x in outs]),
+        torch.cat([x.distances for x in outs]),
+    )
 
 
 def camera_probe(
@@ -139,7 +149,7 @@ def camera_probe(
     """Photometric residuals of ``cam``'s ``patches`` rendered by ``target``."""
     zero = torch.zeros(7, dtype=torch.float64, device=cam.images.device)
     o, d = camera_rays(perturbed_poses(calib, cam.id, cam.t_rel, zero), cam, patches)
-    rgb0, _, pts, w = _render(target.renderer, o, d)
+    rgb0, _, pts, w, _ = _render(target.renderer, o, d)
     keep = patches.valid.reshape(-1).clone()
     if target.grid is not None:
         keep &= target.grid.weight_fraction(pts, w) >= min_seen
@@ -149,7 +159,7 @@ def camera_probe(
 
     def residual(delta: torch.Tensor) -> torch.Tensor:
         o, d = camera_rays(perturbed_poses(calib, cam.id, cam.t_rel, delta), cam, patches)
-        rgb, _, _, _ = _render(target.renderer, o[keep], d[keep])
+        rgb, *_ = _render(target.renderer, o[keep], d[keep])
         return (rgb - want).reshape(-1).double()
 
     # The filter's render is the estimate's: each ray renders alone, so its rows are residual(0).
@@ -160,22 +170,40 @@ def camera_probe(
 
 
 def lidar_probe(
-    calib: CalibrationModel, lidar: LidarData, target: Target, batch: LidarBatch, box: SceneBox
+    calib: CalibrationModel,
+    lidar: LidarData,
+    target: Target,
+    batch: LidarBatch,
+    box: SceneBox,
+    kind: str = "depth",
+    seen_only: bool = False,
 ) -> Probe:
-    """Range residuals of ``lidar``'s rays rendered by ``target``."""
+    """Residuals of ``lidar``'s rays rendered by ``target``, as the LiDAR was registered:
+    ``depth``, the range residual (m); ``surface``, per ray the square root of
+    :func:`soac.nerf.losses.surface_miss`, so that their sum of squares is the loss.
+    ``seen_only`` renders density only in the target's seen space."""
+    if kind not in ("depth", "surface"):
+        raise ValueError(f"lidar_probe: kind must be 'depth' or 'surface', got {kind!r}")
     zero = torch.zeros(7, dtype=torch.float64, device=lidar.points.device)
     _, _, rng, end = lidar_rays(perturbed_poses(calib, lidar.id, lidar.t_rel, zero), batch)
     keep = torch.ones_like(rng, dtype=torch.bool)
-    if target.grid is not None:
-        keep = target.grid.query(box.contract(end))
+    grid = target.grid
+    if grid is not None:
+        keep = grid.query(box.contract(end))
+    seen = grid.query if seen_only and grid is not None else None
 
     def residual(delta: torch.Tensor) -> torch.Tensor:
         poses = perturbed_poses(calib, lidar.id, lidar.t_rel, delta)
         o, d, r, _ = lidar_rays(poses, batch)
-        _, depth, _, _ = _render(target.renderer, o[keep], d[keep], guide=r[keep])
-        return (depth - r[keep]).double()
+        r = r[keep]
+        _, depth, _, w, dist = _render(target.renderer, o[keep], d[keep], guide=r, seen=seen)
+        if kind == "depth":
+            return (depth - r).double()
+        z = (dist - r[:, None]) / (0.5 * guide_half_width(r))[:, None]
+        hit = (w * torch.exp(-0.5 * z**2)).sum(-1)
+        return (1.0 - hit).clamp_min(1e-8).sqrt().double()
 
-    return Probe(target.name, "depth", residual, batch.frame[keep], int(rng.shape[0]))
+    return Probe(target.name, kind, residual, batch.frame[keep], int(rng.shape[0]))
 
 
 def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool) -> Evidence:
@@ -191,6 +219,10 @@ def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool)
     if kind == "photometric":
         after, before = float(r.pow(2).mean().sqrt()), float(r_prior.pow(2).mean().sqrt())
         entries_per_ray = 3
+    elif kind == "surface":
+        # The loss itself: the mean share of ray weight that missed the measured surface.
+        after, before = float(r.pow(2).mean()), float(r_prior.pow(2).mean())
+        entries_per_ray = 1
     else:
         after, before = float(r.abs().mean()), float(r_prior.abs().mean())
         entries_per_ray = 1

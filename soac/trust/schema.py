@@ -51,7 +51,10 @@ class SensorQuality(_Model):
     own_fit_rmse: float | None = None
     """Cameras (SOAC): the same residual of its own NeRF on its own pixels, the floor."""
     depth_l1_m: Residual | None = None
-    """LiDARs: mean absolute range residual against the NeRFs."""
+    """LiDARs registered by depth: mean absolute range residual against the NeRFs."""
+    surface_miss: Residual | None = None
+    """LiDARs registered by surface: mean share (0..1) of each ray's rendering weight that
+    misses its measured range, against the NeRFs (in their seen space)."""
     overlap_fraction: float
     """Share of its probe rays that land in space another sensor's NeRF was trained on."""
     last_epoch_change: Spread

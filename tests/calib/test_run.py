@@ -85,6 +85,8 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
         ("lr_time_scale", -2.0),
         ("lidar_depth_delay_epochs", -1),
         ("lidar_nerfs", "reference"),
+        ("lidar_registration_loss", "chamfer"),
+        ("lidar_teaches", "sometimes"),
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
@@ -117,7 +119,9 @@ def _differ(a: dict[str, dict[str, torch.Tensor]], b: dict[str, dict[str, torch.
     return any(not torch.equal(t, b[cid][name]) for cid in a for name, t in a[cid].items())
 
 
-def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -> dict:
+def _fields_after(
+    log: DriveLog, lidar_prior_shift_m: float, depth_delay: int, **overrides: object
+) -> dict:
     priors = dict(log.priors())
     p = priors["lidar_top"]
     priors["lidar_top"] = p.model_copy(
@@ -125,7 +129,7 @@ def _fields_after(log: DriveLog, lidar_prior_shift_m: float, depth_delay: int) -
     )
     # Warm-up over the whole run: no registration, so the random draws of both runs match
     # and only the scene step can tell the two LiDAR priors apart.
-    cfg = tiny_config(lidar_depth_delay_epochs=depth_delay, warmup_epochs=2)
+    cfg = tiny_config(lidar_depth_delay_epochs=depth_delay, warmup_epochs=2, **overrides)
     cal = SoacCalibrator(log, cfg, priors)
     cal.run()
     return _nerfs(cal)
@@ -141,6 +145,14 @@ def test_a_lidar_in_its_depth_delay_teaches_no_nerf(small_log: DriveLog) -> None
     c = _fields_after(small_log, 0.0, depth_delay=0)
     d = _fields_after(small_log, 0.4, depth_delay=0)
     assert _differ(c, d)
+
+
+def test_a_lidar_that_does_not_teach_leaves_the_nerfs_alone(small_log: DriveLog) -> None:
+    a = _fields_after(small_log, 0.0, depth_delay=0, lidar_teaches=False)
+    b = _fields_after(small_log, 0.4, depth_delay=0, lidar_teaches=False)
+    for cid in a:
+        for name, t in a[cid].items():
+            assert torch.equal(t, b[cid][name]), f"{cid}.{name}"
 
 
 def test_a_lidar_in_its_depth_delay_is_still_registered(small_log: DriveLog) -> None:
@@ -166,7 +178,7 @@ class _LidarPathRecorder(SoacCalibrator):
 
     def _lidar_through(self, renderer: Any, grid: Any, lid: str, batch: Any, **kw: Any) -> Any:
         name = next(n for n, r in self.renderers.items() if r is renderer)
-        kind = "teach" if kw["depth_weight"] == self.cfg.depth_weight_scene else "register"
+        kind = "register" if kw.get("register") else "teach"
         self.through[kind].add(name)
         return super()._lidar_through(renderer, grid, lid, batch, **kw)
 
@@ -192,3 +204,18 @@ def test_an_unshared_lidar_keeps_to_nerfs_no_camera_registers_against(
     every = _LidarPathRecorder(small_log, tiny_config(w_depth=1.0, w_depth_scene=0.5))
     every.run()
     assert every.through["teach"] == set(every.cameras)
+
+
+def test_a_registering_only_lidar_is_fitted_by_surface_through_every_nerf(
+    small_log: DriveLog,
+) -> None:
+    cfg = tiny_config(lidar_teaches=False, lidar_registration_loss="surface", lidar_seen_only=True)
+    cal = _LidarPathRecorder(small_log, cfg)
+    before = cal.calib.estimate()["lidar_top"]
+    cal.run()
+    assert cal.through["teach"] == set()
+    assert cal.through["register"] == set(cal.cameras)
+    after = cal.calib.estimate()["lidar_top"]
+    assert after.rotation != before.rotation and after.translation != before.translation
+    assert not cal.self_trained("lidar_top")
+    assert cal.lidar_check() == ("surface", True)

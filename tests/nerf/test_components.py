@@ -156,3 +156,34 @@ def test_line_of_sight_prefers_a_surface_at_the_range_to_a_fog_with_the_same_mea
     assert float((fog * t).sum()) == pytest.approx(10.0)
     assert float(losses.line_of_sight(fog, t, target, margin)) > 0.5
     assert float(losses.line_of_sight(early, t, target, margin)) > 1.5
+
+
+def test_surface_miss_is_lowest_with_the_weight_at_the_range() -> None:
+    t = torch.linspace(1.0, 19.0, 19)[None]
+    target = torch.tensor([10.0])
+    width = torch.tensor([0.5])
+    at = (t == 10.0).float()
+    near = (t == 11.0).float()
+    far = (t == 16.0).float()
+    half = 0.5 * at  # a half-transparent surface at the range, the rest nowhere
+    assert float(losses.surface_miss(at, t, target, width)) == pytest.approx(0.0)
+    assert float(losses.surface_miss(near, t, target, width)) > 0.8
+    assert float(losses.surface_miss(far, t, target, width)) == pytest.approx(1.0)
+    assert float(losses.surface_miss(half, t, target, width)) == pytest.approx(0.5)
+    # Its gradient pulls weight onto the range.
+    w = torch.full_like(t, 0.05, requires_grad=True)
+    losses.surface_miss(w, t, target, width).backward()
+    assert w.grad is not None and int(w.grad.argmin()) == 9
+
+
+def test_seen_space_limits_where_the_renderer_finds_density() -> None:
+    r = _renderer()
+    o = torch.zeros(4, 3)
+    d = torch.tensor([[1.0, 0, 0]] * 4)
+    with torch.no_grad():
+        free = r(o, d, train=False)
+        nothing = r(o, d, train=False, seen=lambda x: torch.zeros(x.shape[0], dtype=torch.bool))
+        everything = r(o, d, train=False, seen=lambda x: torch.ones(x.shape[0], dtype=torch.bool))
+    assert float(free.acc.min()) > 0
+    assert float(nothing.acc.abs().max()) == 0.0
+    assert torch.allclose(everything.acc, free.acc) and torch.allclose(everything.rgb, free.rgb)

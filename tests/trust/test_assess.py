@@ -34,6 +34,7 @@ def test_every_sensor_gets_evidence_uncertainty_and_a_verdict(curve_log: DriveLo
             assert parsed.own_fit_rmse is not None
         else:
             assert parsed.depth_l1_m is not None and parsed.photometric_rmse is None
+            assert parsed.surface_miss is None
     order = {"ok": 0, "review": 1, "unreliable": 2}
     assert extra["verdict"] == max(verdicts, key=order.__getitem__)
     assert all(v["observable"] for v in extra["observability"]["time"].values())
@@ -86,3 +87,14 @@ def test_quality_can_be_switched_off(curve_log: DriveLog) -> None:
     result = run(curve_log, quality=False)
     assert all(r.quality == {} for r in result.sensors.values())
     assert "verdict" not in (result.model_extra or {})
+
+
+def test_a_lidar_registered_by_surface_is_checked_by_surface(curve_log: DriveLog) -> None:
+    result = run(
+        curve_log, lidar_teaches=False, lidar_registration_loss="surface", lidar_seen_only=True
+    )
+    q = SensorQuality.model_validate(result.sensors["lidar_top"].quality)
+    assert q.depth_l1_m is None and q.surface_miss is not None
+    assert 0.0 <= q.surface_miss.after <= 1.0 and 0.0 <= q.surface_miss.before <= 1.0
+    assert q.surface_miss.samples > 0
+    assert q.verdict in ("ok", "review", "unreliable") and q.reasons
