@@ -6,7 +6,9 @@ loss (Eq. 2, 3, 5); then the same mini-batch registers each non-reference camera
 every NeRF but its own, and each LiDAR against every NeRF, moving only the calibration
 (Eq. 4, 6, 7). Visibility grids keep registration to space a NeRF was trained on; NeRFs of
 cameras with little overlap join registration late. With ``lidar_nerfs="unshared"`` the
-LiDARs train, and are registered against, only the NeRFs no camera registers against.
+LiDARs train, and are registered against, only the NeRFs no camera registers against; with
+``lidar_teaches`` off they train none and are only registered, by ``surface`` (whether their
+points fall on the NeRFs' surfaces) where ``lidar_registration_loss`` says so.
 """
 
 from __future__ import annotations
