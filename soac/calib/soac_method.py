@@ -21,7 +21,7 @@ from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
-from soac.nerf.renderer import VolumeRenderer, guide_half_width
+from soac.nerf.renderer import VolumeRenderer, guide_half_width, surface_width
 from soac.trust.evidence import Target
 
 
@@ -124,7 +124,7 @@ class SoacCalibrator(Calibrator):
         if not register or self.cfg.lidar_registration_loss == "depth":
             fit = losses.depth_l1(out.depth, rng[keep])
         else:
-            width = 0.5 * guide_half_width(rng[keep])
+            width = surface_width(rng[keep])
             fit = losses.surface_miss(out.weights, out.distances, rng[keep], width)
         loss = depth_weight * fit + (0.0 if register else self.cfg.w_interlevel) * out.interlevel
         if los_weight > 0:

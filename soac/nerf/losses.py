@@ -79,11 +79,20 @@ def line_of_sight(
     return (empty + (1.0 - near).pow(2)).mean()
 
 
+def surface_hit(
+    weights: torch.Tensor, distances: torch.Tensor, target: torch.Tensor, width: torch.Tensor
+) -> torch.Tensor:
+    """``(R,)`` share of each LiDAR ray's rendering weight ``(R, S)`` (at ``distances``
+    ``(R, S)`` metres) that lies at its measured range ``(R,)``, under a Gaussian of
+    ``width`` ``(R,)`` metres."""
+    z = (distances - target[:, None]) / width[:, None]
+    return (weights * torch.exp(-0.5 * z**2)).sum(-1)
+
+
 def surface_miss(
     weights: torch.Tensor, distances: torch.Tensor, target: torch.Tensor, width: torch.Tensor
 ) -> torch.Tensor:
-    """One minus the share of each LiDAR ray's rendering weight ``(R, S)`` that lies at its
-    measured range ``(R,)``, under a Gaussian of ``width`` ``(R,)`` metres; mean over rays.
+    """Mean over rays of one minus :func:`surface_hit`.
 
     For registering a LiDAR against a NeRF it did not teach: a NeRF fitted to images alone
     has half-transparent surfaces with density behind them, so its expected depth is metres
@@ -93,5 +102,4 @@ def surface_miss(
     """
     if weights.numel() == 0:
         return weights.sum()
-    z = (distances - target[:, None]) / width[:, None]
-    return (1.0 - (weights * torch.exp(-0.5 * z**2)).sum(-1)).mean()
+    return (1.0 - surface_hit(weights, distances, target, width)).mean()

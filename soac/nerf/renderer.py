@@ -39,6 +39,12 @@ def guide_half_width(range_m: torch.Tensor) -> torch.Tensor:
     return (0.05 * range_m).clamp(0.3, 2.0)
 
 
+def surface_width(range_m: torch.Tensor) -> torch.Tensor:
+    """Width (metres) of the Gaussian that decides whether rendering weight lies at a
+    measured range ``(R,)``: half the guided band, so the band's samples cover it."""
+    return 0.5 * guide_half_width(range_m)
+
+
 def _weights(sigma: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     delta = t[:, 1:] - t[:, :-1]
     alpha = 1.0 - torch.exp(-sigma * delta)

@@ -32,7 +32,8 @@ from soac.calib.params import CalibrationModel
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
 from soac.log.schema import SensorPose
-from soac.nerf.renderer import RenderOutput, VolumeRenderer, guide_half_width
+from soac.nerf import losses
+from soac.nerf.renderer import RenderOutput, VolumeRenderer, surface_width
 from soac.nerf.scenebox import SceneBox
 
 CHUNK_RAYS = 16384
@@ -199,8 +200,7 @@ def lidar_probe(
         _, depth, _, w, dist = _render(target.renderer, o[keep], d[keep], guide=r, seen=seen)
         if kind == "depth":
             return (depth - r).double()
-        z = (dist - r[:, None]) / (0.5 * guide_half_width(r))[:, None]
-        hit = (w * torch.exp(-0.5 * z**2)).sum(-1)
+        hit = losses.surface_hit(w, dist, r, surface_width(r))
         return (1.0 - hit).clamp_min(1e-8).sqrt().double()
 
     return Probe(target.name, kind, residual, batch.frame[keep], int(rng.shape[0]))
