@@ -214,12 +214,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         # to NeRFs no camera registers against, it fits its own wrong pose (seed 1: 2.9° /
         # 170 cm). So it does not teach, and is registered against the cameras' NeRFs by
         # whether its points fall on their surfaces, through their seen space only. Those
-        # NeRFs, 360 steps at the truth, put a third of a LiDAR ray's weight at its range and
+        # NeRFs, 720 steps at the truth, put a third of a LiDAR ray's weight at its range and
         # the rest on half-transparent surfaces and behind: their expected depth is 8 to 12 m
         # off (L1) and has no minimum at the truth (registered by it, the LiDAR walked from
         # the truth to 10° / 137 cm), while the surface share fell for every 1-3° and 10-30
         # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
-        # 0.4° / 16 cm / 10 ms, cameras unchanged.
+        # 0.4° / 16 cm / 10 ms, the cameras within 0.15° / 2.7 cm.
         "lidar_teaches": False,
         "lidar_nerfs": "all",
         "lidar_registration_loss": "surface",
