@@ -104,10 +104,9 @@ class SoacCalibrator(Calibrator):
         los_weight: float = 0.0,
         register: bool = False,
     ) -> torch.Tensor | None:
-        """The LiDAR's loss through one NeRF: teaching it (Eq. 5) or, with ``register``,
-        registering against it (Eq. 7, with ``cfg.lidar_registration_loss`` and, where
-        ``cfg.lidar_seen_only``, through seen space only)."""
-        seen_only = register and self.cfg.lidar_seen_only
+        """The LiDAR's loss through one NeRF: teaching it (Eq. 5) by depth or, with
+        ``register``, registering against it (Eq. 7) as :meth:`lidar_check` says."""
+        kind, seen_only = self.lidar_check() if register else ("depth", False)
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
         keep = grid.query(self.box.contract(end.detach()))
@@ -121,12 +120,13 @@ class SoacCalibrator(Calibrator):
             guide_m=rng[keep],
             seen=grid.query if seen_only else None,
         )
-        if not register or self.cfg.lidar_registration_loss == "depth":
+        if kind == "depth":
             fit = losses.depth_l1(out.depth, rng[keep])
         else:
             width = surface_width(rng[keep])
             fit = losses.surface_miss(out.weights, out.distances, rng[keep], width)
-        loss = depth_weight * fit + (0.0 if register else self.cfg.w_interlevel) * out.interlevel
+        # Without ``interlevel`` (registration) the renderer's proposal loss is zero.
+        loss = depth_weight * fit + self.cfg.w_interlevel * out.interlevel
         if los_weight > 0:
             margin = guide_half_width(rng[keep])
             los = losses.line_of_sight(out.weights, out.distances, rng[keep], margin)

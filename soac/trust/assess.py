@@ -93,7 +93,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
                 for t in cal.registration_targets(sid)
             ]
             own = _own_fit(cal, sid, patches)
-            name = "photometric RMSE"
+            kind, name = "photometric", "photometric RMSE"
         else:
             lidar = cal.lidars[sid]
             batch = sample_lidar(lidar, cfg.quality_lidar_rays, gen)
@@ -103,7 +103,6 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
                 for t in cal.registration_targets(sid)
             ]
             name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
-        probes_kind = probes[0].kind if probes else "none"
         ev: Evidence = evaluate(probes, delta_to(cal.calib, sid, cal.priors[sid]), learn_time)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)
@@ -138,8 +137,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             reasons=reasons,
             photometric_rmse=residual if sid in cal.cameras else None,
             own_fit_rmse=own,
-            depth_l1_m=residual if sid in cal.lidars and probes_kind == "depth" else None,
-            surface_miss=residual if sid in cal.lidars and probes_kind == "surface" else None,
+            depth_l1_m=residual if kind == "depth" else None,
+            surface_miss=residual if kind == "surface" else None,
             overlap_fraction=ev.overlap_fraction,
             last_epoch_change=moved,
             statistical=statistical,

@@ -186,8 +186,7 @@ class _LidarPathRecorder(SoacCalibrator):
 def test_an_unshared_lidar_keeps_to_nerfs_no_camera_registers_against(
     small_log: DriveLog,
 ) -> None:
-    # Distinct weights tell the scene step's LiDAR term from the registration's.
-    cfg = tiny_config(lidar_nerfs="unshared", w_depth=1.0, w_depth_scene=0.5)
+    cfg = tiny_config(lidar_nerfs="unshared")
     cal = _LidarPathRecorder(small_log, cfg)
     shared = {
         nid
@@ -201,7 +200,7 @@ def test_an_unshared_lidar_keeps_to_nerfs_no_camera_registers_against(
     assert cal.through["register"] <= set(cal.lidar_nerfs) and cal.through["register"]
     assert {t.name for t in cal.registration_targets("lidar_top")} == set(cal.lidar_nerfs)
     # The paper's schedule sends it through every NeRF.
-    every = _LidarPathRecorder(small_log, tiny_config(w_depth=1.0, w_depth_scene=0.5))
+    every = _LidarPathRecorder(small_log, tiny_config())
     every.run()
     assert every.through["teach"] == set(every.cameras)
 
