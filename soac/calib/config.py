@@ -120,13 +120,15 @@ class CalibConfig(BaseModel):
     NeRFs (Eq. 7) and does not yet train them (Eq. 5): depth cast from a badly wrong
     extrinsic would bend every NeRF's geometry towards it, and the cameras registering
     against that geometry with it. 0 is the paper's schedule."""
-    lidar_nerfs: Literal["all", "unshared"] = "all"
+    lidar_nerfs: Literal["all", "unshared", "reference"] = "all"
     """Which NeRFs each LiDAR trains (Eq. 5) and is registered against (Eq. 7): every
     camera's (the paper), or only those no camera is registered against (with three
     cameras, the two diagonals' NeRFs; every NeRF where there are none). Depth cast from a
     LiDAR whose extrinsic is still wrong bends the geometry it teaches, and a camera
     registered against that NeRF follows it; ``unshared`` keeps the cameras' registration
-    targets photometric while the LiDAR is calibrated through the others."""
+    targets photometric while the LiDAR is calibrated through the others; ``reference``,
+    only the reference camera's NeRF, the one whose place no estimate decides (a camera
+    still off bends its own NeRF, and a LiDAR registered against it follows)."""
     lidar_registration_loss: Literal["depth", "surface"] = "depth"
     """What registers a LiDAR against a NeRF (Eq. 7): ``depth``, the L1 of the expected
     depth to the measured range (the paper's); ``surface``, one minus the share of the ray's
@@ -141,6 +143,20 @@ class CalibConfig(BaseModel):
     has seen (its visibility grid): elsewhere the density is what the initialisation left,
     and a LiDAR ray from behind and above the cameras crosses metres of it before the
     surface it measured."""
+    w_lidar_scan: float = Field(0.0, ge=0)
+    """Weight of the LiDAR scan-to-scan consistency (:mod:`soac.calib.scan_match`) in each
+    LiDAR's registration: its scans, placed by its calibration along the reference
+    trajectory, must agree with each other. Not in the paper (0): it constrains the
+    translation along the street and the time offset, which camera NeRFs hardly do."""
+    lidar_scan_gap_frames: int = Field(15, ge=1)
+    """Scans paired for the consistency lie 1 to this many frames apart: the further, the
+    more the vehicle turned between them (what makes translation observable)."""
+    lidar_scan_targets: int = Field(2048, ge=16)
+    """Points per scan with a plane normal that the consistency matches against."""
+    lidar_scan_gate_m: float = Field(1.0, gt=0)
+    """A point farther than this from every target of its partner scan is left out."""
+    lidar_scan_scale_m: float = Field(0.05, gt=0)
+    """Scale of the Cauchy loss on point-to-plane distances."""
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""

@@ -1,5 +1,6 @@
 """The MOISST baseline: one NeRF trained on every sensor while the calibration is learned
-jointly through it. Same field, sampler, losses and batches as SOAC, for a fair comparison.
+jointly through it. Same field, sampler, losses and batches as SOAC, for a fair comparison;
+the LiDAR scan consistency (``w_lidar_scan``), where on, joins its joint step.
 """
 
 from __future__ import annotations
@@ -58,6 +59,10 @@ class MoisstCalibrator(Calibrator):
             ld = losses.depth_l1(out.depth, rng)
             total = total + cfg.w_depth * ld + cfg.w_interlevel * out.interlevel
             log[f"depth/{lid}"] = float(ld.detach())
+            scan = self.lidar_scan_term(lid, batch) if calibrating else None
+            if scan is not None and scan[1] > 0:
+                total = total + scan[0]
+                log[f"scan/{lid}"] = float(scan[0].detach())
         total.backward()
         self.field_opt.step()
         if calibrating:

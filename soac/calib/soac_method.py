@@ -8,7 +8,10 @@ every NeRF but its own, and each LiDAR against every NeRF, moving only the calib
 cameras with little overlap join registration late. With ``lidar_nerfs="unshared"`` the
 LiDARs train, and are registered against, only the NeRFs no camera registers against; with
 ``lidar_teaches`` off they train none and are only registered, by ``surface`` (whether their
-points fall on the NeRFs' surfaces) where ``lidar_registration_loss`` says so.
+points fall on the NeRFs' surfaces) where ``lidar_registration_loss`` says so. With
+``w_lidar_scan`` a LiDAR's registration also asks its own scans to agree with each other
+(:mod:`soac.calib.scan_match`), which fixes what the NeRFs leave loose: its position along
+the street and its time offset.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ class SoacCalibrator(Calibrator):
         """The NeRFs the LiDARs train and are registered against (``cfg.lidar_nerfs``)."""
         if self.cfg.lidar_nerfs == "all":
             return list(self.cameras)
+        if self.cfg.lidar_nerfs == "reference":
+            return [self.reference]
         shared = {
             n for cid, nerfs in self.camera_nerfs.items() if cid != self.reference for n in nerfs
         }
@@ -235,6 +240,11 @@ class SoacCalibrator(Calibrator):
                     total = total + ld
                     any_term = True
                     log[f"reg/{lid}@{nid}"] = float(ld.detach())
+            scan = self.lidar_scan_term(lid, batch)
+            if scan is not None and scan[1] > 0:
+                total = total + scan[0]
+                any_term = True
+                log[f"scan/{lid}"] = float(scan[0].detach())
         if any_term:
             total.backward()
             self.calib_opt.step()

@@ -14,6 +14,7 @@ from soac.calib import checkpoint as ckpt
 from soac.calib.config import CalibConfig
 from soac.calib.dataset import (
     CameraData,
+    LidarBatch,
     LidarData,
     PatchBatch,
     camera_rays,
@@ -23,6 +24,7 @@ from soac.calib.dataset import (
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
 from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
+from soac.calib.scan_match import ScanTargets, build_targets, partner_frames, scan_consistency
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import DriveLog
 from soac.log.schema import SensorPose
@@ -35,6 +37,7 @@ from soac.trust.evidence import Target
 from soac.trust.observability import time_observability
 
 PROGRESS_EVERY_S = 1.0
+SCAN_NEIGHBOURS = 12
 
 
 def resolve_device(name: str) -> torch.device:
@@ -111,6 +114,15 @@ class Calibrator(ABC):
             lr=config.lr_calib_start,
         )
         self.delays = self._delays()
+        self.scan_targets: dict[str, ScanTargets] = {}
+        if config.w_lidar_scan > 0:
+            # Its own generator: the targets are the same on resume, and the batches drawn
+            # from ``self.gen`` are those of a run without the term.
+            tgen = torch.Generator().manual_seed(config.seed + 104729)
+            self.scan_targets = {
+                lid: build_targets(data, config.lidar_scan_targets, SCAN_NEIGHBOURS, tgen)
+                for lid, data in self.lidars.items()
+            }
         self.step = 0
         self.losses: dict[str, float] = {}
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
@@ -195,6 +207,25 @@ class Calibrator(ABC):
         disparity = cfg.unit_m / out.depth.clamp_min(cfg.near_m)
         sm = losses.depth_smoothness(disparity.view(b, p, p))
         return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
+
+    def lidar_scan_term(self, lid: str, batch: LidarBatch) -> tuple[torch.Tensor, int] | None:
+        """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
+        calibration) and the points it used; ``None`` when the term is off."""
+        cfg = self.cfg
+        if lid not in self.scan_targets:
+            return None
+        lidar = self.lidars[lid]
+        partner = partner_frames(batch.frame, len(lidar.t_rel), cfg.lidar_scan_gap_frames, self.gen)
+        poses = self.calib.poses(lid, lidar.t_rel)
+        loss, used = scan_consistency(
+            poses,
+            batch,
+            partner,
+            self.scan_targets[lid],
+            cfg.lidar_scan_gate_m,
+            cfg.lidar_scan_scale_m,
+        )
+        return cfg.w_lidar_scan * loss, used
 
     # --- the loop -------------------------------------------------------------------------
 

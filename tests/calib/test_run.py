@@ -218,3 +218,44 @@ def test_a_registering_only_lidar_is_fitted_by_surface_through_every_nerf(
     assert after.rotation != before.rotation and after.translation != before.translation
     assert not cal.self_trained("lidar_top")
     assert cal.lidar_check() == ("surface", True)
+
+
+@pytest.mark.parametrize("method", ["soac", "moisst"])
+def test_the_lidar_scan_consistency_joins_its_registration(
+    small_log: DriveLog, method: str
+) -> None:
+    events = []
+    cfg = tiny_config(method=method, w_lidar_scan=1.0, lidar_scan_gap_frames=2, quality=False)
+    calibrate(small_log, cfg, progress=events.append)
+    scan = [e.losses["scan/lidar_top"] for e in events if "scan/lidar_top" in e.losses]
+    assert scan and all(v > 0 for v in scan)
+    # Off (the paper), no targets are built and no such term is logged.
+    cal = SoacCalibrator(small_log, tiny_config())
+    assert cal.scan_targets == {}
+    assert "scan/lidar_top" not in cal.train_step(0)
+
+
+def test_scan_consistency_settings_are_refused_by_name() -> None:
+    for field, bad in (
+        ("w_lidar_scan", -1.0),
+        ("lidar_scan_gap_frames", 0),
+        ("lidar_scan_gate_m", 0.0),
+    ):
+        with pytest.raises(ConfigError, match=field):
+            make_config("cpu", {field: bad})
+
+
+def test_a_lidar_kept_to_the_reference_nerf_is_registered_through_it_alone(
+    small_log: DriveLog,
+) -> None:
+    cfg = tiny_config(
+        lidar_nerfs="reference",
+        lidar_teaches=False,
+        lidar_registration_loss="surface",
+        lidar_seen_only=True,
+    )
+    cal = _LidarPathRecorder(small_log, cfg)
+    assert cal.lidar_nerfs == [cal.reference]
+    cal.run()
+    assert cal.through == {"teach": set(), "register": {cal.reference}}
+    assert [t.name for t in cal.registration_targets("lidar_top")] == [cal.reference]
