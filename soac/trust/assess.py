@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from soac.calib.dataset import sample_lidar, sample_patches
+from soac.calib.dataset import LidarBatch, sample_lidar, sample_patches
+from soac.calib.scan_match import partner_frames
 from soac.calibration import pose_difference
 from soac.log.schema import SensorPose
 from soac.trust.evidence import (
@@ -18,6 +19,8 @@ from soac.trust.evidence import (
     delta_to,
     evaluate,
     lidar_probe,
+    scan_fit,
+    scan_probe,
     spread_of,
 )
 from soac.trust.observability import scene_structure
@@ -61,6 +64,32 @@ def _own_fit(cal: Calibrator, cid: str, patches: Any) -> float | None:
     return float(p.at_zero().pow(2).mean().sqrt())
 
 
+def _scan_evidence(
+    cal: Calibrator, lid: str, batch: LidarBatch, probes: list[Probe], gen: torch.Generator
+) -> tuple[list[Probe], Residual]:
+    """The LiDAR's scan consistency as a support probe, and its fit at the prior and now.
+
+    The probes are weighted as the registration weighs its terms (each a weighted mean over
+    its rays), so the covariance is that of the loss the estimate minimised."""
+    cfg = cal.cfg
+    lidar = cal.lidars[lid]
+    targets = cal.scan_targets[lid]
+    partner = partner_frames(batch.frame, len(lidar.t_rel), cfg.lidar_scan_gap_frames, gen)
+    gate, scale = cfg.lidar_scan_gate_m, cfg.lidar_scan_scale_m
+    probe = scan_probe(cal.calib, lidar, targets, batch, partner, gate, scale)
+    probe.weight = cfg.w_lidar_scan / max(probe.clusters.numel(), 1)
+    for p in probes:
+        p.weight = cfg.w_depth / max(p.clusters.numel(), 1)
+    zero = torch.zeros(7, dtype=torch.float64, device=lidar.points.device)
+    back = delta_to(cal.calib, lid, cal.priors[lid]).to(zero.device)
+    fit = Residual(
+        before=scan_fit(cal.calib, lidar, targets, batch, partner, back, gate, scale),
+        after=scan_fit(cal.calib, lidar, targets, batch, partner, zero, gate, scale),
+        samples=int(batch.frame.shape[0]),
+    )
+    return [probe], fit
+
+
 def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     """Per-sensor ``quality`` dicts and run-level extras (``verdict``, ``observability``,
     ``warnings``) for a calibrator that has finished its run."""
@@ -85,6 +114,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         learn_time = cal.calib.learns_time(sid)
         own: float | None = None
         probes: list[Probe] = []
+        support: list[Probe] = []
+        scan: Residual | None = None
         if sid in cal.cameras:
             cam = cal.cameras[sid]
             patches = sample_patches(cam, cfg.quality_patches, cfg.patch_size, gen)
@@ -103,7 +134,10 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
                 for t in cal.registration_targets(sid)
             ]
             name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
-        ev: Evidence = evaluate(probes, delta_to(cal.calib, sid, cal.priors[sid]), learn_time)
+            if sid in cal.scan_targets:
+                support, scan = _scan_evidence(cal, sid, batch, probes, gen)
+        back = delta_to(cal.calib, sid, cal.priors[sid])
+        ev: Evidence = evaluate(probes, back, learn_time, support)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)
             if ev.samples and math.isfinite(ev.after) and math.isfinite(ev.before)
@@ -121,6 +155,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         verdict, reasons = judge(
             residual=residual,
             residual_name=name,
+            scan=scan,
             overlap_fraction=ev.overlap_fraction,
             uncertainty=uncertainty,
             last_epoch_change=moved,
@@ -139,6 +174,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             own_fit_rmse=own,
             depth_l1_m=residual if kind == "depth" else None,
             surface_miss=residual if kind == "surface" else None,
+            scan_consistency=scan,
             overlap_fraction=ev.overlap_fraction,
             last_epoch_change=moved,
             statistical=statistical,

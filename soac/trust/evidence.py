@@ -29,6 +29,13 @@ from soac.calib.dataset import (
     lidar_rays,
 )
 from soac.calib.params import CalibrationModel
+from soac.calib.scan_match import (
+    ScanTargets,
+    associate,
+    cauchy,
+    in_partner_frame,
+    point_to_plane,
+)
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
 from soac.log.schema import SensorPose
@@ -55,7 +62,7 @@ class Target:
 class Probe:
     target: str
     kind: str
-    """``photometric``, ``depth`` or ``surface``."""
+    """``photometric``, ``depth``, ``surface`` or ``scan`` (LiDAR scan consistency)."""
     residual: Callable[[torch.Tensor], torch.Tensor]
     """``Δ (7,)`` to ``(M,)`` residuals."""
     clusters: torch.Tensor
@@ -64,6 +71,9 @@ class Probe:
     """Probe rays, before the filter to trained space."""
     at_estimate: torch.Tensor | None = None
     """``residual(0)`` where building the probe already rendered it."""
+    weight: float = 1.0
+    """Weight of its squared residuals in the covariance and step, as its term weighs in
+    the registration's loss."""
 
     def at_zero(self) -> torch.Tensor:
         if self.at_estimate is None:
@@ -206,8 +216,60 @@ def lidar_probe(
     return Probe(target.name, kind, residual, batch.frame[keep], int(rng.shape[0]))
 
 
-def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool) -> Evidence:
-    """Residuals before/after, sandwich covariance and Gauss-Newton step over ``probes``."""
+def scan_probe(
+    calib: CalibrationModel,
+    lidar: LidarData,
+    targets: ScanTargets,
+    batch: LidarBatch,
+    partner: torch.Tensor,
+    gate_m: float,
+    scale_m: float,
+) -> Probe:
+    """The LiDAR's scan-to-scan consistency as residuals (signed square roots of the Cauchy
+    loss, so that their sum of squares is the loss), matched once at the estimate; the
+    clusters are the source scans."""
+    zero = torch.zeros(7, dtype=torch.float64, device=lidar.points.device)
+    q0 = in_partner_frame(perturbed_poses(calib, lidar.id, lidar.t_rel, zero), batch, partner)
+    keep, best = associate(q0, batch, partner, targets, gate_m)
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        q = in_partner_frame(perturbed_poses(calib, lidar.id, lidar.t_rel, delta), batch, partner)
+        r = point_to_plane(q, partner, keep, best, targets).double()
+        return torch.sign(r) * cauchy(r, scale_m).sqrt()
+
+    return Probe("scans", "scan", residual, batch.frame[keep], int(batch.frame.shape[0]))
+
+
+def scan_fit(
+    calib: CalibrationModel,
+    lidar: LidarData,
+    targets: ScanTargets,
+    batch: LidarBatch,
+    partner: torch.Tensor,
+    delta: torch.Tensor,
+    gate_m: float,
+    scale_m: float,
+) -> float:
+    """Mean Cauchy loss of the scan consistency with ``delta`` on the estimate, matched
+    afresh there; a point with no target within the gate counts as one at the gate, so
+    that a prior that scatters the scans does not look better for matching fewer points."""
+    q = in_partner_frame(perturbed_poses(calib, lidar.id, lidar.t_rel, delta), batch, partner)
+    keep, best = associate(q, batch, partner, targets, gate_m)
+    cap = float(cauchy(torch.tensor(gate_m), scale_m))
+    loss = torch.full((q.shape[0],), cap, dtype=torch.float64, device=q.device)
+    loss[keep] = cauchy(point_to_plane(q, partner, keep, best, targets).double(), scale_m)
+    return float(loss.mean())
+
+
+def evaluate(
+    probes: list[Probe],
+    back_to_prior: torch.Tensor,
+    learn_time: bool,
+    support: list[Probe] | None = None,
+) -> Evidence:
+    """Residuals before/after, sandwich covariance and Gauss-Newton step over ``probes``;
+    ``support`` probes (other kinds of evidence the estimate was fitted to) join the
+    covariance and the step, not the residuals, the overlap or the evidence's existence."""
     probes = [p for p in probes if p.clusters.numel() >= MIN_PROBE_ENTRIES]
     rays = sum(p.rays for p in probes) or 1
     if not probes:
@@ -226,19 +288,28 @@ def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool)
     else:
         after, before = float(r.abs().mean()), float(r_prior.abs().mean())
         entries_per_ray = 1
-    overlap = min(1.0, r.numel() / entries_per_ray / rays)
+    samples = int(r.numel())
+    overlap = min(1.0, samples / entries_per_ray / rays)
     n_params = 7 if learn_time else 6
+    fitted = probes + [p for p in support or [] if p.clusters.numel() >= MIN_PROBE_ENTRIES]
+    sqrt_w = torch.cat(
+        [
+            torch.full((p.clusters.numel(),), math.sqrt(p.weight), dtype=torch.float64)
+            for p in fitted
+        ]
+    ).to(dev)
+    r = torch.cat([p.at_zero() for p in fitted]) * sqrt_w
     cols = []
     for k in range(n_params):
         e = torch.zeros(7, dtype=torch.float64, device=dev)
         e[k] = FD_STEPS[k]
-        plus = torch.cat([p.residual(e) for p in probes])
-        minus = torch.cat([p.residual(-e) for p in probes])
-        cols.append((plus - minus) / (2 * FD_STEPS[k]))
+        plus = torch.cat([p.residual(e) for p in fitted])
+        minus = torch.cat([p.residual(-e) for p in fitted])
+        cols.append((plus - minus) / (2 * FD_STEPS[k]) * sqrt_w)
     J = torch.stack(cols, dim=1)
     # Clusters are numbered per probe; offset them so that no two probes share one.
     ids, base = [], 0
-    for p in probes:
+    for p in fitted:
         u, inv = torch.unique(p.clusters, return_inverse=True)
         ids.append(inv + base)
         base += u.numel()
@@ -256,7 +327,7 @@ def evaluate(probes: list[Probe], back_to_prior: torch.Tensor, learn_time: bool)
     # sandwich biased low, G/(G-P) does not.
     meat = scores.T @ scores * (base / max(base - n_params, 1))
     cov = H_inv @ meat @ H_inv
-    return Evidence(before, after, int(r.numel()), overlap, cov.cpu(), step.cpu())
+    return Evidence(before, after, samples, overlap, cov.cpu(), step.cpu())
 
 
 def spread_of(

@@ -55,6 +55,9 @@ class SensorQuality(_Model):
     surface_miss: Residual | None = None
     """LiDARs registered by surface: mean share (0..1) of each ray's rendering weight that
     misses its measured range, against the NeRFs (in their seen space)."""
+    scan_consistency: Residual | None = None
+    """LiDARs fitted to their own scans' agreement too (``w_lidar_scan``): mean Cauchy loss
+    of point-to-plane distances between scans placed by the calibration (no NeRF in it)."""
     overlap_fraction: float
     """Share of its probe rays that land in space another sensor's NeRF was trained on."""
     last_epoch_change: Spread

@@ -82,10 +82,20 @@ def judge(
     open_scene: str | None,
     tolerance: Tolerance,
     self_trained: bool = False,
+    scan: Residual | None = None,
 ) -> tuple[str, list[str]]:
     """The verdict and its reasons, most decisive first."""
     unreliable: list[str] = []
     review: list[str] = []
+    if (
+        scan is not None
+        and tolerance.exceeded(change_from_prior, 0.5)
+        and scan.after > WORSE_FIT * scan.before
+    ):
+        unreliable.append(
+            f"its scans agree less than at the prior ({scan.before:.4g} → {scan.after:.4g}, "
+            "scan consistency) after moving away from it"
+        )
     if residual is None or not math.isfinite(residual.after) or residual.samples == 0:
         unreliable.append(
             "no evidence: none of its observations fall in space another sensor's NeRF "

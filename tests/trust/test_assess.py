@@ -98,3 +98,21 @@ def test_a_lidar_registered_by_surface_is_checked_by_surface(curve_log: DriveLog
     assert 0.0 <= q.surface_miss.after <= 1.0 and 0.0 <= q.surface_miss.before <= 1.0
     assert q.surface_miss.samples > 0
     assert q.verdict in ("ok", "review", "unreliable") and q.reasons
+
+
+def test_a_lidar_fitted_to_its_scans_reports_their_agreement(curve_log: DriveLog) -> None:
+    result = run(
+        curve_log,
+        lidar_teaches=False,
+        lidar_registration_loss="surface",
+        lidar_seen_only=True,
+        w_lidar_scan=1.0,
+        lidar_scan_gap_frames=3,
+    )
+    q = SensorQuality.model_validate(result.sensors["lidar_top"].quality)
+    assert q.scan_consistency is not None and q.scan_consistency.samples > 0
+    # The perturbed prior scatters the scans; the run has moved towards agreement.
+    assert q.scan_consistency.after < q.scan_consistency.before
+    assert q.surface_miss is not None
+    for sid in ("cam_front_left", "cam_front_right"):
+        assert result.sensors[sid].quality["scan_consistency"] is None

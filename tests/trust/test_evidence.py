@@ -75,6 +75,32 @@ def test_before_after_overlap_and_units() -> None:
     assert math.isclose(step["time_ms"], 5.0)
 
 
+def test_support_probes_tighten_the_covariance_but_are_not_the_residual() -> None:
+    gen = torch.Generator().manual_seed(2)
+    zero = torch.zeros(7, dtype=torch.float64)
+    # The main probe hardly sees the last three parameters; the support probe does.
+    A = torch.randn(400, 7, generator=gen, dtype=torch.float64)
+    A[:, 4:] *= 0.01
+    B = torch.zeros(400, 7, dtype=torch.float64)
+    B[:, 4:] = torch.randn(400, 3, generator=gen, dtype=torch.float64)
+    main = linear_probe(A, zero, zero, gen)
+    alone = evaluate([main], torch.full((7,), 0.1, dtype=torch.float64), learn_time=True)
+    support = linear_probe(B, zero, zero, gen)
+    both = evaluate(
+        [main], torch.full((7,), 0.1, dtype=torch.float64), learn_time=True, support=[support]
+    )
+    assert both.before == alone.before and both.after == alone.after
+    assert both.samples == alone.samples and both.overlap_fraction == alone.overlap_fraction
+    assert alone.covariance is not None and both.covariance is not None
+    tight = both.covariance.diagonal()[4:] / alone.covariance.diagonal()[4:]
+    assert bool((tight < 0.01).all())
+    # Weighted down to nothing, the support probe no longer constrains them.
+    support.weight = 1e-12
+    faint = evaluate([main], zero, learn_time=True, support=[support])
+    assert faint.covariance is not None
+    assert bool((faint.covariance.diagonal()[4:] > 0.5 * alone.covariance.diagonal()[4:]).all())
+
+
 def test_no_probe_data_means_no_evidence() -> None:
     empty = Probe(
         "x",

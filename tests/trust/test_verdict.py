@@ -82,3 +82,14 @@ def test_combine_and_worst() -> None:
     assert worst(["ok", "unreliable", "review"]) == "unreliable"
     assert worst(["ok", "review"]) == "review"
     assert worst([]) == "ok"
+
+
+def test_scans_that_agree_less_than_at_the_prior_are_unreliable() -> None:
+    worse = Residual(before=0.30, after=0.45, samples=2048)
+    verdict, reasons = case(scan=worse)
+    assert verdict == "unreliable"
+    assert "scans agree less" in reasons[0] and "0.3" in reasons[0]
+    better = Residual(before=0.45, after=0.30, samples=2048)
+    assert case(scan=better)[0] == "ok"
+    # Barely moved from the prior: its scans' agreement is no test of a change.
+    assert case(scan=worse, change_from_prior=spread(0.1, 1.0, 1.0))[0] == "ok"
