@@ -240,6 +240,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lidar_nerfs": "all",
         "lidar_registration_loss": "surface",
         "lidar_seen_only": True,
+        # Against those NeRFs alone the LiDAR's position along the street stayed where the
+        # prior put it (seeds 0 and 4, one thread: 65 and 47 cm at the end). Its own scans,
+        # asked to agree with each other, fix it and its time offset; the NeRFs keep its
+        # height, which the scans cannot see on a flat road. Weight 1: 6.0 / 6.6 cm; 3: 6.1 /
+        # 6.7 cm; 10: 2.7 / 8.5 cm and 0.03° / 0.01°; 30: the height, left to the NeRFs among
+        # the scans' noise, was still 34 cm off on seed 0. Registered against the reference
+        # NeRF alone (the one no estimate places), seed 0's height ended 24 cm off.
+        "w_lidar_scan": 10.0,
         "visibility_resolution": 32,
     },
     "gpu": {
