@@ -50,3 +50,49 @@ def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
     )
     for sid in ("cam_front_left", "cam_front_right"):
         assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
+
+
+@pytest.fixture(scope="module")
+def lidar_street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    root = tmp_path_factory.mktemp("acc-lidar")
+    cfg = SynthConfig(cameras=1, lidar=True, frames=20, width=64, height=40, supersample=1, seed=1)
+    clean = read_log(generate(root / "clean", cfg).root)
+    manifest = perturb_manifest(clean.manifest, 2.0, 0.3, 30.0, seed=0)
+    return read_log(copy_log(clean, root / "perturbed", manifest))
+
+
+@pytest.mark.slow
+def test_scan_consistency_cuts_the_lidars_horizontal_and_time_error(
+    lidar_street: DriveLog,
+) -> None:
+    cfg = tiny_config(
+        epochs=6,
+        steps_per_epoch=40,
+        lidar_rays=256,
+        lidar_teaches=False,
+        lidar_registration_loss="surface",
+        lidar_seen_only=True,
+        w_lidar_scan=10.0,
+        lidar_scan_gap_frames=10,
+        lr_calib_start=8e-3,
+        lr_calib_end=4e-3,
+        lr_translation_scale=3.0,
+        quality=False,
+    )
+    result = calibrate(lidar_street, cfg)
+    _, gt = calibration_from("ground-truth", lidar_street)
+    _, prior = calibration_from("prior", lidar_street)
+    est = {k: r.pose() for k, r in result.sensors.items()}
+    before = calibration_errors(prior, gt, lidar_street.reference)["lidar_top"]
+    after = calibration_errors(est, gt, lidar_street.reference)["lidar_top"]
+    assert after.rotation_deg < before.rotation_deg / 3, after
+    assert after.time_ms < before.time_ms / 3, after
+    # Height is the NeRFs' to fix (the scans cannot see it on a flat road); across and
+    # along the street (the reference camera's x and z) the scans fix it.
+    horizontal = [
+        abs(est["lidar_top"].translation[i] - gt["lidar_top"].translation[i]) for i in (0, 2)
+    ]
+    initial = [
+        abs(prior["lidar_top"].translation[i] - gt["lidar_top"].translation[i]) for i in (0, 2)
+    ]
+    assert sum(horizontal) < sum(initial) / 3, (horizontal, initial)
