@@ -1,4 +1,5 @@
-"""Small drive logs written directly with the writer, for tests that need no rendering."""
+"""Small drive logs: written directly with the writer, for tests that need no rendering, or
+rendered by ``soac synth`` with perturbed priors."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from soac.log import LogWriter, Manifest, TrajectorySamples
+from soac.log import DriveLog, LogWriter, Manifest, TrajectorySamples, copy_log, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
 
 T0 = 1_700_000_000_000_000
 W, H = 32, 24
@@ -95,3 +98,16 @@ def edit_manifest(root: Path, change: Any) -> None:
     data = json.loads(path.read_text())
     change(data)
     path.write_text(json.dumps(data))
+
+
+def perturbed_synthetic_log(
+    root: Path,
+    cfg: SynthConfig,
+    error: tuple[float, float, float] = (5.0, 0.5, 100.0),
+    seed: int = 0,
+) -> DriveLog:
+    """A synthetic log under ``root/clean`` and a copy under ``root/perturbed`` whose priors
+    are off by ``error`` (degrees, metres, milliseconds per axis, random signs)."""
+    clean = read_log(generate(root / "clean", cfg).root)
+    manifest = perturb_manifest(clean.manifest, *error, seed=seed)
+    return read_log(copy_log(clean, root / "perturbed", manifest))

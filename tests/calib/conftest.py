@@ -3,9 +3,9 @@ from __future__ import annotations
 import pytest
 
 from soac.calib.config import CalibConfig, make_config
-from soac.log import DriveLog, copy_log, read_log
-from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+from soac.log import DriveLog
+from soac.synth import SynthConfig
+from tests.helpers import perturbed_synthetic_log
 
 
 @pytest.fixture(scope="session")
@@ -13,9 +13,7 @@ def small_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     """3 cameras + LiDAR, 6 frames of 64x40, priors perturbed by the paper's protocol."""
     root = tmp_path_factory.mktemp("calib")
     cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1, seed=2)
-    clean = read_log(generate(root / "clean", cfg).root)
-    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=0)
-    return read_log(copy_log(clean, root / "perturbed", manifest))
+    return perturbed_synthetic_log(root, cfg)
 
 
 #: Overrides of the ``paper`` preset that make an epoch take well under a second (JSON-able,

@@ -7,19 +7,17 @@ import pytest
 from soac.calib import calibrate
 from soac.calibration import calibration_from
 from soac.evaluate import calibration_errors
-from soac.log import DriveLog, copy_log, read_log
-from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+from soac.log import DriveLog
+from soac.synth import SynthConfig
 from tests.calib.conftest import tiny_config
+from tests.helpers import perturbed_synthetic_log
 
 
 @pytest.fixture(scope="module")
 def street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     root = tmp_path_factory.mktemp("acc")
     cfg = SynthConfig(cameras=3, lidar=False, frames=12, width=96, height=64, seed=1)
-    clean = read_log(generate(root / "clean", cfg).root)
-    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=0)
-    return read_log(copy_log(clean, root / "perturbed", manifest))
+    return perturbed_synthetic_log(root, cfg)
 
 
 @pytest.mark.slow
@@ -56,9 +54,7 @@ def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
 def lidar_street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     root = tmp_path_factory.mktemp("acc-lidar")
     cfg = SynthConfig(cameras=1, lidar=True, frames=20, width=64, height=40, supersample=1, seed=1)
-    clean = read_log(generate(root / "clean", cfg).root)
-    manifest = perturb_manifest(clean.manifest, 2.0, 0.3, 30.0, seed=0)
-    return read_log(copy_log(clean, root / "perturbed", manifest))
+    return perturbed_synthetic_log(root, cfg, (2.0, 0.3, 30.0))
 
 
 @pytest.mark.slow

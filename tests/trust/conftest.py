@@ -2,17 +2,15 @@ from __future__ import annotations
 
 import pytest
 
-from soac.log import DriveLog, copy_log, read_log
-from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+from soac.log import DriveLog
+from soac.synth import SynthConfig
+from tests.helpers import perturbed_synthetic_log
 
 
 def _log(tmp_path_factory: pytest.TempPathFactory, motion: str) -> DriveLog:
     root = tmp_path_factory.mktemp(f"trust-{motion}")
     cfg = SynthConfig(frames=6, width=64, height=40, supersample=1, seed=3, motion=motion)
-    clean = read_log(generate(root / "clean", cfg).root)
-    manifest = perturb_manifest(clean.manifest, 5.0, 0.5, 100.0, seed=1)
-    return read_log(copy_log(clean, root / "perturbed", manifest))
+    return perturbed_synthetic_log(root, cfg, seed=1)
 
 
 @pytest.fixture(scope="session")
