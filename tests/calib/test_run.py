@@ -84,7 +84,7 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
         ("lr_translation_scale", 0.0),
         ("lr_time_scale", -2.0),
         ("lidar_depth_delay_epochs", -1),
-        ("lidar_nerfs", "reference"),
+        ("lidar_nerfs", "nearest"),
         ("lidar_registration_loss", "chamfer"),
         ("lidar_teaches", "sometimes"),
     ):
