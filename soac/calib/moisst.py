@@ -60,9 +60,9 @@ class MoisstCalibrator(Calibrator):
             total = total + cfg.w_depth * ld + cfg.w_interlevel * out.interlevel
             log[f"depth/{lid}"] = float(ld.detach())
             scan = self.lidar_scan_term(lid, batch) if calibrating else None
-            if scan is not None and scan[1] > 0:
-                total = total + scan[0]
-                log[f"scan/{lid}"] = float(scan[0].detach())
+            if scan is not None:
+                total = total + scan
+                log[f"scan/{lid}"] = float(scan.detach())
         total.backward()
         self.field_opt.step()
         if calibrating:

@@ -24,6 +24,8 @@ import torch
 
 from soac.calib.dataset import LidarBatch, LidarData
 
+NEIGHBOURS = 12
+"""Nearest points a target's normal is fitted to."""
 MAX_NEIGHBOURHOOD_M = 1.0
 """A target's neighbours must lie within this: farther, they span more than one surface."""
 MAX_FLATNESS = 0.02
@@ -128,6 +130,22 @@ def cauchy(r: torch.Tensor, scale_m: float) -> torch.Tensor:
     return torch.log1p((r / scale_m).pow(2))
 
 
+def matched_distances(
+    poses: torch.Tensor,
+    batch: LidarBatch,
+    partner: torch.Tensor,
+    targets: ScanTargets,
+    gate_m: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(K,)`` point-to-plane distances (m) of ``batch``'s points to their partner scans'
+    nearest targets, matched at ``poses`` (``(F, 4, 4)`` ``T_world_lidar`` of every scan;
+    gradients flow into it), and the ``(R,)`` bool of the ``K`` points matched within
+    ``gate_m``."""
+    q = in_partner_frame(poses, batch, partner)
+    keep, best = associate(q, batch, partner, targets, gate_m)
+    return point_to_plane(q, partner, keep, best, targets), keep
+
+
 def scan_consistency(
     poses: torch.Tensor,
     batch: LidarBatch,
@@ -136,14 +154,9 @@ def scan_consistency(
     gate_m: float,
     scale_m: float,
 ) -> tuple[torch.Tensor, int]:
-    """Mean Cauchy loss of the point-to-plane distances of ``batch``'s points to their
-    partner scans' nearest targets, and how many points had a target within ``gate_m``.
-
-    ``poses`` is ``(F, 4, 4)`` ``T_world_lidar`` of every scan; gradients flow into it.
-    """
-    q = in_partner_frame(poses, batch, partner)
-    keep, best = associate(q, batch, partner, targets, gate_m)
-    if int(keep.sum()) == 0:
-        return q.sum() * 0.0, 0
-    r = point_to_plane(q, partner, keep, best, targets)
+    """Mean Cauchy loss of :func:`matched_distances`, and how many points had a target
+    within ``gate_m``."""
+    r, keep = matched_distances(poses, batch, partner, targets, gate_m)
+    if r.numel() == 0:
+        return poses.sum() * 0.0, 0
     return cauchy(r, scale_m).mean(), int(keep.sum())

@@ -241,10 +241,10 @@ class SoacCalibrator(Calibrator):
                     any_term = True
                     log[f"reg/{lid}@{nid}"] = float(ld.detach())
             scan = self.lidar_scan_term(lid, batch)
-            if scan is not None and scan[1] > 0:
-                total = total + scan[0]
+            if scan is not None:
+                total = total + scan
                 any_term = True
-                log[f"scan/{lid}"] = float(scan[0].detach())
+                log[f"scan/{lid}"] = float(scan.detach())
         if any_term:
             total.backward()
             self.calib_opt.step()

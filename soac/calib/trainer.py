@@ -24,7 +24,13 @@ from soac.calib.dataset import (
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
 from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
-from soac.calib.scan_match import ScanTargets, build_targets, partner_frames, scan_consistency
+from soac.calib.scan_match import (
+    NEIGHBOURS,
+    ScanTargets,
+    build_targets,
+    partner_frames,
+    scan_consistency,
+)
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import DriveLog
 from soac.log.schema import SensorPose
@@ -37,7 +43,6 @@ from soac.trust.evidence import Target
 from soac.trust.observability import time_observability
 
 PROGRESS_EVERY_S = 1.0
-SCAN_NEIGHBOURS = 12
 
 
 def resolve_device(name: str) -> torch.device:
@@ -120,7 +125,7 @@ class Calibrator(ABC):
             # from ``self.gen`` are those of a run without the term.
             tgen = torch.Generator().manual_seed(config.seed + 104729)
             self.scan_targets = {
-                lid: build_targets(data, config.lidar_scan_targets, SCAN_NEIGHBOURS, tgen)
+                lid: build_targets(data, config.lidar_scan_targets, NEIGHBOURS, tgen)
                 for lid, data in self.lidars.items()
             }
         self.step = 0
@@ -208,9 +213,9 @@ class Calibrator(ABC):
         sm = losses.depth_smoothness(disparity.view(b, p, p))
         return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
 
-    def lidar_scan_term(self, lid: str, batch: LidarBatch) -> tuple[torch.Tensor, int] | None:
+    def lidar_scan_term(self, lid: str, batch: LidarBatch) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
-        calibration) and the points it used; ``None`` when the term is off."""
+        calibration); ``None`` when the term is off or no point found a partner target."""
         cfg = self.cfg
         if lid not in self.scan_targets:
             return None
@@ -225,7 +230,7 @@ class Calibrator(ABC):
             cfg.lidar_scan_gate_m,
             cfg.lidar_scan_scale_m,
         )
-        return cfg.w_lidar_scan * loss, used
+        return cfg.w_lidar_scan * loss if used else None
 
     # --- the loop -------------------------------------------------------------------------
 

@@ -65,9 +65,15 @@ def _own_fit(cal: Calibrator, cid: str, patches: Any) -> float | None:
 
 
 def _scan_evidence(
-    cal: Calibrator, lid: str, batch: LidarBatch, probes: list[Probe], gen: torch.Generator
+    cal: Calibrator,
+    lid: str,
+    batch: LidarBatch,
+    probes: list[Probe],
+    back: torch.Tensor,
+    gen: torch.Generator,
 ) -> tuple[list[Probe], Residual]:
-    """The LiDAR's scan consistency as a support probe, and its fit at the prior and now.
+    """The LiDAR's scan consistency as a support probe, and its fit at the prior (``back``
+    leads there) and now.
 
     The probes are weighted as the registration weighs its terms (each a weighted mean over
     its rays), so the covariance is that of the loss the estimate minimised."""
@@ -81,7 +87,7 @@ def _scan_evidence(
     for p in probes:
         p.weight = cfg.w_depth / max(p.clusters.numel(), 1)
     zero = torch.zeros(7, dtype=torch.float64, device=lidar.points.device)
-    back = delta_to(cal.calib, lid, cal.priors[lid]).to(zero.device)
+    back = back.to(zero.device)
     fit = Residual(
         before=scan_fit(cal.calib, lidar, targets, batch, partner, back, gate, scale),
         after=scan_fit(cal.calib, lidar, targets, batch, partner, zero, gate, scale),
@@ -116,6 +122,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         probes: list[Probe] = []
         support: list[Probe] = []
         scan: Residual | None = None
+        back = delta_to(cal.calib, sid, cal.priors[sid])
         if sid in cal.cameras:
             cam = cal.cameras[sid]
             patches = sample_patches(cam, cfg.quality_patches, cfg.patch_size, gen)
@@ -135,8 +142,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             ]
             name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
             if sid in cal.scan_targets:
-                support, scan = _scan_evidence(cal, sid, batch, probes, gen)
-        back = delta_to(cal.calib, sid, cal.priors[sid])
+                support, scan = _scan_evidence(cal, sid, batch, probes, back, gen)
         ev: Evidence = evaluate(probes, back, learn_time, support)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)

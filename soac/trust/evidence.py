@@ -34,6 +34,7 @@ from soac.calib.scan_match import (
     associate,
     cauchy,
     in_partner_frame,
+    matched_distances,
     point_to_plane,
 )
 from soac.calib.visibility import VisibilityGrid
@@ -253,11 +254,11 @@ def scan_fit(
     """Mean Cauchy loss of the scan consistency with ``delta`` on the estimate, matched
     afresh there; a point with no target within the gate counts as one at the gate, so
     that a prior that scatters the scans does not look better for matching fewer points."""
-    q = in_partner_frame(perturbed_poses(calib, lidar.id, lidar.t_rel, delta), batch, partner)
-    keep, best = associate(q, batch, partner, targets, gate_m)
+    poses = perturbed_poses(calib, lidar.id, lidar.t_rel, delta)
+    r, keep = matched_distances(poses, batch, partner, targets, gate_m)
     cap = float(cauchy(torch.tensor(gate_m), scale_m))
-    loss = torch.full((q.shape[0],), cap, dtype=torch.float64, device=q.device)
-    loss[keep] = cauchy(point_to_plane(q, partner, keep, best, targets).double(), scale_m)
+    loss = torch.full(keep.shape, cap, dtype=torch.float64, device=keep.device)
+    loss[keep] = cauchy(r.double(), scale_m)
     return float(loss.mean())
 
 
@@ -298,7 +299,7 @@ def evaluate(
             for p in fitted
         ]
     ).to(dev)
-    r = torch.cat([p.at_zero() for p in fitted]) * sqrt_w
+    r_fit = torch.cat([p.at_zero() for p in fitted]) * sqrt_w
     cols = []
     for k in range(n_params):
         e = torch.zeros(7, dtype=torch.float64, device=dev)
@@ -317,10 +318,10 @@ def evaluate(
     H = J.T @ J
     ridge = 1e-12 * float(torch.diagonal(H).max().clamp_min(1e-30))
     H_inv = torch.linalg.inv(H + ridge * torch.eye(n_params, dtype=H.dtype, device=dev))
-    step = -H_inv @ (J.T @ r)
+    step = -H_inv @ (J.T @ r_fit)
     # Scores at the probe's optimum: at the estimate they would also carry the offset to
     # it, which the step already reports.
-    r_opt = r + J @ step
+    r_opt = r_fit + J @ step
     scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
     scores.index_add_(0, cluster, J * r_opt[:, None])
     # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
