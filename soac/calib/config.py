@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
 class CalibConfig(BaseModel):
@@ -57,6 +57,22 @@ class CalibConfig(BaseModel):
     """Samples are linear in distance up to here and linear in disparity beyond."""
     box_margin_m: tuple[float, float, float] = (30.0, 30.0, 12.0)
     """The inner box is the trajectory's bounding box grown by this much per axis."""
+
+    coarse_to_fine_epochs: tuple[float, float] | None = None
+    """``(start, end)`` epochs over which the radiance fields' encoding levels join one by
+    one, coarsest first (BARF's coarse-to-fine, Lin et al. 2021); until ``start`` only the
+    coarsest level is on. ``None`` keeps every level on from the start (the paper).
+    Registered against fine detail, a camera whose prior is far off can stop behind a
+    barrier between it and the truth; a smooth field has none. On the bench log (cpu
+    preset, one thread) the front-left camera, which stops about 1 m off on seeds 3 and 4
+    (against the reference NeRF at the end of seed 4, its photometric loss along the
+    reference's x axis, all else at the truth, is 0.011 at the truth, 0.044 at +0.8 m and
+    0.030 at +1.2 m: a second minimum behind a barrier), came to 12.6 and 12.0 cm with ``(1, 4)`` and 3
+    levels at first; but on seeds 0 and 1 the cameras ended at 6.7-14.8 cm (without it
+    1.5-9.2 cm) and seed 1's LiDAR 65 cm off in height, so no preset turns it on."""
+    coarse_to_fine_levels: int = Field(1, ge=1)
+    """Levels on (coarsest first) until ``coarse_to_fine_epochs`` starts; more than
+    ``resolutions`` has means all of them (a preset's value then fits smaller fields)."""
 
     lr_field: float = Field(1e-2, gt=0)
     """Adam learning rate of the fields, decayed tenfold over the run."""
@@ -179,6 +195,17 @@ class CalibConfig(BaseModel):
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
+
+    @model_validator(mode="after")
+    def _schedule_fits(self) -> CalibConfig:
+        if self.coarse_to_fine_epochs is not None:
+            start, end = self.coarse_to_fine_epochs
+            if not 0 <= start < end <= self.epochs:
+                raise ValueError(
+                    f"coarse_to_fine_epochs: need 0 <= start < end <= epochs ({self.epochs}), "
+                    f"got ({start}, {end})"
+                )
+        return self
 
     @property
     def depth_weight_scene(self) -> float:

@@ -12,6 +12,7 @@ import torch
 from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
 from soac.calib.trainer import Calibrator
 from soac.nerf import losses
+from soac.nerf.renderer import VolumeRenderer
 from soac.trust.evidence import Target
 
 
@@ -25,6 +26,9 @@ class MoisstCalibrator(Calibrator):
 
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.field_opt]
+
+    def all_renderers(self) -> list[VolumeRenderer]:
+        return [self.renderer]
 
     def field_state(self) -> dict[str, Any]:
         return {"renderer": self.renderer.state_dict(), "opt": self.field_opt.state_dict()}

@@ -64,6 +64,9 @@ class SoacCalibrator(Calibrator):
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.field_opt]
 
+    def all_renderers(self) -> list[VolumeRenderer]:
+        return list(self.renderers.values())
+
     def field_state(self) -> dict[str, Any]:
         return {
             "renderers": {k: r.state_dict() for k, r in self.renderers.items()},

@@ -261,6 +261,32 @@ class Calibrator(ABC):
         """Defined by each method."""
 
     @abstractmethod
+    def all_renderers(self) -> list[VolumeRenderer]:
+        """Every NeRF of the method."""
+
+    def coarse_to_fine_alpha(self, step: int | None) -> float:
+        """How many encoding levels are on at ``step`` (``None``: after training, all)."""
+        levels = float(len(self.cfg.resolutions))
+        schedule = self.cfg.coarse_to_fine_epochs
+        if schedule is None or step is None:
+            return float("inf")
+        start, end = schedule
+        epoch = step / self.cfg.steps_per_epoch
+        share = min(max((epoch - start) / (end - start), 0.0), 1.0)
+        first = float(min(self.cfg.coarse_to_fine_levels, len(self.cfg.resolutions)))
+        return first + share * (levels - first)
+
+    def set_coarse_to_fine(self, step: int | None) -> None:
+        alpha = self.coarse_to_fine_alpha(step)
+        for r in self.all_renderers():
+            encoding = r.field.encoding
+            # A hash grid has its own level count: the share of levels on is what counts.
+            scaled = 1.0 + (alpha - 1.0) * (encoding.levels - 1) / max(
+                len(self.cfg.resolutions) - 1, 1
+            )
+            encoding.set_coarse_to_fine(scaled)
+
+    @abstractmethod
     def registration_targets(self, sensor_id: str) -> list[Target]:
         """The NeRFs a sensor's estimate is checked against (as it was registered)."""
 
@@ -350,6 +376,7 @@ class Calibrator(ABC):
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
                 raise CalibrationStopped(self.step)
             self.set_lr(self.step)
+            self.set_coarse_to_fine(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
@@ -361,5 +388,7 @@ class Calibrator(ABC):
             elif time.perf_counter() - last >= PROGRESS_EVERY_S:
                 emit("train")
                 last = time.perf_counter()
+        # The evidence and previews that follow render with every level.
+        self.set_coarse_to_fine(None)
         emit("done")
         return self.calib.estimate()

@@ -9,6 +9,8 @@ the nerfstudio kind, kept as an option and as the throughput baseline.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -16,7 +18,40 @@ from torch import nn
 _PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
-class TriPlaneEncoding(nn.Module):
+def coarse_to_fine_weights(levels: int, alpha: float) -> torch.Tensor:
+    """``(levels,)`` weights of an encoding's levels, coarsest first, as in BARF (Lin et
+    al., 2021): level ``k`` fades in with a cosine as ``alpha`` goes from ``k`` to
+    ``k + 1``; the coarsest level is always fully on (``alpha`` below 1 counts as 1).
+
+    A field that has only its coarse levels is smooth, so a pose registered against it
+    sees a loss without the barriers its fine detail puts between a badly wrong prior and
+    the truth; the finer levels then sharpen the minimum it has reached."""
+    a = min(max(alpha, 1.0), float(levels))
+    out = [1.0] + [
+        (1.0 - math.cos(math.pi * min(max(a - k, 0.0), 1.0))) / 2.0 for k in range(1, levels)
+    ]
+    return torch.tensor(out)
+
+
+class _LevelWeighted(nn.Module):
+    """An encoding whose levels are scaled by ``level_weights`` (all 1 unless a
+    coarse-to-fine schedule sets them)."""
+
+    level_weights: torch.Tensor
+    levels: int
+
+    def _init_level_weights(self, levels: int) -> None:
+        self.levels = levels
+        # Not persistent: the schedule sets it from the step, also after a resume.
+        self.register_buffer("level_weights", torch.ones(levels), persistent=False)
+
+    def set_coarse_to_fine(self, alpha: float) -> None:
+        """Turn levels on up to ``alpha`` (see :func:`coarse_to_fine_weights`)."""
+        w = coarse_to_fine_weights(self.levels, alpha)
+        self.level_weights.copy_(w.to(self.level_weights.device))
+
+
+class TriPlaneEncoding(_LevelWeighted):
     """``(N, 3)`` points in ``[-1, 1]^3`` to ``(N, levels * features)`` features.
 
     Args:
@@ -41,6 +76,7 @@ class TriPlaneEncoding(nn.Module):
         self.resolutions = resolutions
         self.features = features
         self.planes = nn.ParameterList()
+        self._init_level_weights(len(resolutions))
         for r in resolutions:
             sizes = [max(8, round(r * a / top)) for a in aspect]
             for a, b in _PAIRS:
@@ -75,11 +111,11 @@ class TriPlaneEncoding(nn.Module):
                 else:
                     feat = feat * f if self.combine == "product" else feat + f
             assert feat is not None
-            outs.append(feat)
+            outs.append(feat * self.level_weights[level].to(feat.dtype))
         return torch.cat(outs, dim=0).t()
 
 
-class HashGridEncoding(nn.Module):
+class HashGridEncoding(_LevelWeighted):
     """Multi-resolution hash encoding (Instant-NGP) in pure PyTorch, trilinear.
 
     Args:
@@ -99,9 +135,9 @@ class HashGridEncoding(nn.Module):
         max_res: int = 2048,
     ) -> None:
         super().__init__()
-        self.levels = levels
         self.features = features
         self.table_size = 1 << log2_table
+        self._init_level_weights(levels)
         growth = (max_res / min_res) ** (1.0 / max(levels - 1, 1))
         self.register_buffer(
             "res", torch.tensor([int(min_res * growth**i) for i in range(levels)]), persistent=False
@@ -135,4 +171,5 @@ class HashGridEncoding(nn.Module):
         c = self.corners[None, None].to(x.dtype)
         w = (c * frac[:, :, None, :] + (1 - c) * (1 - frac[:, :, None, :])).prod(-1)
         out = (feats * w[..., None]).sum(2)  # (L, N, F)
+        out = out * self.level_weights.to(out.dtype)[:, None, None]
         return out.permute(1, 0, 2).reshape(x.shape[0], -1)

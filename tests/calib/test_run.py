@@ -11,6 +11,7 @@ import torch
 from soac.calib import CalibrationStopped, calibrate
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
+from soac.calib.moisst import MoisstCalibrator
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from tests.calib.conftest import tiny_config
@@ -90,6 +91,58 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
+
+
+def test_coarse_to_fine_schedule_must_fit_the_run() -> None:
+    for bad in ((3, 3), (5, 2), (-1, 4), (2, 40)):
+        with pytest.raises(ConfigError, match="coarse_to_fine_epochs"):
+            make_config("cpu", {"coarse_to_fine_epochs": bad})
+    assert make_config("cpu", {"coarse_to_fine_epochs": (1, 6)}).coarse_to_fine_epochs == (1, 6)
+    with pytest.raises(ConfigError, match="coarse_to_fine_levels"):
+        make_config("cpu", {"coarse_to_fine_levels": 0})
+
+
+def test_coarse_to_fine_starts_from_the_levels_it_is_given(small_log: DriveLog) -> None:
+    cfg = tiny_config(
+        resolutions=(8, 16, 32, 64),
+        epochs=3,
+        coarse_to_fine_epochs=(1, 3),
+        coarse_to_fine_levels=3,
+    )
+    cal = SoacCalibrator(small_log, cfg)
+    assert cal.coarse_to_fine_alpha(0) == 3.0
+    assert cal.coarse_to_fine_alpha(cfg.steps_per_epoch) == 3.0
+    assert cal.coarse_to_fine_alpha(2 * cfg.steps_per_epoch) == 3.5
+    assert cal.coarse_to_fine_alpha(3 * cfg.steps_per_epoch) == 4.0
+    cal.set_coarse_to_fine(0)
+    for r in cal.all_renderers():
+        assert r.field.encoding.level_weights.tolist() == [1.0, 1.0, 1.0, 0.0]
+    # More levels than the field has: all of them, from the start.
+    wide = SoacCalibrator(small_log, cfg.model_copy(update={"coarse_to_fine_levels": 9}))
+    assert wide.coarse_to_fine_alpha(0) == 4.0
+
+
+@pytest.mark.parametrize("method", ["soac", "moisst"])
+def test_coarse_to_fine_levels_join_on_schedule_and_are_all_on_after(
+    small_log: DriveLog, method: str
+) -> None:
+    cfg = tiny_config(method=method, epochs=4, coarse_to_fine_epochs=(1, 3), quality=False)
+    seen: dict[int, list[float]] = {}
+    cal = (SoacCalibrator if method == "soac" else MoisstCalibrator)(small_log, cfg)
+    step_of = cal.train_step
+
+    def watch(step: int) -> dict[str, float]:
+        seen[step] = cal.all_renderers()[0].field.encoding.level_weights.tolist()
+        return step_of(step)
+
+    cal.train_step = watch  # type: ignore[method-assign]
+    cal.run()
+    per_epoch = cfg.steps_per_epoch
+    assert seen[0] == seen[per_epoch] == [1.0, 0.0]
+    assert 0.0 < seen[2 * per_epoch][1] < 1.0
+    assert seen[3 * per_epoch] == [1.0, 1.0]
+    for r in cal.all_renderers():
+        assert r.field.encoding.level_weights.tolist() == [1.0, 1.0]
 
 
 def test_unknown_delay_sensor_is_refused(small_log: DriveLog) -> None:

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from soac.nerf import losses
-from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding
+from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding, coarse_to_fine_weights
 from soac.nerf.field import DensityField, RadianceField
 from soac.nerf.renderer import VolumeRenderer
 from soac.nerf.sampler import Spacing, interlevel_loss, sample_pdf, uniform_bins
@@ -26,6 +26,50 @@ def test_encodings_pass_gradients_to_coordinates(enc) -> None:
     assert f.shape == (50, enc.out_dim)
     f.square().sum().backward()
     assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_coarse_to_fine_weights_bring_the_levels_in_one_by_one() -> None:
+    assert coarse_to_fine_weights(4, 0.0).tolist() == [1.0, 0.0, 0.0, 0.0]
+    assert coarse_to_fine_weights(4, 1.0).tolist() == [1.0, 0.0, 0.0, 0.0]
+    half = coarse_to_fine_weights(4, 2.5)
+    assert half[:2].tolist() == [1.0, 1.0] and half[3] == 0.0
+    assert half[2] == pytest.approx(0.5)
+    assert coarse_to_fine_weights(4, 4.0).tolist() == [1.0] * 4
+    assert coarse_to_fine_weights(4, float("inf")).tolist() == [1.0] * 4
+    # Monotone in alpha, level by level.
+    steps = torch.stack([coarse_to_fine_weights(5, a / 4) for a in range(0, 21)])
+    assert (steps[1:] >= steps[:-1]).all()
+
+
+@pytest.mark.parametrize(
+    "enc",
+    [
+        TriPlaneEncoding((16, 32, 64), 4, (2.0, 1.0, 0.5)),
+        HashGridEncoding(levels=3, log2_table=12, features=2),
+    ],
+)
+def test_levels_that_are_off_change_nothing_and_learn_nothing(enc) -> None:
+    x = torch.rand(64, 3) * 1.8 - 0.9
+    enc.set_coarse_to_fine(1.0)
+    coarse = enc(x)
+    f = enc.features
+    assert coarse[:, f:].abs().max() == 0
+    # Scrambling the fine levels' parameters leaves a coarse-only encoding as it was.
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.add_(torch.randn_like(p))
+    moved = enc(x)
+    assert not torch.equal(moved[:, :f], coarse[:, :f])
+    enc.zero_grad()
+    moved.square().sum().backward()
+    grads = [p.grad for p in enc.parameters()]
+    if isinstance(enc, TriPlaneEncoding):
+        assert all(g.abs().sum() > 0 for g in grads[:3])
+        assert all(g is None or g.abs().sum() == 0 for g in grads[3:])
+    else:
+        assert grads[0][0].abs().sum() > 0 and grads[0][1:].abs().sum() == 0
+    enc.set_coarse_to_fine(float("inf"))
+    assert enc(x)[:, f:].abs().max() > 0
 
 
 def test_encoding_checks_shape() -> None:
