@@ -67,9 +67,10 @@ class CalibConfig(BaseModel):
     preset, one thread) the front-left camera, which stops about 1 m off on seeds 3 and 4
     (against the reference NeRF at the end of seed 4, its photometric loss along the
     reference's x axis, all else at the truth, is 0.011 at the truth, 0.044 at +0.8 m and
-    0.030 at +1.2 m: a second minimum behind a barrier), came to 12.6 and 12.0 cm with ``(1, 4)`` and 3
-    levels at first; but on seeds 0 and 1 the cameras ended at 6.7-14.8 cm (without it
-    1.5-9.2 cm) and seed 1's LiDAR 65 cm off in height, so no preset turns it on."""
+    0.030 at +1.2 m: a second minimum behind a barrier), came to 12.6 and 12.0 cm with
+    ``(1, 4)`` and 3 levels at first; but on seeds 0 and 1 the cameras ended at 6.7-14.8
+    cm (without it 1.5-9.2 cm) and seed 1's LiDAR 65 cm off in height, so no preset turns
+    it on."""
     coarse_to_fine_levels: int = Field(1, ge=1)
     """Levels on (coarsest first) until ``coarse_to_fine_epochs`` starts; more than
     ``resolutions`` has means all of them (a preset's value then fits smaller fields)."""
@@ -216,67 +217,70 @@ class CalibConfig(BaseModel):
         return self.epochs * self.steps_per_epoch
 
 
+# Sized for a 2-core machine; the gpu preset takes its LiDAR handling.
+_CPU_PRESET: dict[str, Any] = {
+    "epochs": 12,
+    "steps_per_epoch": 60,
+    "patch_size": 4,
+    "patches_per_camera": 48,
+    "lidar_rays": 512,
+    "lr_field": 3e-2,
+    "warmup_epochs": 1,
+    "proposal_warmup_steps": 100,
+    # What the registration sees is the NeRFs' sharpness. One camera's NeRF at the
+    # ground truth, 720 steps on the bench log, held-out PSNR: 19.9 dB with levels 64 to
+    # 256 and a 30 m margin (the inner box then fills half of each plane: 72 cm cells);
+    # 21.0 dB with a 15 m margin, 22.9 dB adding levels 32 and 512 (at 1.27x the
+    # time), 27.2 dB at half the image size (the pixel it fits is 2x2 of the log's;
+    # rotation still resolves to 0.6° per pixel before sub-pixel fitting).
+    "downscale": 2,
+    "box_margin_m": (15.0, 15.0, 8.0),
+    "resolutions": (32, 64, 128, 256, 512),
+    "features": 8,
+    "hidden": 32,
+    "proposal_resolutions": ((32, 64), (64, 128)),
+    "proposal_samples": (48, 24),
+    "fine_samples": 16,
+    # Each Adam step moves a parameter by about the learning rate, so 720 steps at the
+    # paper's 1e-3 cannot carry a 0.5 m or 100 ms correction. Over 5 seeds, 8e-3 beat 4e-3
+    # (3 seeds) and 1.5e-2 (which let some sensors run away) on the overall medians.
+    "lr_calib_start": 8e-3,
+    "lr_calib_end": 8e-4,
+    # On seed 0 of the bench (3 cameras + LiDAR, 5° / 0.5 m / 100 ms), translation still
+    # fell steadily at the last epoch at the rotation's rate; three times it converged
+    # further without noise at the end.
+    "lr_translation_scale": 3.0,
+    "lr_time_scale": 1.5,
+    # A LiDAR 0.5 m / 5° off bends the geometry of every NeRF it teaches, and cameras
+    # registered against those NeRFs follow it (bench seed 1: from 0.75° / 23.5 cm and
+    # 0.07° / 7.8 cm when it joined to 0.22° / 40.6 cm and 0.58° / 24.8 cm); taught only
+    # to NeRFs no camera registers against, it fits its own wrong pose (seed 1: 2.9° /
+    # 170 cm). So it does not teach, and is registered against the cameras' NeRFs by
+    # whether its points fall on their surfaces, through their seen space only. Those
+    # NeRFs, 720 steps at the truth, put a third of a LiDAR ray's weight at its range and
+    # the rest on half-transparent surfaces and behind: their expected depth is 8 to 12 m
+    # off (L1) and has no minimum at the truth (registered by it, the LiDAR walked from
+    # the truth to 10° / 137 cm), while the surface share fell for every 1-3° and 10-30
+    # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
+    # 0.4° / 16 cm / 10 ms, the cameras within 0.15° / 2.7 cm.
+    "lidar_teaches": False,
+    "lidar_nerfs": "all",
+    "lidar_registration_loss": "surface",
+    "lidar_seen_only": True,
+    # Against those NeRFs alone the LiDAR's position along the street stayed where the
+    # prior put it (seeds 0 and 4, one thread: 65 and 47 cm at the end). Its own scans,
+    # asked to agree with each other, fix it and its time offset; the NeRFs keep its
+    # height, which the scans cannot see on a flat road. Weight 1: 6.0 / 6.6 cm; 3: 6.1 /
+    # 6.7 cm; 10: 2.7 / 8.5 cm and 0.03° / 0.01°; 30: the height, left to the NeRFs among
+    # the scans' noise, was still 34 cm off on seed 0. Registered against the reference
+    # NeRF alone (the one no estimate places), seed 0's height ended 24 cm off.
+    "w_lidar_scan": 10.0,
+    "visibility_resolution": 32,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "cpu": {
-        "epochs": 12,
-        "steps_per_epoch": 60,
-        "patch_size": 4,
-        "patches_per_camera": 48,
-        "lidar_rays": 512,
-        "lr_field": 3e-2,
-        "warmup_epochs": 1,
-        "proposal_warmup_steps": 100,
-        # What the registration sees is the NeRFs' sharpness. One camera's NeRF at the
-        # ground truth, 720 steps on the bench log, held-out PSNR: 19.9 dB with levels 64 to
-        # 256 and a 30 m margin (the inner box then fills half of each plane: 72 cm cells);
-        # 21.0 dB with a 15 m margin, 22.9 dB adding levels 32 and 512 (at 1.27x the
-        # time), 27.2 dB at half the image size (the pixel it fits is 2x2 of the log's;
-        # rotation still resolves to 0.6° per pixel before sub-pixel fitting).
-        "downscale": 2,
-        "box_margin_m": (15.0, 15.0, 8.0),
-        "resolutions": (32, 64, 128, 256, 512),
-        "features": 8,
-        "hidden": 32,
-        "proposal_resolutions": ((32, 64), (64, 128)),
-        "proposal_samples": (48, 24),
-        "fine_samples": 16,
-        # Each Adam step moves a parameter by about the learning rate, so 720 steps at the
-        # paper's 1e-3 cannot carry a 0.5 m or 100 ms correction. Over 5 seeds, 8e-3 beat 4e-3
-        # (3 seeds) and 1.5e-2 (which let some sensors run away) on the overall medians.
-        "lr_calib_start": 8e-3,
-        "lr_calib_end": 8e-4,
-        # On seed 0 of the bench (3 cameras + LiDAR, 5° / 0.5 m / 100 ms), translation still
-        # fell steadily at the last epoch at the rotation's rate; three times it converged
-        # further without noise at the end.
-        "lr_translation_scale": 3.0,
-        "lr_time_scale": 1.5,
-        # A LiDAR 0.5 m / 5° off bends the geometry of every NeRF it teaches, and cameras
-        # registered against those NeRFs follow it (bench seed 1: from 0.75° / 23.5 cm and
-        # 0.07° / 7.8 cm when it joined to 0.22° / 40.6 cm and 0.58° / 24.8 cm); taught only
-        # to NeRFs no camera registers against, it fits its own wrong pose (seed 1: 2.9° /
-        # 170 cm). So it does not teach, and is registered against the cameras' NeRFs by
-        # whether its points fall on their surfaces, through their seen space only. Those
-        # NeRFs, 720 steps at the truth, put a third of a LiDAR ray's weight at its range and
-        # the rest on half-transparent surfaces and behind: their expected depth is 8 to 12 m
-        # off (L1) and has no minimum at the truth (registered by it, the LiDAR walked from
-        # the truth to 10° / 137 cm), while the surface share fell for every 1-3° and 10-30
-        # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
-        # 0.4° / 16 cm / 10 ms, the cameras within 0.15° / 2.7 cm.
-        "lidar_teaches": False,
-        "lidar_nerfs": "all",
-        "lidar_registration_loss": "surface",
-        "lidar_seen_only": True,
-        # Against those NeRFs alone the LiDAR's position along the street stayed where the
-        # prior put it (seeds 0 and 4, one thread: 65 and 47 cm at the end). Its own scans,
-        # asked to agree with each other, fix it and its time offset; the NeRFs keep its
-        # height, which the scans cannot see on a flat road. Weight 1: 6.0 / 6.6 cm; 3: 6.1 /
-        # 6.7 cm; 10: 2.7 / 8.5 cm and 0.03° / 0.01°; 30: the height, left to the NeRFs among
-        # the scans' noise, was still 34 cm off on seed 0. Registered against the reference
-        # NeRF alone (the one no estimate places), seed 0's height ended 24 cm off.
-        "w_lidar_scan": 10.0,
-        "visibility_resolution": 32,
-    },
+    "cpu": _CPU_PRESET,
     "gpu": {
         "epochs": 20,
         "steps_per_epoch": 300,
@@ -285,6 +289,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lidar_rays": 4096,
         "lr_calib_start": 2e-3,
         "lr_calib_end": 2e-4,
+        # What the cpu preset measured about the LiDAR is about the scene, not the batch:
+        # depth from a wrong extrinsic bends the NeRFs the cameras register against, their
+        # expected depth has no minimum at the truth, and a street looks the same shifted
+        # along itself. Not yet measured on a GPU.
+        **{k: v for k, v in _CPU_PRESET.items() if k.startswith("lidar_") and k != "lidar_rays"},
+        "w_lidar_scan": _CPU_PRESET["w_lidar_scan"],
     },
 }
 
