@@ -177,6 +177,24 @@ class CalibConfig(BaseModel):
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
+    hop_epoch: int | None = Field(None, ge=0)
+    """At the end of this epoch (counted from 0) each non-reference camera is also
+    registered, fields frozen, from starts a set distance from its estimate along the
+    reference camera's horizontal axes; a start that ends at a registration loss clearly
+    lower than the estimate's (``hop_min_gain``) replaces it, and training goes on from
+    there. ``None``: no hop (the paper). A camera that shares a repeated or weakly
+    parallaxed view with the reference can settle in a second minimum a metre off; its
+    prior's direction does not say where the right one lies."""
+    hop_distances_m: tuple[float, ...] = (0.5, 1.0)
+    """Distances of the starts from the estimate, each tried in eight directions of the
+    reference camera's horizontal (x, z) plane."""
+    hop_steps: int = Field(40, ge=1)
+    """Registration steps from each start."""
+    hop_probe_patches: int = Field(200, ge=4)
+    """Fixed patches on which the estimate and each start's end are compared."""
+    hop_min_gain: float = Field(0.2, ge=0, lt=1)
+    """A start replaces the estimate only if it ends with a registration loss this share
+    below the estimate's on the probe patches."""
     warmup_epochs: int = Field(0, ge=0)
     """Epochs during which only the NeRFs train and every calibration stays at its prior:
     registering against a NeRF that has seen a few hundred rays only adds noise."""
@@ -199,6 +217,11 @@ class CalibConfig(BaseModel):
 
     @model_validator(mode="after")
     def _schedule_fits(self) -> CalibConfig:
+        if self.hop_epoch is not None and self.hop_epoch >= self.epochs - 1:
+            raise ValueError(
+                f"hop_epoch: must end before the last epoch ({self.epochs - 1}), so that "
+                f"training goes on from a hop; got {self.hop_epoch}"
+            )
         if self.coarse_to_fine_epochs is not None:
             start, end = self.coarse_to_fine_epochs
             if not 0 <= start < end <= self.epochs:
@@ -276,6 +299,11 @@ _CPU_PRESET: dict[str, Any] = {
     # NeRF alone (the one no estimate places), seed 0's height ended 24 cm off.
     "w_lidar_scan": 10.0,
     "visibility_resolution": 32,
+    # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),
+    # in a second photometric minimum. Hopping after epoch 7 along the reference's x and z
+    # only (one thread), seed 4's found a start 1 m along -x with a third less loss
+    # (0.0304 to 0.0199) and ended 9.9 cm off; seed 3's (3.5° off as well) found none.
+    "hop_epoch": 6,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -20,7 +20,8 @@ from typing import Any
 
 import torch
 
-from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
+from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
+from soac.calib.hop import Hop, Registration, basin_hop
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
@@ -49,6 +50,8 @@ class SoacCalibrator(Calibrator):
         }
         """Per camera, the NeRFs it is registered against."""
         self.lidar_nerfs = self._lidar_nerfs()
+        self.hops: list[Hop] = []
+        """The cameras that moved to a better minimum in the basin hop (``cfg.hop_epoch``)."""
 
     def _lidar_nerfs(self) -> list[str]:
         """The NeRFs the LiDARs train and are registered against (``cfg.lidar_nerfs``)."""
@@ -141,6 +144,43 @@ class SoacCalibrator(Calibrator):
             loss = loss + los_weight * los
         return loss
 
+    def usable_nerfs(self, epoch: int) -> list[str]:
+        """The NeRFs past their delay at ``epoch``: those registration may use."""
+        return [cid for cid in self.renderers if epoch >= self.delays[cid]]
+
+    def camera_registration(
+        self, cid: str, patches: PatchBatch, usable: list[str]
+    ) -> Registration | None:
+        """Camera ``cid``'s registration loss (Eq. 4, 6) on ``patches`` against each NeRF
+        it is registered against, over the rays that cross that NeRF's seen space; the
+        gradient reaches only its calibration while the fields are frozen."""
+        cfg = self.cfg
+        total: torch.Tensor | None = None
+        per_nerf: dict[str, float] = {}
+        rays = 0
+        for nid in self.camera_nerfs[cid]:
+            if nid not in usable:
+                continue
+            out = self.render_patches(
+                self.renderers[nid], cid, patches, detach_pose=False, interlevel=False
+            )
+            seen = self.grids[nid].weight_fraction(out.points, out.weights)
+            valid = patches.valid & (seen >= cfg.visibility_min_fraction).view_as(patches.valid)
+            n = int(valid.sum())
+            if n == 0:
+                continue
+            loss, l2 = self.patch_loss(out, patches, valid)
+            total = loss if total is None else total + loss
+            per_nerf[f"reg/{cid}@{nid}"] = l2
+            rays += n
+        if total is None:
+            return None
+        return Registration(total, per_nerf, rays)
+
+    def after_epoch(self, epoch: int) -> None:
+        if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
+            self.hops.extend(basin_hop(self, epoch))
+
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
         epoch = self.epoch_of(step)
@@ -202,28 +242,17 @@ class SoacCalibrator(Calibrator):
         # Extrinsic and temporal optimisation (Sec. 3.3, 3.4), fields frozen.
         self._set_fields_trainable(False)
         self.calib_opt.zero_grad(set_to_none=True)
-        usable = [cid for cid in self.renderers if epoch >= self.delays[cid]]
+        usable = self.usable_nerfs(epoch)
         total = torch.zeros((), device=self.device)
         any_term = False
         for cid in self.cameras:
             if cid == self.reference:
                 continue
-            for nid in self.camera_nerfs[cid]:
-                if nid not in usable:
-                    continue
-                out = self.render_patches(
-                    self.renderers[nid], cid, patches[cid], detach_pose=False, interlevel=False
-                )
-                seen = self.grids[nid].weight_fraction(out.points, out.weights)
-                valid = patches[cid].valid & (seen >= cfg.visibility_min_fraction).view_as(
-                    patches[cid].valid
-                )
-                if int(valid.sum()) == 0:
-                    continue
-                loss, l2 = self.patch_loss(out, patches[cid], valid)
-                total = total + loss
+            reg = self.camera_registration(cid, patches[cid], usable)
+            if reg is not None:
+                total = total + reg.loss
                 any_term = True
-                log[f"reg/{cid}@{nid}"] = l2
+                log.update(reg.per_nerf)
         for lid, batch in lidar_batches.items():
             if lid not in moving_lidars:
                 continue

@@ -290,6 +290,9 @@ class Calibrator(ABC):
     def registration_targets(self, sensor_id: str) -> list[Target]:
         """The NeRFs a sensor's estimate is checked against (as it was registered)."""
 
+    def after_epoch(self, epoch: int) -> None:  # noqa: B027 (an optional hook)
+        """Called when ``epoch`` (counted from 0) has ended, before its checkpoint."""
+
     def self_trained(self, sensor_id: str) -> bool:
         """Whether every NeRF the sensor is checked against was also trained on its own
         data (at its moving pose): then a wrong pose can fit them, and their residual is no
@@ -380,6 +383,7 @@ class Calibrator(ABC):
             self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
+                self.after_epoch(self.epoch_of(self.step) - 1)
                 self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())

@@ -108,6 +108,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         None,
     )
     estimate = cal.calib.estimate()
+    hops = {h.camera: h for h in getattr(cal, "hops", [])}
     out: dict[str, dict[str, Any]] = {
         cal.reference: {
             "verdict": "ok",
@@ -173,6 +174,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             tolerance=tol,
             self_trained=cal.self_trained(sid),
         )
+        if sid in hops:
+            reasons = [*reasons, hops[sid].describe()]
         q = SensorQuality(
             verdict=verdict,  # type: ignore[arg-type]
             reasons=reasons,

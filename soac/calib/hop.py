@@ -1,0 +1,186 @@
+"""Basin hopping for cameras: is there a clearly better registration minimum a metre away?
+
+A camera registered photometrically against another camera's NeRF (Eq. 4, 6) descends into
+the minimum nearest its prior. Where the view they share has little parallax or repeats
+itself, a second minimum sits about a metre away behind a barrier (bench seed 4, front-left
+camera against the reference NeRF, everything else at the truth: loss 0.011 at the truth,
+0.044 at +0.8 m, 0.030 at +1.2 m along the reference camera's x), and a prior 0.5 m off per
+axis can fall on its side. Once the NeRFs are trained, each camera is registered again from
+starts a set distance from its estimate along the reference camera's horizontal axes, the
+fields frozen; a start that ends with a clearly lower loss on fixed probe patches replaces
+the estimate, and training continues from there.
+
+Its patches and sampling jitter come from its own generator and the torch generator's saved
+state, so a hop that finds nothing leaves the run exactly as it would have been without it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from soac.calib.dataset import PatchBatch, sample_patches
+
+if TYPE_CHECKING:
+    from soac.calib.soac_method import SoacCalibrator
+
+HOP_SEED_OFFSET = 7919
+MIN_RAY_SHARE = 0.5
+"""A start's end counts only if at least this share of the estimate's probe rays still fall
+in seen space: a pose that sees less can fit what it sees better."""
+DIRECTIONS = tuple(
+    (round(math.cos(math.radians(a)), 6), round(math.sin(math.radians(a)), 6))
+    for a in range(0, 360, 45)
+)
+"""Unit directions ``(x, z)`` in the reference camera's (OpenCV) horizontal plane, every
+45°: a camera settled in a wrong minimum is often off along both (its rotation making up
+for part of it); y is height, which the ground fixes."""
+
+
+@dataclass(frozen=True)
+class Registration:
+    loss: torch.Tensor
+    """Scalar loss summed over the NeRFs registered against."""
+    per_nerf: dict[str, float]
+    """``reg/{camera}@{nerf}`` photometric L2 of each."""
+    rays: int
+    """Rays that crossed seen space, over all those NeRFs."""
+
+
+@dataclass(frozen=True)
+class Hop:
+    camera: str
+    epoch: int
+    offset_m: tuple[float, float]
+    """Where the start that won lay from the estimate, along the reference camera's x and
+    z (metres)."""
+    loss_before: float
+    loss_after: float
+    moved_cm: float
+    """How far the camera's translation moved, start's descent included."""
+
+    def describe(self) -> str:
+        return (
+            f"moved {self.moved_cm:.0f} cm after epoch {self.epoch + 1} to a clearly better "
+            f"registration minimum (loss {self.loss_before:.4g} → {self.loss_after:.4g}), "
+            f"found from a start {self.offset_m[0]:+.2f} m / {self.offset_m[1]:+.2f} m along "
+            "the reference camera's x / z: the first minimum it settled in was not the best "
+            "nearby"
+        )
+
+
+def _probe(
+    cal: SoacCalibrator, cid: str, probe: PatchBatch, usable: list[str]
+) -> tuple[float, int]:
+    with torch.no_grad():
+        reg = cal.camera_registration(cid, probe, usable)
+    return (float("inf"), 0) if reg is None else (float(reg.loss), reg.rays)
+
+
+def _set_translation(cal: SoacCalibrator, cid: str, target: torch.Tensor) -> None:
+    """Put ``cid``'s bounded translation correction where its translation is ``target``."""
+    calib = cal.calib
+    t0 = calib._prior(cid)[1]
+    bound = calib.translation_bound_m
+    share = ((target.to(t0.dtype) - t0) / bound).clamp(-0.98, 0.98)
+    u = torch.log((1 + share) / (1 - share))
+    with torch.no_grad():
+        calib.corrections[cid].u_translation.copy_(u.to(calib.corrections[cid].u_translation))
+
+
+def _descend(
+    cal: SoacCalibrator,
+    cid: str,
+    lr: dict[str, float],
+    usable: list[str],
+    gen: torch.Generator,
+) -> None:
+    """``cfg.hop_steps`` registration steps of camera ``cid`` alone from where it is."""
+    cfg = cal.cfg
+    corr = cal.calib.corrections[cid]
+    groups = [
+        {"params": [corr.rotvec], "lr": lr.get("rotation", 0.0)},
+        {"params": [corr.u_translation], "lr": lr.get("translation", 0.0)},
+    ]
+    if corr.v_time.requires_grad:
+        groups.append({"params": [corr.v_time], "lr": lr.get("time", 0.0)})
+    opt = torch.optim.Adam(groups)
+    for _ in range(cfg.hop_steps):
+        patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, gen)
+        opt.zero_grad(set_to_none=True)
+        reg = cal.camera_registration(cid, patches, usable)
+        if reg is None:
+            return
+        reg.loss.backward()
+        opt.step()
+
+
+def _hop_camera(
+    cal: SoacCalibrator,
+    cid: str,
+    epoch: int,
+    lr: dict[str, float],
+    usable: list[str],
+    gen: torch.Generator,
+) -> Hop | None:
+    cfg = cal.cfg
+    corr = cal.calib.corrections[cid]
+    start = {k: v.detach().clone() for k, v in corr.named_parameters()}
+    probe = sample_patches(cal.cameras[cid], cfg.hop_probe_patches, cfg.patch_size, gen)
+    base, base_rays = _probe(cal, cid, probe, usable)
+    if base_rays == 0:
+        return None
+    t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
+
+    def restore(state: dict[str, torch.Tensor]) -> None:
+        with torch.no_grad():
+            for k, v in corr.named_parameters():
+                v.copy_(state[k])
+
+    best: tuple[float, tuple[float, float], dict[str, torch.Tensor]] | None = None
+    for dist in cfg.hop_distances_m:
+        for ux, uz in DIRECTIONS:
+            offset = (dist * ux, dist * uz)
+            restore(start)
+            target = t_start.clone()
+            target[0] += offset[0]
+            target[2] += offset[1]
+            _set_translation(cal, cid, target)
+            _descend(cal, cid, lr, usable, gen)
+            loss, rays = _probe(cal, cid, probe, usable)
+            if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
+                best = (loss, offset, {k: v.detach().clone() for k, v in corr.named_parameters()})
+    if best is None or best[0] >= (1.0 - cfg.hop_min_gain) * base:
+        restore(start)
+        return None
+    restore(best[2])
+    # The optimizer's moments belong to the old minimum's slope.
+    for p in corr.parameters():
+        cal.calib_opt.state.pop(p, None)
+    moved = cal.calib.extrinsic(cid)[:3, 3].detach() - t_start
+    return Hop(cid, epoch, best[1], base, best[0], 100 * float(moved.norm()))
+
+
+def basin_hop(cal: SoacCalibrator, epoch: int) -> list[Hop]:
+    """Hop every non-reference camera that has a NeRF to register against; returns the
+    hops taken (the others leave the camera, and the run, as they were)."""
+    usable = cal.usable_nerfs(epoch)
+    gen = torch.Generator().manual_seed(cal.cfg.seed + HOP_SEED_OFFSET + epoch)
+    torch_state = torch.get_rng_state()
+    lr = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
+    hops: list[Hop] = []
+    cal._set_fields_trainable(False)
+    try:
+        for cid in cal.cameras:
+            if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
+                continue
+            hop = _hop_camera(cal, cid, epoch, lr, usable, gen)
+            if hop is not None:
+                hops.append(hop)
+    finally:
+        torch.set_rng_state(torch_state)
+        cal._set_fields_trainable(True)
+    return hops

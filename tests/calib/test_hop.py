@@ -1,0 +1,111 @@
+"""Basin hopping: a camera left in a wrong minimum a set distance away finds its way back,
+and a hop that finds nothing better changes nothing."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from soac.calib.config import ConfigError, make_config
+from soac.calib.hop import _set_translation, basin_hop
+from soac.calib.soac_method import SoacCalibrator
+from soac.calibration import calibration_from
+from soac.log import DriveLog
+from soac.synth import SynthConfig
+from tests.calib.conftest import tiny_config
+from tests.helpers import perturbed_synthetic_log
+
+CAM = "cam_front_left"
+
+
+@pytest.fixture(scope="module")
+def street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    root = tmp_path_factory.mktemp("hop")
+    cfg = SynthConfig(cameras=3, lidar=False, frames=10, width=96, height=64, seed=1)
+    return perturbed_synthetic_log(root, cfg)
+
+
+def _trained_at_truth(log: DriveLog, **overrides: object) -> SoacCalibrator:
+    """NeRFs trained with every camera at its true pose, calibration still."""
+    settings: dict[str, object] = dict(
+        epochs=3,
+        steps_per_epoch=40,
+        patches_per_camera=24,
+        resolutions=(32, 64, 128),
+        features=8,
+        hidden=32,
+        proposal_resolutions=((32, 64),),
+        proposal_samples=(32,),
+        fine_samples=16,
+        visibility_resolution=16,
+        lr_field=3e-2,
+        warmup_epochs=3,
+        quality=False,
+    )
+    cfg = tiny_config(**{**settings, **overrides})
+    _, truth = calibration_from("ground-truth", log)
+    cal = SoacCalibrator(log, cfg, truth)
+    cal.run()
+    return cal
+
+
+@pytest.mark.slow
+def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(street: DriveLog) -> None:
+    # On this small log the loss rises by about 14% 1 m off along x: a gain of 5% decides.
+    cal = _trained_at_truth(
+        street, steps_per_epoch=120, hop_distances_m=(1.0,), hop_steps=10, hop_min_gain=0.05
+    )
+    true_t = cal.calib.extrinsic(CAM)[:3, 3].detach().clone()
+    off = true_t.clone()
+    off[0] += 1.0
+    _set_translation(cal, CAM, off)
+    before = {k: v.detach().clone() for k, v in cal.calib.corrections[CAM].named_parameters()}
+    right = cal.calib.extrinsic("cam_front_right").detach().clone()
+    hops = basin_hop(cal, epoch=2)
+    assert [h.camera for h in hops] == [CAM]
+    hop = hops[0]
+    assert hop.offset_m == pytest.approx((-1.0, 0.0))
+    assert hop.loss_after < 0.95 * hop.loss_before
+    back = cal.calib.extrinsic(CAM)[:3, 3].detach()
+    assert float((back - true_t).norm()) < 0.15
+    assert "clearly better registration minimum" in hop.describe()
+    # The optimizer's moments of the camera that hopped are dropped; the other camera,
+    # already at its minimum, is where it was.
+    assert all(cal.calib_opt.state.get(p) is None for p in cal.calib.corrections[CAM].parameters())
+    assert torch.equal(cal.calib.extrinsic("cam_front_right").detach(), right)
+    assert any(
+        not torch.equal(v, before[k]) for k, v in cal.calib.corrections[CAM].named_parameters()
+    )
+
+
+def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) -> None:
+    base = dict(epochs=3, quality=False)
+    plain = SoacCalibrator(small_log, tiny_config(**base))
+    plain.run()
+    # No start can beat the estimate by 99.9%: every start is tried and refused.
+    hopper = SoacCalibrator(
+        small_log, tiny_config(**base, hop_epoch=1, hop_min_gain=0.999, hop_steps=2)
+    )
+    calls = []
+    register = hopper.camera_registration
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(hopper.step)
+        return register(*args, **kwargs)
+
+    hopper.camera_registration = counted  # type: ignore[method-assign]
+    hopper.run()
+    hop_step = 2 * hopper.cfg.steps_per_epoch
+    # Two cameras, eight starts each, two steps and a probe per start, one probe each.
+    assert calls.count(hop_step) >= 2 * (8 * 2 * 3 + 1)
+    assert hopper.hops == []
+    for sid, pose in plain.calib.estimate().items():
+        assert hopper.calib.estimate()[sid] == pose, sid
+
+
+def test_the_hop_must_leave_epochs_to_train_after_it() -> None:
+    with pytest.raises(ConfigError, match="hop_epoch"):
+        make_config("cpu", {"hop_epoch": 11})  # the cpu preset's last epoch
+    with pytest.raises(ConfigError, match="hop_min_gain"):
+        make_config("cpu", {"hop_min_gain": 1.0})
+    assert make_config("cpu", {"hop_epoch": 6}).hop_epoch == 6
