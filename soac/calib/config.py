@@ -178,7 +178,7 @@ class CalibConfig(BaseModel):
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
     hop_epoch: int | None = Field(None, ge=0)
-    """At the end of this epoch (counted from 0) each non-reference camera is also
+    """SOAC only. At the end of this epoch (counted from 0) each non-reference camera is also
     registered, fields frozen, from starts a set distance from its estimate along the
     reference camera's horizontal axes; a start that ends at a registration loss clearly
     lower than the estimate's (``hop_min_gain``) replaces it, and training goes on from

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 
 from soac.calib import calibrate
+from soac.calib.hop import Hop
+from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from soac.log.schema import CalibrationResult
+from soac.trust.assess import assess
 from soac.trust.schema import SensorQuality
 from tests.calib.conftest import tiny_config
 
@@ -116,3 +119,14 @@ def test_a_lidar_fitted_to_its_scans_reports_their_agreement(curve_log: DriveLog
     assert q.surface_miss is not None
     for sid in ("cam_front_left", "cam_front_right"):
         assert result.sensors[sid].quality["scan_consistency"] is None
+
+
+def test_a_camera_that_hopped_says_so_among_its_reasons(curve_log: DriveLog) -> None:
+    cal = SoacCalibrator(curve_log, tiny_config(epochs=3))
+    cal.run()
+    cal.hops = [Hop("cam_front_left", 1, (-1.0, 0.0), 0.03, 0.02, 104.0)]
+    quality, _ = assess(cal)
+    assert any(
+        "clearly better registration minimum" in r for r in quality["cam_front_left"]["reasons"]
+    )
+    assert not any("registration minimum" in r for r in quality["cam_front_right"]["reasons"])
