@@ -9,6 +9,7 @@ worker. Any field can be overridden from a JSON file or a job request.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Literal
 
@@ -177,8 +178,9 @@ class CalibConfig(BaseModel):
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
-    hop_epoch: int | None = Field(None, ge=0)
-    """SOAC only. At the end of this epoch (counted from 0) each non-reference camera is also
+    hop_fraction: float | None = Field(None, gt=0, lt=1)
+    """SOAC only. After this share of the epochs (rounded; at least one, and never the
+    last) each non-reference camera is also
     registered, fields frozen, from starts a set distance from its estimate along the
     reference camera's horizontal axes; a start that ends at a registration loss clearly
     lower than the estimate's (``hop_min_gain``) replaces it, and training goes on from
@@ -217,11 +219,6 @@ class CalibConfig(BaseModel):
 
     @model_validator(mode="after")
     def _schedule_fits(self) -> CalibConfig:
-        if self.hop_epoch is not None and self.hop_epoch >= self.epochs - 1:
-            raise ValueError(
-                f"hop_epoch: must end before the last epoch ({self.epochs - 1}), so that "
-                f"training goes on from a hop; got {self.hop_epoch}"
-            )
         if self.coarse_to_fine_epochs is not None:
             start, end = self.coarse_to_fine_epochs
             if not 0 <= start < end <= self.epochs:
@@ -230,6 +227,15 @@ class CalibConfig(BaseModel):
                     f"got ({start}, {end})"
                 )
         return self
+
+    @property
+    def hop_epoch(self) -> int | None:
+        """The epoch (counted from 0) at whose end the basin hop comes; ``None``: none (no
+        ``hop_fraction``, or a single epoch, which leaves nothing to train after it)."""
+        if self.hop_fraction is None or self.epochs < 2:
+            return None
+        after = min(max(1, math.floor(self.hop_fraction * self.epochs + 0.5)), self.epochs - 1)
+        return after - 1
 
     @property
     def depth_weight_scene(self) -> float:
@@ -303,7 +309,8 @@ _CPU_PRESET: dict[str, Any] = {
     # in a second photometric minimum. Hopping after epoch 7 along the reference's x and z
     # only (one thread), seed 4's found a start 1 m along -x with a third less loss
     # (0.0304 to 0.0199) and ended 9.9 cm off; seed 3's (3.5° off as well) found none.
-    "hop_epoch": 6,
+    # 7 of 12 epochs: the NeRFs are sharp, and 5 epochs remain to settle after a hop.
+    "hop_fraction": 7 / 12,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -33,6 +33,8 @@ TINY_OVERRIDES: dict[str, object] = {
     "visibility_resolution": 8,
     "warmup_epochs": 0,
     "lidar_delay_fraction": 0.0,
+    # The service tests send these on top of the cpu preset: no basin hop in a 2-epoch job.
+    "hop_fraction": None,
 }
 
 

@@ -84,7 +84,7 @@ def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) ->
     plain.run()
     # No start can beat the estimate by 99.9%: every start is tried and refused.
     hopper = SoacCalibrator(
-        small_log, tiny_config(**base, hop_epoch=1, hop_min_gain=0.999, hop_steps=2)
+        small_log, tiny_config(**base, hop_fraction=0.5, hop_min_gain=0.999, hop_steps=2)
     )
     calls = []
     register = hopper.camera_registration
@@ -103,9 +103,16 @@ def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) ->
         assert hopper.calib.estimate()[sid] == pose, sid
 
 
-def test_the_hop_must_leave_epochs_to_train_after_it() -> None:
-    with pytest.raises(ConfigError, match="hop_epoch"):
-        make_config("cpu", {"hop_epoch": 11})  # the cpu preset's last epoch
+def test_the_hop_comes_after_its_share_of_the_epochs_and_never_last() -> None:
+    assert make_config("cpu").hop_epoch == 6  # after 7 of 12 epochs
+    assert make_config("cpu", {"epochs": 20}).hop_epoch == 11
+    assert make_config("cpu", {"epochs": 2}).hop_epoch == 0
+    assert make_config("cpu", {"epochs": 1}).hop_epoch is None
+    assert make_config("cpu", {"hop_fraction": 0.99}).hop_epoch == 10  # not the last
+    assert make_config("cpu", {"hop_fraction": None}).hop_epoch is None
+    assert make_config("paper").hop_epoch is None
+    for bad in (0.0, 1.0, -0.5):
+        with pytest.raises(ConfigError, match="hop_fraction"):
+            make_config("cpu", {"hop_fraction": bad})
     with pytest.raises(ConfigError, match="hop_min_gain"):
         make_config("cpu", {"hop_min_gain": 1.0})
-    assert make_config("cpu", {"hop_epoch": 6}).hop_epoch == 6
