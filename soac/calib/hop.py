@@ -10,8 +10,9 @@ starts a set distance from its estimate along the reference camera's horizontal 
 fields frozen; a start that ends with a clearly lower loss on fixed probe patches replaces
 the estimate, and training continues from there.
 
-Its patches and sampling jitter come from its own generator and the torch generator's saved
-state, so a hop that finds nothing leaves the run exactly as it would have been without it.
+Its patches come from its own generator and the torch generators' states (CPU, and CUDA
+where the run is on it) are restored after it, so a hop that finds nothing leaves the run
+exactly as it would have been without it.
 """
 
 from __future__ import annotations
@@ -170,6 +171,7 @@ def basin_hop(cal: SoacCalibrator, epoch: int) -> list[Hop]:
     usable = cal.usable_nerfs(epoch)
     gen = torch.Generator().manual_seed(cal.cfg.seed + HOP_SEED_OFFSET + epoch)
     torch_state = torch.get_rng_state()
+    cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
     lr = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
     hops: list[Hop] = []
     cal._set_fields_trainable(False)
@@ -182,5 +184,7 @@ def basin_hop(cal: SoacCalibrator, epoch: int) -> list[Hop]:
                 hops.append(hop)
     finally:
         torch.set_rng_state(torch_state)
+        if cuda_state is not None:
+            torch.cuda.set_rng_state_all(cuda_state)
         cal._set_fields_trainable(True)
     return hops
