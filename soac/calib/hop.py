@@ -17,6 +17,7 @@ exactly as it would have been without it.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -24,6 +25,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from soac.calib.dataset import PatchBatch, sample_patches
+from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
@@ -92,12 +94,17 @@ def _set_translation(cal: SoacCalibrator, cid: str, target: torch.Tensor) -> Non
         calib.corrections[cid].u_translation.copy_(u.to(calib.corrections[cid].u_translation))
 
 
+class _Stopped(Exception):
+    pass
+
+
 def _descend(
     cal: SoacCalibrator,
     cid: str,
     lr: dict[str, float],
     usable: list[str],
     gen: torch.Generator,
+    should_stop: StopCallback | None,
 ) -> None:
     """``cfg.hop_steps`` registration steps of camera ``cid`` alone from where it is."""
     cfg = cal.cfg
@@ -110,6 +117,8 @@ def _descend(
         groups.append({"params": [corr.v_time], "lr": lr.get("time", 0.0)})
     opt = torch.optim.Adam(groups)
     for _ in range(cfg.hop_steps):
+        if should_stop is not None and should_stop():
+            raise _Stopped
         patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, gen)
         opt.zero_grad(set_to_none=True)
         reg = cal.camera_registration(cid, patches, usable)
@@ -126,6 +135,7 @@ def _hop_camera(
     lr: dict[str, float],
     usable: list[str],
     gen: torch.Generator,
+    should_stop: StopCallback | None,
 ) -> Hop | None:
     cfg = cal.cfg
     corr = cal.calib.corrections[cid]
@@ -150,7 +160,7 @@ def _hop_camera(
             target[0] += offset[0]
             target[2] += offset[1]
             _set_translation(cal, cid, target)
-            _descend(cal, cid, lr, usable, gen)
+            _descend(cal, cid, lr, usable, gen, should_stop)
             loss, rays = _probe(cal, cid, probe, usable)
             if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
                 best = (loss, offset, {k: v.detach().clone() for k, v in corr.named_parameters()})
@@ -165,13 +175,19 @@ def _hop_camera(
     return Hop(cid, epoch, best[1], base, best[0], 100 * float(moved.norm()))
 
 
-def basin_hop(cal: SoacCalibrator, epoch: int) -> list[Hop]:
+def basin_hop(
+    cal: SoacCalibrator, epoch: int, should_stop: StopCallback | None = None
+) -> list[Hop] | None:
     """Hop every non-reference camera that has a NeRF to register against; returns the
-    hops taken (the others leave the camera, and the run, as they were)."""
+    hops taken (the others leave the camera, and the run, as they were), or ``None`` when
+    ``should_stop`` interrupted it, with the calibration and its optimizer as they were
+    before it began (a resume runs it again, the same way)."""
     usable = cal.usable_nerfs(epoch)
     gen = torch.Generator().manual_seed(cal.cfg.seed + HOP_SEED_OFFSET + epoch)
     torch_state = torch.get_rng_state()
     cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
+    calib_state = copy.deepcopy(cal.calib.state_dict())
+    opt_state = copy.deepcopy(cal.calib_opt.state_dict())
     lr = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
     hops: list[Hop] = []
     cal._set_fields_trainable(False)
@@ -179,9 +195,13 @@ def basin_hop(cal: SoacCalibrator, epoch: int) -> list[Hop]:
         for cid in cal.cameras:
             if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
                 continue
-            hop = _hop_camera(cal, cid, epoch, lr, usable, gen)
+            hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
             if hop is not None:
                 hops.append(hop)
+    except _Stopped:
+        cal.calib.load_state_dict(calib_state)
+        cal.calib_opt.load_state_dict(opt_state)
+        return None
     finally:
         torch.set_rng_state(torch_state)
         if cuda_state is not None:

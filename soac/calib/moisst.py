@@ -44,7 +44,6 @@ class MoisstCalibrator(Calibrator):
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
         calibrating = self.epoch_of(step) >= cfg.warmup_epochs
-        self.renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         self.field_opt.zero_grad(set_to_none=True)
         self.calib_opt.zero_grad(set_to_none=True)
         total = torch.zeros((), device=self.device)

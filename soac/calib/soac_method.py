@@ -22,6 +22,7 @@ import torch
 
 from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
 from soac.calib.hop import Hop, Registration, basin_hop
+from soac.calib.progress import StopCallback
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
@@ -177,9 +178,14 @@ class SoacCalibrator(Calibrator):
             return None
         return Registration(total, per_nerf, rays)
 
-    def after_epoch(self, epoch: int) -> None:
-        if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
-            self.hops.extend(basin_hop(self, epoch))
+    def after_epoch(self, epoch: int, should_stop: StopCallback | None) -> bool:
+        if self.cfg.hop_epoch is None or epoch != self.cfg.hop_epoch:
+            return True
+        hops = basin_hop(self, epoch, should_stop)
+        if hops is None:
+            return False
+        self.hops.extend(hops)
+        return True
 
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
@@ -205,8 +211,6 @@ class SoacCalibrator(Calibrator):
             for lid in lidar_batches
             if cfg.lidar_teaches and epoch >= self.delays[lid] + cfg.lidar_depth_delay_epochs
         ]
-        for r in self.renderers.values():
-            r.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         log: dict[str, float] = {}
 
         # Scene representation training (Sec. 3.2, 3.4).

@@ -130,6 +130,8 @@ class Calibrator(ABC):
             }
         self.step = 0
         self.losses: dict[str, float] = {}
+        self.pending_epoch_end: int | None = None
+        """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
         """The estimates at the end of the last two epochs, for the last-epoch movement."""
 
@@ -276,6 +278,14 @@ class Calibrator(ABC):
         first = float(min(self.cfg.coarse_to_fine_levels, len(self.cfg.resolutions)))
         return first + share * (levels - first)
 
+    def prepare_step(self, step: int) -> None:
+        """What each step's schedule sets: learning rates, encoding levels, and how far
+        proposal sampling has gone from uniform to importance-driven."""
+        self.set_lr(step)
+        self.set_coarse_to_fine(step)
+        for r in self.all_renderers():
+            r.anneal = min(1.0, step / max(self.cfg.proposal_warmup_steps, 1))
+
     def set_coarse_to_fine(self, step: int | None) -> None:
         alpha = self.coarse_to_fine_alpha(step)
         for r in self.all_renderers():
@@ -290,8 +300,11 @@ class Calibrator(ABC):
     def registration_targets(self, sensor_id: str) -> list[Target]:
         """The NeRFs a sensor's estimate is checked against (as it was registered)."""
 
-    def after_epoch(self, epoch: int) -> None:  # noqa: B027 (an optional hook)
-        """Called when ``epoch`` (counted from 0) has ended, before its checkpoint."""
+    def after_epoch(self, epoch: int, should_stop: StopCallback | None) -> bool:
+        """Work due when ``epoch`` (counted from 0) has ended, after its checkpoint;
+        ``False`` when ``should_stop`` interrupted it (it then left everything as it found
+        it, and runs again on resume)."""
+        return True
 
     def self_trained(self, sensor_id: str) -> bool:
         """Whether every NeRF the sensor is checked against was also trained on its own
@@ -329,6 +342,7 @@ class Calibrator(ABC):
             "fields": self.field_state(),
             "generator": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
+            "pending_epoch_end": self.pending_epoch_end,
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -339,6 +353,7 @@ class Calibrator(ABC):
         self.load_field_state(state["fields"])
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        self.pending_epoch_end = state.get("pending_epoch_end")
 
     def run(
         self,
@@ -378,12 +393,17 @@ class Calibrator(ABC):
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
                 raise CalibrationStopped(self.step)
-            self.set_lr(self.step)
-            self.set_coarse_to_fine(self.step)
+            if self.pending_epoch_end is not None:
+                # As the epoch's last step left them, also after a resume.
+                self.prepare_step(self.step - 1)
+                if not self.after_epoch(self.pending_epoch_end, should_stop):
+                    continue  # interrupted: the stop check above saves and raises
+                self.pending_epoch_end = None
+            self.prepare_step(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
-                self.after_epoch(self.epoch_of(self.step) - 1)
+                self.pending_epoch_end = self.epoch_of(self.step) - 1
                 self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())

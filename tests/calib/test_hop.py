@@ -3,9 +3,13 @@ and a hop that finds nothing better changes nothing."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
+from soac.calib import CalibrationStopped
+from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.hop import _set_translation, basin_hop
 from soac.calib.soac_method import SoacCalibrator
@@ -116,3 +120,30 @@ def test_the_hop_comes_after_its_share_of_the_epochs_and_never_last() -> None:
             make_config("cpu", {"hop_fraction": bad})
     with pytest.raises(ConfigError, match="hop_min_gain"):
         make_config("cpu", {"hop_min_gain": 1.0})
+
+
+def test_a_stop_during_the_hop_is_honoured_and_resume_redoes_it(
+    small_log: DriveLog, tmp_path: Path
+) -> None:
+    cfg = tiny_config(epochs=3, quality=False, hop_fraction=0.5, hop_min_gain=0.0, hop_steps=3)
+    whole = SoacCalibrator(small_log, cfg)
+    whole.run()
+    hop_step = 2 * cfg.steps_per_epoch
+    asked = []
+
+    def stop_inside_the_hop() -> bool:
+        asked.append(1)
+        # The loop asks once per step; the hop asks before each of its own steps.
+        return len(asked) > hop_step + 4
+
+    first = SoacCalibrator(small_log, cfg)
+    with pytest.raises(CalibrationStopped):
+        first.run(should_stop=stop_inside_the_hop, checkpoint_dir=tmp_path)
+    assert first.step == hop_step and first.pending_epoch_end == 1
+    state = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
+    assert state["step"] == hop_step and state["pending_epoch_end"] == 1
+    resumed = SoacCalibrator(small_log, cfg)
+    resumed.run(checkpoint_dir=tmp_path, resume=True)
+    assert resumed.hops == whole.hops
+    for sid, pose in whole.calib.estimate().items():
+        assert resumed.calib.estimate()[sid] == pose, sid
