@@ -306,9 +306,9 @@ _CPU_PRESET: dict[str, Any] = {
     "w_lidar_scan": 10.0,
     "visibility_resolution": 32,
     # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),
-    # in a second photometric minimum. Hopping after epoch 7 along the reference's x and z
-    # only (one thread), seed 4's found a start 1 m along -x with a third less loss
-    # (0.0304 to 0.0199) and ended 9.9 cm off; seed 3's (3.5° off as well) found none.
+    # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m
+    # along -x ending with a fifth less loss (0.0287 to 0.0227) and ended 2.5 cm off;
+    # seed 3's, 18° off as well, found none; no other seed's camera hopped.
     # 7 of 12 epochs: the NeRFs are sharp, and 5 epochs remain to settle after a hop.
     "hop_fraction": 7 / 12,
 }
