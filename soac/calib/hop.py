@@ -83,17 +83,6 @@ def _probe(
     return (float("inf"), 0) if reg is None else (float(reg.loss), reg.rays)
 
 
-def _set_translation(cal: SoacCalibrator, cid: str, target: torch.Tensor) -> None:
-    """Put ``cid``'s bounded translation correction where its translation is ``target``."""
-    calib = cal.calib
-    t0 = calib._prior(cid)[1]
-    bound = calib.translation_bound_m
-    share = ((target.to(t0.dtype) - t0) / bound).clamp(-0.98, 0.98)
-    u = torch.log((1 + share) / (1 - share))
-    with torch.no_grad():
-        calib.corrections[cid].u_translation.copy_(u.to(calib.corrections[cid].u_translation))
-
-
 class _Stopped(Exception):
     pass
 
@@ -159,7 +148,7 @@ def _hop_camera(
             target = t_start.clone()
             target[0] += offset[0]
             target[2] += offset[1]
-            _set_translation(cal, cid, target)
+            cal.calib.set_translation(cid, target)
             _descend(cal, cid, lr, usable, gen, should_stop)
             loss, rays = _probe(cal, cid, probe, usable)
             if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):

@@ -74,6 +74,15 @@ class CalibrationModel(nn.Module):
         t = t0 + self.translation_bound_m * (2 * torch.sigmoid(c.u_translation.to(t0.dtype)) - 1)
         return make_transform(R, t)
 
+    def set_translation(self, sid: str, target: torch.Tensor) -> None:
+        """Set the bounded translation correction of ``sid`` so that its translation is
+        ``target`` ``(3,)`` (kept within 98% of the bound)."""
+        _, t0, _ = self._prior(sid)
+        share = ((target.to(t0) - t0) / self.translation_bound_m).clamp(-0.98, 0.98)
+        u = self.corrections[sid].u_translation
+        with torch.no_grad():
+            u.copy_(torch.log((1 + share) / (1 - share)).to(u))
+
     def learns_time(self, sid: str) -> bool:
         return sid in self.corrections and sid not in self.fixed_time
 

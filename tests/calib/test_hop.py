@@ -11,7 +11,7 @@ import torch
 from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
-from soac.calib.hop import _set_translation, basin_hop
+from soac.calib.hop import basin_hop
 from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import calibration_from
 from soac.log import DriveLog
@@ -62,7 +62,7 @@ def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(street: DriveLog) -
     true_t = cal.calib.extrinsic(CAM)[:3, 3].detach().clone()
     off = true_t.clone()
     off[0] += 1.0
-    _set_translation(cal, CAM, off)
+    cal.calib.set_translation(CAM, off)
     before = {k: v.detach().clone() for k, v in cal.calib.corrections[CAM].named_parameters()}
     right = cal.calib.extrinsic("cam_front_right").detach().clone()
     hops = basin_hop(cal, epoch=2)

@@ -74,3 +74,16 @@ def test_parameter_groups_split_by_kind_and_skip_frozen_time(small_log: DriveLog
     }
     frozen = m.corrections["lidar_top"].v_time
     assert all(p is not frozen for p in groups["time"])
+
+
+def test_a_translation_can_be_set_within_its_bound(small_log: DriveLog) -> None:
+    m = _model(small_log)
+    sid = "cam_front_left"
+    t0 = m.extrinsic(sid)[:3, 3].detach().clone()
+    target = t0 + torch.tensor([0.7, -0.3, 1.2])
+    m.set_translation(sid, target)
+    assert torch.allclose(m.extrinsic(sid)[:3, 3].detach(), target, atol=1e-5)
+    # Beyond the 2 m bound it stops at 98% of it, where the sigmoid still has a slope.
+    m.set_translation(sid, t0 + torch.tensor([5.0, 0.0, -5.0]))
+    moved = m.extrinsic(sid)[:3, 3].detach() - t0
+    assert torch.allclose(moved, torch.tensor([1.96, 0.0, -1.96]), atol=1e-4)
