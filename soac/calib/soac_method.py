@@ -11,7 +11,9 @@ LiDARs train, and are registered against, only the NeRFs no camera registers aga
 points fall on the NeRFs' surfaces) where ``lidar_registration_loss`` says so. With
 ``w_lidar_scan`` a LiDAR's registration also asks its own scans to agree with each other
 (:mod:`soac.calib.scan_match`), which fixes what the NeRFs leave loose: its position along
-the street and its time offset.
+the street and its time offset. With ``hop_fraction`` each camera is, once, registered again
+from starts around its estimate and moved where one ends clearly better
+(:mod:`soac.calib.hop`).
 """
 
 from __future__ import annotations
