@@ -180,13 +180,13 @@ class CalibConfig(BaseModel):
     until then the LiDAR is not used at all."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
-    last) each non-reference camera is also
-    registered, fields frozen, from starts a set distance from its estimate along the
-    reference camera's horizontal axes; a start that ends at a registration loss clearly
-    lower than the estimate's (``hop_min_gain``) replaces it, and training goes on from
-    there. ``None``: no hop (the paper). A camera that shares a repeated or weakly
-    parallaxed view with the reference can settle in a second minimum a metre off; its
-    prior's direction does not say where the right one lies."""
+    last) each non-reference camera is also registered, fields frozen, from starts
+    ``hop_distances_m`` from its estimate in the reference camera's horizontal plane; a
+    start that ends at a registration loss clearly lower than the estimate's
+    (``hop_min_gain``) replaces it, and training goes on from there. ``None``: no hop (the
+    paper). A camera that shares a repeated or weakly parallaxed view with the reference
+    can settle in a second minimum a metre off; its prior's direction does not say where
+    the right one lies."""
     hop_distances_m: tuple[float, ...] = (0.5, 1.0)
     """Distances of the starts from the estimate, each tried in eight directions of the
     reference camera's horizontal (x, z) plane."""

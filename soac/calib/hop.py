@@ -44,16 +44,6 @@ for part of it); y is height, which the ground fixes."""
 
 
 @dataclass(frozen=True)
-class Registration:
-    loss: torch.Tensor
-    """Scalar loss summed over the NeRFs registered against."""
-    per_nerf: dict[str, float]
-    """``reg/{camera}@{nerf}`` photometric L2 of each."""
-    rays: int
-    """Rays that crossed seen space, over all those NeRFs."""
-
-
-@dataclass(frozen=True)
 class Hop:
     camera: str
     epoch: int
@@ -87,6 +77,10 @@ class _Stopped(Exception):
     pass
 
 
+def _snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.named_parameters()}
+
+
 def _descend(
     cal: SoacCalibrator,
     cid: str,
@@ -97,14 +91,13 @@ def _descend(
 ) -> None:
     """``cfg.hop_steps`` registration steps of camera ``cid`` alone from where it is."""
     cfg = cal.cfg
-    corr = cal.calib.corrections[cid]
-    groups = [
-        {"params": [corr.rotvec], "lr": lr.get("rotation", 0.0)},
-        {"params": [corr.u_translation], "lr": lr.get("translation", 0.0)},
-    ]
-    if corr.v_time.requires_grad:
-        groups.append({"params": [corr.v_time], "lr": lr.get("time", 0.0)})
-    opt = torch.optim.Adam(groups)
+    opt = torch.optim.Adam(
+        [
+            {"params": params, "lr": lr[kind]}
+            for kind, params in cal.calib.parameter_groups([cid]).items()
+            if params
+        ]
+    )
     for _ in range(cfg.hop_steps):
         if should_stop is not None and should_stop():
             raise _Stopped
@@ -128,7 +121,7 @@ def _hop_camera(
 ) -> Hop | None:
     cfg = cal.cfg
     corr = cal.calib.corrections[cid]
-    start = {k: v.detach().clone() for k, v in corr.named_parameters()}
+    start = _snapshot(corr)
     probe = sample_patches(cal.cameras[cid], cfg.hop_probe_patches, cfg.patch_size, gen)
     base, base_rays = _probe(cal, cid, probe, usable)
     if base_rays == 0:
@@ -152,7 +145,7 @@ def _hop_camera(
             _descend(cal, cid, lr, usable, gen, should_stop)
             loss, rays = _probe(cal, cid, probe, usable)
             if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
-                best = (loss, offset, {k: v.detach().clone() for k, v in corr.named_parameters()})
+                best = (loss, offset, _snapshot(corr))
     if best is None or best[0] >= (1.0 - cfg.hop_min_gain) * base:
         restore(start)
         return None

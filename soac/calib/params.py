@@ -125,16 +125,16 @@ class CalibrationModel(nn.Module):
             if p.requires_grad
         ]
 
-    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
-        """The learnable corrections by kind (``rotation``, ``translation``, ``time``), so
-        each kind can have its own learning rate."""
+    def parameter_groups(
+        self, sensor_ids: list[str] | None = None
+    ) -> dict[str, list[nn.Parameter]]:
+        """The learnable corrections (of ``sensor_ids``, or all) by kind (``rotation``,
+        ``translation``, ``time``), so each kind can have its own learning rate."""
         kinds = {"rotation": "rotvec", "translation": "u_translation", "time": "v_time"}
+        ids = sensor_ids if sensor_ids is not None else list(self.corrections)
+        corrections = [self.corrections[sid] for sid in ids if sid in self.corrections]
         return {
-            kind: [
-                getattr(c, name)
-                for c in self.corrections.values()
-                if getattr(c, name).requires_grad
-            ]
+            kind: [getattr(c, name) for c in corrections if getattr(c, name).requires_grad]
             for kind, name in kinds.items()
         }
 

@@ -18,18 +18,29 @@ from starts around its estimate and moved where one ends clearly better
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
-from soac.calib.hop import Hop, Registration, basin_hop
+from soac.calib.hop import basin_hop
 from soac.calib.progress import StopCallback
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
 from soac.nerf.renderer import VolumeRenderer, guide_half_width, surface_width
 from soac.trust.evidence import Target
+
+
+@dataclass(frozen=True)
+class Registration:
+    loss: torch.Tensor
+    """Scalar loss summed over the NeRFs registered against."""
+    per_nerf: dict[str, float]
+    """``reg/{camera}@{nerf}`` photometric L2 of each."""
+    rays: int
+    """Rays that crossed seen space, over all those NeRFs."""
 
 
 class SoacCalibrator(Calibrator):
@@ -53,8 +64,6 @@ class SoacCalibrator(Calibrator):
         }
         """Per camera, the NeRFs it is registered against."""
         self.lidar_nerfs = self._lidar_nerfs()
-        self.hops: list[Hop] = []
-        """The cameras that moved to a better minimum in the basin hop (``cfg.hop_epoch``)."""
 
     def _lidar_nerfs(self) -> list[str]:
         """The NeRFs the LiDARs train and are registered against (``cfg.lidar_nerfs``)."""

@@ -21,6 +21,7 @@ from soac.calib.dataset import (
     load_camera,
     load_lidar,
 )
+from soac.calib.hop import Hop
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
 from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
@@ -130,6 +131,8 @@ class Calibrator(ABC):
             }
         self.step = 0
         self.losses: dict[str, float] = {}
+        self.hops: list[Hop] = []
+        """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.pending_epoch_end: int | None = None
         """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
@@ -287,6 +290,8 @@ class Calibrator(ABC):
             r.anneal = min(1.0, step / max(self.cfg.proposal_warmup_steps, 1))
 
     def set_coarse_to_fine(self, step: int | None) -> None:
+        if self.cfg.coarse_to_fine_epochs is None:
+            return  # every level stays as the encodings start: on
         alpha = self.coarse_to_fine_alpha(step)
         for r in self.all_renderers():
             encoding = r.field.encoding

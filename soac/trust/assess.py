@@ -108,7 +108,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         None,
     )
     estimate = cal.calib.estimate()
-    hops = {h.camera: h for h in getattr(cal, "hops", [])}
+    hops = {h.camera: h for h in cal.hops}
     out: dict[str, dict[str, Any]] = {
         cal.reference: {
             "verdict": "ok",
