@@ -237,6 +237,12 @@ class CalibConfig(BaseModel):
         after = min(max(1, math.floor(self.hop_fraction * self.epochs + 0.5)), self.epochs - 1)
         return after - 1
 
+    def training_json(self) -> str:
+        """The config as JSON without the fields that only the assessment after training
+        reads: a checkpoint then resumes (or, at its last step, reassesses) a run whose
+        quality settings changed, as the optimization it holds is the same."""
+        return self.model_dump_json(exclude=set(ASSESSMENT_FIELDS))
+
     @property
     def depth_weight_scene(self) -> float:
         return self.w_depth if self.w_depth_scene is None else self.w_depth_scene
@@ -244,6 +250,16 @@ class CalibConfig(BaseModel):
     @property
     def total_steps(self) -> int:
         return self.epochs * self.steps_per_epoch
+
+
+ASSESSMENT_FIELDS = (
+    "quality",
+    "quality_patches",
+    "quality_lidar_rays",
+    "ok_tolerance",
+    "uncertainty_scale",
+)
+"""Fields read only after training, by :func:`soac.trust.assess.assess`."""
 
 
 # Sized for a 2-core machine; the gpu preset takes its LiDAR handling.

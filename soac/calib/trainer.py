@@ -333,7 +333,7 @@ class Calibrator(ABC):
 
     def run_key(self) -> str:
         priors = json.dumps({k: v.model_dump() for k, v in sorted(self.priors.items())})
-        return ckpt.run_key(self.log.name, self.cfg.model_dump_json(), priors)
+        return ckpt.run_key(self.log.name, self.cfg.training_json(), priors)
 
     def state(self) -> dict[str, Any]:
         return {

@@ -69,6 +69,39 @@ def test_checkpoint_of_another_run_is_ignored(small_log: DriveLog, tmp_path: Pat
     assert min(e.step for e in events) == 0
 
 
+def test_a_finished_run_is_reassessed_without_retraining(
+    small_log: DriveLog, tmp_path: Path
+) -> None:
+    first = calibrate(small_log, tiny_config(), checkpoint_dir=tmp_path)
+    events = []
+    again = calibrate(
+        small_log,
+        tiny_config(quality_patches=8, ok_tolerance=(0.5, 5.0, 5.0), uncertainty_scale=2.0),
+        checkpoint_dir=tmp_path,
+        resume=True,
+        progress=events.append,
+    )
+    # Set up at the checkpoint's last step and done: not a single step ran again.
+    assert [e.phase for e in events] == ["setup", "done"]
+    assert events[0].step == events[0].steps
+    lidar, cam = "lidar_top", "cam_front_left"
+    assert again.sensors[lidar].translation == first.sensors[lidar].translation
+    assert again.sensors[cam].rotation == first.sensors[cam].rotation
+    u_first = first.sensors[cam].quality["uncertainty"]["translation_cm"]
+    u_again = again.sensors[cam].quality["uncertainty"]["translation_cm"]
+    assert u_again != u_first  # other probe patches, twice the scale
+    # A setting that changes the optimization is another run.
+    events.clear()
+    calibrate(
+        small_log,
+        tiny_config(lr_calib_start=2e-3),
+        checkpoint_dir=tmp_path,
+        resume=True,
+        progress=events.append,
+    )
+    assert events[0].step == 0
+
+
 def test_config_errors_name_the_field() -> None:
     with pytest.raises(ConfigError, match="epochs"):
         make_config("cpu", {"epochs": 0})
