@@ -264,7 +264,11 @@ ASSESSMENT_FIELDS = (
 
 # Sized for a 2-core machine; the gpu preset takes its LiDAR handling.
 _CPU_PRESET: dict[str, Any] = {
-    "epochs": 12,
+    # Bench seeds 0 and 1 (one thread each): after 12 epochs the cameras' translation was
+    # still falling along the reference camera's z by 2-4 cm an epoch (front-left 10.1 and
+    # 14.0 cm, front-right 5.3 and 3.6 cm at the end); after 18, 1.2 / 4.9 and 4.5 / 3.0 cm.
+    # A run stays well inside 15 minutes on two cores.
+    "epochs": 18,
     "steps_per_epoch": 60,
     "patch_size": 4,
     "patches_per_camera": 48,
@@ -325,7 +329,8 @@ _CPU_PRESET: dict[str, Any] = {
     # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m
     # along -x ending with a fifth less loss (0.0287 to 0.0227) and ended 2.5 cm off;
     # seed 3's, 18° off as well, found none; no other seed's camera hopped.
-    # 7 of 12 epochs: the NeRFs are sharp, and 5 epochs remain to settle after a hop.
+    # 7 of 12 epochs (measured with 12; now after 11 of 18): the NeRFs are sharp, and a
+    # third of the run remains to settle after a hop.
     "hop_fraction": 7 / 12,
 }
 

@@ -108,11 +108,11 @@ def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) ->
 
 
 def test_the_hop_comes_after_its_share_of_the_epochs_and_never_last() -> None:
-    assert make_config("cpu").hop_epoch == 6  # after 7 of 12 epochs
+    assert make_config("cpu").hop_epoch == 10  # after 11 of 18 epochs (7/12)
     assert make_config("cpu", {"epochs": 20}).hop_epoch == 11
     assert make_config("cpu", {"epochs": 2}).hop_epoch == 0
     assert make_config("cpu", {"epochs": 1}).hop_epoch is None
-    assert make_config("cpu", {"hop_fraction": 0.99}).hop_epoch == 10  # not the last
+    assert make_config("cpu", {"hop_fraction": 0.99}).hop_epoch == 16  # not the last
     assert make_config("cpu", {"hop_fraction": None}).hop_epoch is None
     assert make_config("paper").hop_epoch is None
     for bad in (0.0, 1.0, -0.5):
