@@ -313,7 +313,14 @@ _CPU_PRESET: dict[str, Any] = {
     # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
     # 0.4° / 16 cm / 10 ms, the cameras within 0.15° / 2.7 cm.
     "lidar_teaches": False,
-    "lidar_nerfs": "all",
+    # Which NeRFs: at the end of bench seed 0 (18 epochs), the LiDAR's surface miss through
+    # the reference camera's NeRF, along each axis from the truth, was lowest at the truth
+    # (to 4 cm) across the street and in height; through the two other cameras' NeRFs, whose
+    # geometry their own estimates place and their own single views shape, it was lowest
+    # 4-20 cm off (the right camera's pulling 20 cm across the street). Registered through
+    # all three the LiDAR ended 6.2 and 11.0 cm off on seeds 0 and 1; through the
+    # reference's alone, 4.0 and 4.2 cm.
+    "lidar_nerfs": "reference",
     "lidar_registration_loss": "surface",
     "lidar_seen_only": True,
     # Against those NeRFs alone the LiDAR's position along the street stayed where the
@@ -321,8 +328,8 @@ _CPU_PRESET: dict[str, Any] = {
     # asked to agree with each other, fix it and its time offset; the NeRFs keep its
     # height, which the scans cannot see on a flat road. Weight 1: 6.0 / 6.6 cm; 3: 6.1 /
     # 6.7 cm; 10: 2.7 / 8.5 cm and 0.03° / 0.01°; 30: the height, left to the NeRFs among
-    # the scans' noise, was still 34 cm off on seed 0. Registered against the reference
-    # NeRF alone (the one no estimate places), seed 0's height ended 24 cm off.
+    # the scans' noise, was still 34 cm off on seed 0 (all measured with 12 epochs and
+    # every camera's NeRF).
     "w_lidar_scan": 10.0,
     "visibility_resolution": 32,
     # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),

@@ -180,7 +180,13 @@ def test_coarse_to_fine_levels_join_on_schedule_and_are_all_on_after(
 
 def test_the_gpu_preset_handles_the_lidar_as_the_cpu_preset_measured() -> None:
     cpu, gpu, paper = (make_config(p) for p in ("cpu", "gpu", "paper"))
-    for name in ("lidar_teaches", "lidar_registration_loss", "lidar_seen_only", "w_lidar_scan"):
+    for name in (
+        "lidar_teaches",
+        "lidar_nerfs",
+        "lidar_registration_loss",
+        "lidar_seen_only",
+        "w_lidar_scan",
+    ):
         assert getattr(gpu, name) == getattr(cpu, name) != getattr(paper, name), name
     # Its own batch sizes and schedule stay its own.
     assert (gpu.lidar_rays, gpu.patch_size, gpu.epochs) == (4096, 15, 20)
