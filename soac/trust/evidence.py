@@ -9,7 +9,8 @@ through another sensor's NeRF, as a residual vector ``r(Δ)`` of a small physica
 - a cluster-robust ("sandwich") covariance ``H⁻¹ (Σ_c g_c g_cᵀ) H⁻¹`` with ``H = JᵀJ`` and
   ``g_c = J_cᵀ r_c`` per patch or LiDAR scan: neighbouring pixels share their errors, so
   treating each pixel as independent would claim far too much certainty;
-- the Gauss-Newton step ``-H⁻¹ Jᵀ r``: how far the estimate sits from the probe's optimum.
+- the Gauss-Newton step ``-H⁻¹ Jᵀ r``, shortened until the probe's loss confirms it: how far
+  the estimate sits from the probe's optimum.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ CHUNK_RAYS = 16384
 FD_STEPS = (1e-3, 1e-3, 1e-3, 0.01, 0.01, 0.01, 2e-3)
 """Central-difference steps: 0.057° per rotation axis, 1 cm per translation axis, 2 ms."""
 MIN_PROBE_ENTRIES = 32
+STEP_HALVINGS = 4
 
 
 @dataclass
@@ -92,7 +94,7 @@ class Evidence:
     covariance: torch.Tensor | None
     """``(P, P)`` in rad / m / s units, ``P`` = 7 or 6 (no time); ``None`` without data."""
     step: torch.Tensor | None
-    """``(P,)`` Gauss-Newton step to the probe optimum."""
+    """``(P,)`` Gauss-Newton step to the probe optimum, shortened until the probe confirms it."""
 
 
 def perturbed_poses(
@@ -322,6 +324,7 @@ def evaluate(
     # Scores at the probe's optimum: at the estimate they would also carry the offset to
     # it, which the step already reports.
     r_opt = r_fit + J @ step
+    step = _verified_step(fitted, sqrt_w, r_fit, step)
     scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
     scores.index_add_(0, cluster, J * r_opt[:, None])
     # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
@@ -329,6 +332,27 @@ def evaluate(
     meat = scores.T @ scores * (base / max(base - n_params, 1))
     cov = H_inv @ meat @ H_inv
     return Evidence(before, after, samples, overlap, cov.cpu(), step.cpu())
+
+
+def _verified_step(
+    fitted: list[Probe], sqrt_w: torch.Tensor, r_fit: torch.Tensor, step: torch.Tensor
+) -> torch.Tensor:
+    """The Gauss-Newton ``step`` ``(P,)``, halved until it lowers the probes' weighted loss
+    (at most :data:`STEP_HALVINGS` times); zero if no length does.
+
+    The step is reported as how far the estimate sits from the probe's optimum. On a loss
+    far from quadratic the full step can overshoot the probe's minimum: at the end of bench
+    seed 0 (16,384 rays) the LiDAR's full step through the reference NeRF, 7.4 cm, raised its
+    surface miss (3.4671 to 3.4697); half of it lowered it. The cameras' full steps held."""
+    base = float(r_fit.pow(2).sum())
+    delta = torch.zeros(7, dtype=torch.float64, device=step.device)
+    for k in range(STEP_HALVINGS + 1):
+        trial = step * 0.5**k
+        delta[: step.numel()] = trial
+        r = torch.cat([p.residual(delta) for p in fitted]) * sqrt_w
+        if float(r.pow(2).sum()) < base:
+            return trial
+    return torch.zeros_like(step)
 
 
 def spread_of(

@@ -127,3 +127,42 @@ def test_delta_to_the_prior_reproduces_the_prior_poses(curve_log: DriveLog) -> N
     got = perturbed_poses(model, sid, t, delta)
     want = traj(t + priors[sid].time_offset_s) @ pose_to_matrix(priors[sid])
     assert torch.allclose(got, want, atol=1e-9)
+
+
+def test_a_step_that_overshoots_is_shortened_until_the_probe_confirms_it() -> None:
+    gen = torch.Generator().manual_seed(3)
+    A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
+    x_hat = torch.full((7,), 0.6, dtype=torch.float64)
+
+    # A saturating residual: far from its zero the linear model's step lands past it.
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        return torch.atan(3.0 * (A @ (x_hat + delta)))
+
+    probe = Probe("saturating", "photometric", residual, torch.arange(300) // 10, 300)
+    ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
+    assert ev.step is not None
+    zero = float(residual(torch.zeros(7, dtype=torch.float64)).pow(2).sum())
+    assert float(residual(ev.step).pow(2).sum()) < zero
+    # The full Gauss-Newton step from here raises the loss, so what is reported is shorter.
+    r0 = residual(torch.zeros(7, dtype=torch.float64))
+    J = 3.0 * A / (1 + (3.0 * (A @ x_hat)) ** 2)[:, None]
+    full = -torch.linalg.solve(J.T @ J, J.T @ r0)
+    assert float(residual(full).pow(2).sum()) > zero
+    assert 0 < float(ev.step.norm()) < float(full.norm())
+
+
+def test_no_step_is_reported_where_the_estimate_is_already_the_probe_optimum() -> None:
+    gen = torch.Generator().manual_seed(4)
+    A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
+
+    # Every residual grows whichever way the estimate moves, three times as fast one way:
+    # the differenced Jacobian is -A and the linear model asks for a step, but any step
+    # raises the loss.
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        x = A @ delta
+        return 0.1 + torch.relu(x) + 3.0 * torch.relu(-x)
+
+    probe = Probe("kinked", "photometric", residual, torch.arange(300) // 10, 300)
+    ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
+    assert ev.step is not None and float(ev.step.abs().max()) == 0.0
+    assert ev.covariance is not None  # the covariance is still the linear model's
