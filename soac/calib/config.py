@@ -202,10 +202,15 @@ class CalibConfig(BaseModel):
     registering against a NeRF that has seen a few hundred rays only adds noise."""
     quality: bool = True
     """After calibrating, compute each sensor's evidence, uncertainty and verdict."""
-    quality_patches: int = Field(96, ge=4)
-    """Patches per camera in the quality probes."""
-    quality_lidar_rays: int = Field(2048, ge=32)
-    """Rays per LiDAR in the quality probes."""
+    quality_patches: int = Field(1024, ge=4)
+    """Patches per camera in the quality probes. The probe's spread and its optimum's
+    offset shrink as it grows, towards what the whole log says: on bench seed 0 (cpu
+    preset), with 96 patches the cameras' 1σ translation was 7.8 and 8.7 cm for errors of
+    0.9 and 3.9 cm, with 1024 2.5 and 2.2 cm (the assessment took 4 s and 46 s, on one
+    thread beside two other runs)."""
+    quality_lidar_rays: int = Field(16384, ge=32)
+    """Rays per LiDAR in the quality probes (same run: 1σ translation 8.8 cm with 2048,
+    4.5 cm with 16384, for an error of 4.0 cm)."""
     ok_tolerance: tuple[float, float, float] = (1.0, 10.0, 10.0)
     """Rotation (deg), translation (cm), time (ms): a sensor is ``ok`` only when three
     standard deviations of each lie within these."""

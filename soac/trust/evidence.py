@@ -40,6 +40,7 @@ from soac.calib.scan_match import (
 )
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
+from soac.geometry.trajectory import TrajectoryCoverageError
 from soac.log.schema import SensorPose
 from soac.nerf import losses
 from soac.nerf.renderer import RenderOutput, VolumeRenderer, surface_width
@@ -349,7 +350,10 @@ def _verified_step(
     for k in range(STEP_HALVINGS + 1):
         trial = step * 0.5**k
         delta[: step.numel()] = trial
-        r = torch.cat([p.residual(delta) for p in fitted]) * sqrt_w
+        try:
+            r = torch.cat([p.residual(delta) for p in fitted]) * sqrt_w
+        except TrajectoryCoverageError:
+            continue  # a time step past the trajectory's ends: no pose to check it at
         if float(r.pow(2).sum()) < base:
             return trial
     return torch.zeros_like(step)

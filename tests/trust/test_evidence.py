@@ -166,3 +166,22 @@ def test_no_step_is_reported_where_the_estimate_is_already_the_probe_optimum() -
     ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
     assert ev.step is not None and float(ev.step.abs().max()) == 0.0
     assert ev.covariance is not None  # the covariance is still the linear model's
+
+
+def test_a_step_past_the_trajectory_is_shortened_to_one_that_has_poses() -> None:
+    from soac.geometry.trajectory import TrajectoryCoverageError
+
+    gen = torch.Generator().manual_seed(5)
+    A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
+    x_hat = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0], dtype=torch.float64)
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        if abs(float(delta[6])) > 0.5:
+            raise TrajectoryCoverageError("asked for a time the trajectory does not cover")
+        return A @ (x_hat + delta)
+
+    probe = Probe("timed", "photometric", residual, torch.arange(300) // 10, 300)
+    ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
+    assert ev.step is not None
+    # The full step is -x_hat (a linear problem); halved three times it fits.
+    assert torch.allclose(ev.step, -x_hat / 8, atol=1e-6)
