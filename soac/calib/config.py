@@ -340,9 +340,11 @@ _CPU_PRESET: dict[str, Any] = {
     # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),
     # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m
     # along -x ending with a fifth less loss (0.0287 to 0.0227) and ended 2.5 cm off;
-    # seed 3's, 18° off as well, found none; no other seed's camera hopped.
-    # 7 of 12 epochs (measured with 12; now after 11 of 18): the NeRFs are sharp, and a
-    # third of the run remains to settle after a hop.
+    # seed 3's, 18° off as well, found none; no other seed's camera hopped. (All with 12
+    # epochs. With 18 neither settled a metre off, and no camera of the five seeds hopped:
+    # the hop stays as a net that costs nothing to the run when it finds nothing.)
+    # 7 of 12 epochs (now after 11 of 18): the NeRFs are sharp, and a third of the run
+    # remains to settle after a hop.
     "hop_fraction": 7 / 12,
 }
 
