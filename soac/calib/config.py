@@ -202,15 +202,16 @@ class CalibConfig(BaseModel):
     registering against a NeRF that has seen a few hundred rays only adds noise."""
     quality: bool = True
     """After calibrating, compute each sensor's evidence, uncertainty and verdict."""
-    quality_patches: int = Field(1024, ge=4)
-    """Patches per camera in the quality probes. The probe's spread and its optimum's
-    offset shrink as it grows, towards what the whole log says: on bench seed 0 (cpu
-    preset), with 96 patches the cameras' 1σ translation was 7.8 and 8.7 cm for errors of
-    0.9 and 3.9 cm, with 1024 2.5 and 2.2 cm (the assessment took 4 s and 46 s, on one
-    thread beside two other runs)."""
-    quality_lidar_rays: int = Field(16384, ge=32)
-    """Rays per LiDAR in the quality probes (same run: 1σ translation 8.8 cm with 2048,
-    4.5 cm with 16384, for an error of 4.0 cm)."""
+    quality_patches: int = Field(96, ge=4)
+    """Patches per camera in the quality probes. More shrink the probe's spread and its
+    optimum's offset, but not towards the error of a sensor settled in a wrong minimum: on
+    `soac bench --trust` (cpu preset, 18 epochs) 1024 patches and 16,384 LiDAR rays made
+    the good run's cameras `ok` (1σ 2.5 and 2.2 cm for errors of 0.9 and 3.9 cm), and also
+    the side camera of the low-overlap run, 52.7 cm off (1σ 2.2 cm), and a camera 10.6 cm
+    off among unmasked moving cars; with 96 and 2048 every sensor beyond 1° / 10 cm / 10 ms
+    is `review` or `unreliable`."""
+    quality_lidar_rays: int = Field(2048, ge=32)
+    """Rays per LiDAR in the quality probes."""
     ok_tolerance: tuple[float, float, float] = (1.0, 10.0, 10.0)
     """Rotation (deg), translation (cm), time (ms): a sensor is ``ok`` only when three
     standard deviations of each lie within these."""

@@ -35,9 +35,6 @@ TINY_OVERRIDES: dict[str, object] = {
     "lidar_delay_fraction": 0.0,
     # The service tests send these on top of the cpu preset: no basin hop in a 2-epoch job.
     "hop_fraction": None,
-    # Probes sized for a tiny log: the assessment stays a fraction of a second.
-    "quality_patches": 96,
-    "quality_lidar_rays": 2048,
 }
 
 
