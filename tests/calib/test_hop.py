@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from soac.calib import CalibrationStopped
+from soac.calib import hop as hop_module
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.hop import basin_hop
@@ -54,7 +55,13 @@ def _trained_at_truth(log: DriveLog, **overrides: object) -> SoacCalibrator:
 
 
 @pytest.mark.slow
-def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(street: DriveLog) -> None:
+def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(
+    street: DriveLog, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Along x only: this small log's NeRFs hardly tell the camera's forward (z) position,
+    # and on one machine a start 45° off, ending 0.6 m off in z with a lower loss, won;
+    # along x the landscape has one minimum, the truth.
+    monkeypatch.setattr(hop_module, "DIRECTIONS", ((1.0, 0.0), (-1.0, 0.0)))
     # On this small log the loss rises by about 14% 1 m off along x: a gain of 5% decides.
     cal = _trained_at_truth(
         street, steps_per_epoch=120, hop_distances_m=(1.0,), hop_steps=10, hop_min_gain=0.05
