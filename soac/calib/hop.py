@@ -127,11 +127,8 @@ def _hop_camera(
     if base_rays == 0:
         return None
     t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
-
-    def restore(state: dict[str, torch.Tensor]) -> None:
-        with torch.no_grad():
-            for k, v in corr.named_parameters():
-                v.copy_(state[k])
+    # load_state_dict copies in place: the calibration optimizer keeps its parameters.
+    restore = corr.load_state_dict
 
     best: tuple[float, tuple[float, float], dict[str, torch.Tensor]] | None = None
     for dist in cfg.hop_distances_m:
