@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from soac.calib import calibrate, make_config
 from soac.calibration import calibration_from
@@ -27,6 +28,8 @@ class BenchSpec:
     translation_m: float = 0.5
     time_ms: float = 100.0
     device: str = "auto"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """Config fields set on top of ``preset`` for every method and seed."""
 
 
 def initial_error(spec: BenchSpec) -> SensorError:
@@ -65,7 +68,10 @@ def run_protocol(
             copy_log(clean, seed_dir, manifest)
         log = read_log(seed_dir)
         for method in spec.methods:
-            cfg = make_config(spec.preset, {"method": method, "device": spec.device, "seed": seed})
+            cfg = make_config(
+                spec.preset,
+                {**spec.overrides, "method": method, "device": spec.device, "seed": seed},
+            )
             result = calibrate(log, cfg)
             errors = calibration_errors(
                 {k: r.pose() for k, r in result.sensors.items()}, truth, clean.reference
@@ -96,6 +102,7 @@ def run_protocol(
             "seeds": spec.seeds,
             "methods": list(spec.methods),
             "preset": spec.preset,
+            "overrides": spec.overrides,
             "synth": spec.synth.__dict__,
             "perturbation": [spec.rotation_deg, spec.translation_m, spec.time_ms],
         },

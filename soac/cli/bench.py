@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
-from soac.calib.config import PRESETS
+from soac.calib.config import PRESETS, ConfigError, make_config
 from soac.cli.common import CommandError, console, parse_size
 
 
@@ -21,6 +22,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="320x192")
     p.add_argument("--motion", choices=("curve", "straight"), default="curve")
     p.add_argument("--device", default="auto")
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="JSON file of config overrides on top of --preset, for every method and run",
+    )
     p.add_argument(
         "--trust",
         action="store_true",
@@ -38,6 +44,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="only the side-by-side field throughput measurement",
     )
     p.set_defaults(func=cmd_bench)
+
+
+def read_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``--config`` overrides, checked against the preset before any run starts."""
+    if args.config is None:
+        return {}
+    try:
+        data = json.loads(args.config.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CommandError(f"--config {args.config}: not a readable JSON file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise CommandError(f"--config {args.config}: must hold a JSON object")
+    try:
+        make_config(args.preset, data)
+    except ConfigError as exc:
+        raise CommandError(f"--config {args.config}: {exc}") from exc
+    return data
 
 
 def cmd_trust(args: argparse.Namespace) -> int:
@@ -60,6 +83,7 @@ def cmd_trust(args: argparse.Namespace) -> int:
         device=args.device,
         only=args.scenarios.split(",") if args.scenarios else None,
         reassess=args.reassess,
+        overrides=read_overrides(args),
         log_line=console.print,
     )
     console.print((args.out / "trust.md").read_text())
@@ -70,6 +94,7 @@ def cmd_trust(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     import torch
 
+    overrides = read_overrides(args)
     if args.trust:
         args.out.mkdir(parents=True, exist_ok=True)
         return cmd_trust(args)
@@ -100,6 +125,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         methods=tuple(args.methods.split(",")),
         preset=args.preset,
         device=args.device,
+        overrides=overrides,
         synth=SynthConfig(
             cameras=args.cameras, frames=args.frames, width=w, height=h, motion=args.motion
         ),
