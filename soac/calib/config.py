@@ -215,6 +215,12 @@ class CalibConfig(BaseModel):
     ok_tolerance: tuple[float, float, float] = (1.0, 10.0, 10.0)
     """Rotation (deg), translation (cm), time (ms): a sensor is ``ok`` only when three
     standard deviations of each lie within these."""
+    time_prior_sigma_ms: float = Field(100.0, ge=0)
+    """How far (one standard deviation) the prior's time offset may be off, for a sensor
+    whose offset the drive cannot observe and the run kept: the space-only calibration
+    absorbs that error as speed times it (Sec. 4.3), so it enters the rotation and
+    translation uncertainty. 100 ms is an unsynchronised rig's error (the paper's and the
+    bench's perturbation); a hardware-synchronised rig can say less."""
     uncertainty_scale: float = Field(1.0, gt=0)
     """Factor on the combined uncertainty (statistical spread, distance to the probe
     optimum, last-epoch movement)."""
@@ -263,6 +269,7 @@ ASSESSMENT_FIELDS = (
     "quality_patches",
     "quality_lidar_rays",
     "ok_tolerance",
+    "time_prior_sigma_ms",
     "uncertainty_scale",
 )
 """Fields read only after training, by :func:`soac.trust.assess.assess`."""

@@ -23,7 +23,7 @@ from soac.trust.evidence import (
     scan_probe,
     spread_of,
 )
-from soac.trust.observability import scene_structure
+from soac.trust.observability import TimeObservability, scene_structure
 from soac.trust.schema import Residual, SensorQuality, Spread, worst
 from soac.trust.verdict import Tolerance, combine, judge
 
@@ -48,6 +48,14 @@ def _last_epoch_change(cal: Calibrator, sid: str, with_time: bool) -> Spread:
     # After a single epoch, all of the movement so far happened in the last one.
     a = SensorPose.model_validate(hist[-2][sid]) if len(hist) > 1 else cal.priors[sid]
     return _between(a, SensorPose.model_validate(hist[-1][sid]), with_time)
+
+
+def _hidden_by_time(obs: TimeObservability | None, sigma_ms: float) -> Spread | None:
+    """What an unverified prior time offset may hide in the space-only estimate."""
+    if obs is None:
+        return None
+    rot, tr = obs.hidden_by_time(sigma_ms / 1e3)
+    return Spread(rotation_deg=rot, translation_cm=tr, time_ms=None)
 
 
 def _time_state(cal: Calibrator, sid: str) -> str:
@@ -153,12 +161,20 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         statistical = Spread(**spread_of(ev.covariance, learn_time, covariance=True))
         offset = Spread(**spread_of(ev.step, learn_time, covariance=False))
         moved = _last_epoch_change(cal, sid, learn_time)
-        uncertainty = combine(statistical, offset, moved, scale=cfg.uncertainty_scale)
         obs = cal.time_observability.get(sid)
+        hidden = _hidden_by_time(obs, cfg.time_prior_sigma_ms) if not learn_time else None
+        terms = (statistical, offset, moved) + ((hidden,) if hidden is not None else ())
+        uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
             f"time offset unobservable on this drive ({obs.describe() if obs else ''}); "
             f"kept at the prior's {1e3 * cal.priors[sid].time_offset_s:.1f} ms, unverified"
         )
+        if hidden is not None:
+            time_note += (
+                f"; an error of {cfg.time_prior_sigma_ms:g} ms there moves it "
+                f"{hidden.translation_cm:.3g} cm and {hidden.rotation_deg:.3g}°, which the "
+                "uncertainty includes"
+            )
         verdict, reasons = judge(
             residual=residual,
             residual_name=name,
@@ -188,6 +204,7 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             last_epoch_change=moved,
             statistical=statistical,
             optimum_offset=offset,
+            time_compensation=hidden,
             uncertainty=uncertainty,
             time_offset=_time_state(cal, sid),  # type: ignore[arg-type]
             time_signature_mps=obs.signature_mps if obs else None,

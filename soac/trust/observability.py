@@ -47,6 +47,18 @@ class TimeObservability:
     """Spread of its angular rate, degrees per second."""
     threshold_mps: float
     observable: bool
+    speed_mps: float = 0.0
+    """RMS speed of the sensor (reference's velocity plus the turn at its lever arm): how
+    far an error of one second in its time offset moves it."""
+    angular_rate_dps: float = 0.0
+    """RMS angular rate of the reference, degrees per second: how far an error of one
+    second in the time offset turns the sensor."""
+
+    def hidden_by_time(self, sigma_s: float) -> tuple[float, float]:
+        """Rotation (deg) and translation (cm) that a time-offset error of ``sigma_s``
+        moves the sensor by; with the offset kept at the prior, the space-only calibration
+        absorbs it, and nothing in the drive tells how much."""
+        return self.angular_rate_dps * sigma_s, 100.0 * self.speed_mps * sigma_s
 
     def describe(self) -> str:
         state = "observable" if self.observable else "unobservable"
@@ -129,6 +141,8 @@ def time_observability(
             angular_rate_std_dps=math.degrees(turn_std),
             threshold_mps=threshold_mps,
             observable=signature >= threshold_mps,
+            speed_mps=float(moved.norm(dim=-1).pow(2).mean().sqrt()),
+            angular_rate_dps=math.degrees(float(omega.norm(dim=-1).pow(2).mean().sqrt())),
         )
     return out
 

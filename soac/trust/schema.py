@@ -66,6 +66,9 @@ class SensorQuality(_Model):
     """Cluster-robust (per patch or scan) standard deviation of the probe's estimate."""
     optimum_offset: Spread
     """Distance from the estimate to the local optimum of the probe residual (Gauss-Newton)."""
+    time_compensation: Spread | None = None
+    """Time offset kept at the prior: the rotation and translation that the prior's
+    assumed time error (``time_prior_sigma_ms``) hides in the space-only estimate."""
     uncertainty: Spread
     """One standard deviation per parameter group."""
     time_offset: Literal["estimated", "kept-prior"]

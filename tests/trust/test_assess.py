@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from soac.calib import calibrate
 from soac.calib.hop import Hop
 from soac.calib.soac_method import SoacCalibrator
@@ -68,6 +70,26 @@ def test_straight_drive_keeps_the_prior_time_offsets(straight_log: DriveLog) -> 
         assert q["verdict"] != "ok"
         assert any("unobservable" in reason for reason in q["reasons"])
         assert extra["observability"]["time"][sid]["time_offset"] == "kept-prior"
+
+
+def test_a_kept_time_offset_widens_the_space_uncertainty_by_what_it_can_hide(
+    straight_log: DriveLog,
+) -> None:
+    # The assumed prior error is read only by the assessment: both runs train alike.
+    loose = run(straight_log, time_prior_sigma_ms=100.0)
+    tight = run(straight_log, time_prior_sigma_ms=0.0)
+    for sid, r in loose.sensors.items():
+        if sid == straight_log.reference:
+            continue
+        q, t = r.quality, tight.sensors[sid].quality
+        hidden = q["time_compensation"]
+        assert hidden["time_ms"] is None and hidden["translation_cm"] > 10.0
+        assert t["time_compensation"]["translation_cm"] == 0.0
+        # Independent terms add in quadrature: the space-only part stays what it was.
+        rest = t["uncertainty"]["translation_cm"]
+        expect = (rest**2 + hidden["translation_cm"] ** 2) ** 0.5
+        assert q["uncertainty"]["translation_cm"] == pytest.approx(expect, rel=1e-6)
+        assert any("which the uncertainty includes" in reason for reason in q["reasons"])
 
 
 def test_learning_time_anyway_is_a_choice(straight_log: DriveLog) -> None:

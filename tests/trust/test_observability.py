@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from soac.log import DriveLog
 from soac.trust.observability import (
@@ -19,6 +20,19 @@ def test_straight_constant_speed_leaves_time_unobservable(straight_log: DriveLog
         assert not o.observable
         assert o.signature_mps < 1e-3
         assert "unobservable" in o.describe()
+
+
+def test_a_straight_drive_still_says_how_far_a_time_error_moves_a_sensor(
+    straight_log: DriveLog,
+) -> None:
+    for o in time_observability(straight_log).values():
+        # Constant speed: nothing tells the offset apart, yet every millisecond of it
+        # moves the sensor by the speed; on a straight line it turns nothing.
+        assert o.speed_mps > 1.0
+        rot, tr = o.hidden_by_time(0.1)
+        assert tr == pytest.approx(10 * o.speed_mps)
+        assert rot < 0.05
+        assert o.hidden_by_time(0.0) == (0.0, 0.0)
 
 
 def test_weaving_drive_makes_time_observable(curve_log: DriveLog) -> None:
