@@ -120,6 +120,11 @@ def judge(
         )
     three = three_sigma(uncertainty)
     far = tolerance.exceeded(three, UNRELIABLE_FACTOR)
+    if far and time_kept:
+        # What a kept, unverified time offset may hide is part of the uncertainty: the
+        # drive's unobservability is then the cause, and the first thing to read.
+        unreliable.append(time_note)
+        time_kept = False
     if far:
         unreliable.append(
             f"poorly constrained: 3σ {'; '.join(far)} (×{UNRELIABLE_FACTOR:g} the tolerance)"

@@ -76,6 +76,13 @@ def test_bound_no_evidence_and_drive_limits() -> None:
     assert verdict == "review" and reasons[0].startswith("no independent evidence")
 
 
+def test_an_unobservable_time_that_leaves_space_unconstrained_comes_first() -> None:
+    verdict, reasons = case(time_kept=True, uncertainty=spread(0.05, 90.0, None))
+    assert verdict == "unreliable"
+    assert reasons[0] == "time offset unobservable"
+    assert reasons[1].startswith("poorly constrained") and len(reasons) == 2
+
+
 def test_combine_and_worst() -> None:
     c = combine(spread(3.0, 4.0, None), spread(4.0, 3.0, 1.0), scale=2.0)
     assert c.rotation_deg == 10.0 and c.translation_cm == 10.0 and c.time_ms is None
