@@ -223,7 +223,7 @@ class CalibConfig(BaseModel):
     bench's perturbation); a hardware-synchronised rig can say less."""
     uncertainty_scale: float = Field(1.0, gt=0)
     """Factor on the combined uncertainty (statistical spread, distance to the probe
-    optimum, last-epoch movement)."""
+    optimum, last-epoch movement and, with a kept time offset, what it may hide)."""
     seed: int = 0
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"

@@ -47,10 +47,10 @@ class TimeObservability:
     """Spread of its angular rate, degrees per second."""
     threshold_mps: float
     observable: bool
-    speed_mps: float = 0.0
+    speed_mps: float
     """RMS speed of the sensor (reference's velocity plus the turn at its lever arm): how
     far an error of one second in its time offset moves it."""
-    angular_rate_dps: float = 0.0
+    angular_rate_dps: float
     """RMS angular rate of the reference, degrees per second: how far an error of one
     second in the time offset turns the sensor."""
 
