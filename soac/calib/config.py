@@ -393,12 +393,18 @@ def make_config(preset: str = "cpu", overrides: dict[str, Any] | None = None) ->
         raise ConfigError(f"calibration config: {lines}") from exc
 
 
-def load_config_file(path: Path, preset: str = "cpu") -> CalibConfig:
-    """A JSON file of overrides on top of ``preset`` (``"preset"`` inside the file wins)."""
+def read_overrides_file(path: Path) -> dict[str, Any]:
+    """The JSON object of config overrides in ``path``; errors name the file."""
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{path}: not a readable JSON file ({exc})") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: must hold a JSON object")
+    return data
+
+
+def load_config_file(path: Path, preset: str = "cpu") -> CalibConfig:
+    """A JSON file of overrides on top of ``preset`` (``"preset"`` inside the file wins)."""
+    data = read_overrides_file(path)
     return make_config(data.pop("preset", preset), data)

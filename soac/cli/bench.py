@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from soac.calib.config import PRESETS, ConfigError, make_config
+from soac.calib.config import PRESETS, ConfigError, make_config, read_overrides_file
 from soac.cli.common import CommandError, console, parse_size
 
 
@@ -51,11 +51,9 @@ def read_overrides(args: argparse.Namespace) -> dict[str, Any]:
     if args.config is None:
         return {}
     try:
-        data = json.loads(args.config.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise CommandError(f"--config {args.config}: not a readable JSON file ({exc})") from exc
-    if not isinstance(data, dict):
-        raise CommandError(f"--config {args.config}: must hold a JSON object")
+        data = read_overrides_file(args.config)
+    except ConfigError as exc:
+        raise CommandError(f"--config {exc}") from exc
     try:
         make_config(args.preset, data)
     except ConfigError as exc:
@@ -63,7 +61,7 @@ def read_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return data
 
 
-def cmd_trust(args: argparse.Namespace) -> int:
+def cmd_trust(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
     from soac.bench.trust import run_trust, scenarios
     from soac.synth import SynthConfig
 
@@ -83,7 +81,7 @@ def cmd_trust(args: argparse.Namespace) -> int:
         device=args.device,
         only=args.scenarios.split(",") if args.scenarios else None,
         reassess=args.reassess,
-        overrides=read_overrides(args),
+        overrides=overrides,
         log_line=console.print,
     )
     console.print((args.out / "trust.md").read_text())
@@ -97,7 +95,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     overrides = read_overrides(args)
     if args.trust:
         args.out.mkdir(parents=True, exist_ok=True)
-        return cmd_trust(args)
+        return cmd_trust(args, overrides)
     from soac.bench.plots import throughput_plot
     from soac.bench.throughput import as_json, compare
     from soac.calib.trainer import resolve_device

@@ -106,8 +106,13 @@ def _body_rates(trajectory: Trajectory, t: torch.Tensor) -> tuple[torch.Tensor, 
     return v_body, omega
 
 
+def _rms(x: torch.Tensor) -> float:
+    """RMS length of the vectors ``(N, 3)``."""
+    return float(x.norm(dim=-1).pow(2).mean().sqrt())
+
+
 def _rms_spread(x: torch.Tensor) -> float:
-    return float((x - x.mean(0)).norm(dim=-1).pow(2).mean().sqrt())
+    return _rms(x - x.mean(0))
 
 
 def time_observability(
@@ -141,8 +146,8 @@ def time_observability(
             angular_rate_std_dps=math.degrees(turn_std),
             threshold_mps=threshold_mps,
             observable=signature >= threshold_mps,
-            speed_mps=float(moved.norm(dim=-1).pow(2).mean().sqrt()),
-            angular_rate_dps=math.degrees(float(omega.norm(dim=-1).pow(2).mean().sqrt())),
+            speed_mps=_rms(moved),
+            angular_rate_dps=math.degrees(_rms(omega)),
         )
     return out
 

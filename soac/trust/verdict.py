@@ -120,11 +120,12 @@ def judge(
         )
     three = three_sigma(uncertainty)
     far = tolerance.exceeded(three, UNRELIABLE_FACTOR)
-    if far and time_kept:
-        # What a kept, unverified time offset may hide is part of the uncertainty: the
-        # drive's unobservability is then the cause, and the first thing to read.
+    # What a kept, unverified time offset may hide is part of the uncertainty: when that
+    # leaves the sensor poorly constrained, the drive's unobservability is the cause, and
+    # the first thing to read.
+    time_decisive = bool(far) and time_kept
+    if time_decisive:
         unreliable.append(time_note)
-        time_kept = False
     if far:
         unreliable.append(
             f"poorly constrained: 3σ {'; '.join(far)} (×{UNRELIABLE_FACTOR:g} the tolerance)"
@@ -141,7 +142,7 @@ def judge(
             "no independent evidence: every NeRF it is checked against also learned from its "
             "own data at its moving pose, so a wrong pose can fit them"
         )
-    if time_kept:
+    if time_kept and not time_decisive:
         review.append(time_note)
     if open_scene:
         review.append(open_scene)
