@@ -65,7 +65,7 @@ class Hop:
         )
 
 
-def _probe(
+def probe_loss(
     cal: SoacCalibrator, cid: str, probe: PatchBatch, usable: list[str]
 ) -> tuple[float, int]:
     with torch.no_grad():
@@ -73,24 +73,28 @@ def _probe(
     return (float("inf"), 0) if reg is None else (float(reg.loss), reg.rays)
 
 
-class _Stopped(Exception):
-    pass
+class HopStopped(Exception):
+    """``should_stop`` asked to stop in the middle of a descent."""
 
 
-def _snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in module.named_parameters()}
 
 
-def _descend(
+def descend(
     cal: SoacCalibrator,
     cid: str,
     lr: dict[str, float],
     usable: list[str],
     gen: torch.Generator,
     should_stop: StopCallback | None,
+    steps: int | None = None,
+    decay_to: float = 1.0,
 ) -> None:
-    """``cfg.hop_steps`` registration steps of camera ``cid`` alone from where it is."""
+    """``steps`` (``cfg.hop_steps``) registration steps of camera ``cid`` alone from where
+    it is, the learning rates ``lr`` falling exponentially to ``decay_to`` times them."""
     cfg = cal.cfg
+    steps = cfg.hop_steps if steps is None else steps
     opt = torch.optim.Adam(
         [
             {"params": params, "lr": lr[kind]}
@@ -98,9 +102,10 @@ def _descend(
             if params
         ]
     )
-    for _ in range(cfg.hop_steps):
+    decay = torch.optim.lr_scheduler.ExponentialLR(opt, decay_to ** (1 / max(steps, 1)))
+    for _ in range(steps):
         if should_stop is not None and should_stop():
-            raise _Stopped
+            raise HopStopped
         patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, gen)
         opt.zero_grad(set_to_none=True)
         reg = cal.camera_registration(cid, patches, usable)
@@ -108,6 +113,34 @@ def _descend(
             return
         reg.loss.backward()
         opt.step()
+        decay.step()
+
+
+def starts(distances_m: tuple[float, ...]) -> list[tuple[float, float]]:
+    """Offsets ``(x, z)`` (metres) in the reference camera's horizontal plane: every
+    distance in each of :data:`DIRECTIONS`."""
+    return [(d * ux, d * uz) for d in distances_m for ux, uz in DIRECTIONS]
+
+
+def descend_from(
+    cal: SoacCalibrator,
+    cid: str,
+    t_start: torch.Tensor,
+    offset: tuple[float, float],
+    lr: dict[str, float],
+    usable: list[str],
+    gen: torch.Generator,
+    should_stop: StopCallback | None,
+    steps: int | None = None,
+    decay_to: float = 1.0,
+) -> None:
+    """Camera ``cid``'s translation set to ``t_start`` ``(3,)`` moved by ``offset`` along
+    the reference camera's x and z, then :func:`descend` from there."""
+    target = t_start.clone()
+    target[0] += offset[0]
+    target[2] += offset[1]
+    cal.calib.set_translation(cid, target)
+    descend(cal, cid, lr, usable, gen, should_stop, steps, decay_to)
 
 
 def _hop_camera(
@@ -121,9 +154,9 @@ def _hop_camera(
 ) -> Hop | None:
     cfg = cal.cfg
     corr = cal.calib.corrections[cid]
-    start = _snapshot(corr)
+    start = snapshot(corr)
     probe = sample_patches(cal.cameras[cid], cfg.hop_probe_patches, cfg.patch_size, gen)
-    base, base_rays = _probe(cal, cid, probe, usable)
+    base, base_rays = probe_loss(cal, cid, probe, usable)
     if base_rays == 0:
         return None
     t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
@@ -131,18 +164,12 @@ def _hop_camera(
     restore = corr.load_state_dict
 
     best: tuple[float, tuple[float, float], dict[str, torch.Tensor]] | None = None
-    for dist in cfg.hop_distances_m:
-        for ux, uz in DIRECTIONS:
-            offset = (dist * ux, dist * uz)
-            restore(start)
-            target = t_start.clone()
-            target[0] += offset[0]
-            target[2] += offset[1]
-            cal.calib.set_translation(cid, target)
-            _descend(cal, cid, lr, usable, gen, should_stop)
-            loss, rays = _probe(cal, cid, probe, usable)
-            if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
-                best = (loss, offset, _snapshot(corr))
+    for offset in starts(cfg.hop_distances_m):
+        restore(start)
+        descend_from(cal, cid, t_start, offset, lr, usable, gen, should_stop)
+        loss, rays = probe_loss(cal, cid, probe, usable)
+        if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
+            best = (loss, offset, snapshot(corr))
     if best is None or best[0] >= (1.0 - cfg.hop_min_gain) * base:
         restore(start)
         return None
@@ -177,7 +204,7 @@ def basin_hop(
             hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
             if hop is not None:
                 hops.append(hop)
-    except _Stopped:
+    except HopStopped:
         cal.calib.load_state_dict(calib_state)
         cal.calib_opt.load_state_dict(opt_state)
         return None
