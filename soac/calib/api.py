@@ -45,7 +45,7 @@ def calibrate(
     if config.quality:
         from soac.trust.assess import assess
 
-        quality, trust = assess(calibrator)
+        quality, trust = assess(calibrator, should_stop)
     return build_result(
         log,
         estimate,

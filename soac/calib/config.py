@@ -212,18 +212,39 @@ class CalibConfig(BaseModel):
     is `review` or `unreliable`."""
     quality_lidar_rays: int = Field(2048, ge=32)
     """Rays per LiDAR in the quality probes."""
+    quality_restart_distances_m: tuple[float, ...] = (0.5, 1.0)
+    """Cameras: after the run each is registered again, NeRFs frozen, from starts this far
+    from its estimate in eight directions of the reference camera's horizontal plane
+    (:mod:`soac.trust.restarts`); ends the loss cannot tell from the estimate enter its
+    uncertainty. Empty: no restarts, the uncertainty is the probe's alone."""
+    quality_restart_steps: int = Field(40, ge=1)
+    """Registration steps from each restart."""
+    quality_restart_patches: int = Field(200, ge=4)
+    """Fixed probe patches on which each restart's end is compared with the estimate."""
+    quality_restart_sigmas: float = Field(3.0, gt=0)
+    """A restart's end is a rival of the estimate when its probe loss lies within this
+    many standard deviations of the estimate's (the mean over the probe patches read as a
+    likelihood); its distance divided by this is a lower bound on one standard deviation."""
+    rotation_prior_sigma_deg: float = Field(5.0, ge=0)
+    """How far (one standard deviation) a prior's rotation may be off: an estimate the
+    restarts find not localised is known to no better than its change from the prior plus
+    this. 5° is the paper's perturbation per axis (and the bench's)."""
+    translation_prior_sigma_cm: float = Field(50.0, ge=0)
+    """The same for translation: 50 cm, the paper's perturbation per axis."""
     ok_tolerance: tuple[float, float, float] = (1.0, 10.0, 10.0)
     """Rotation (deg), translation (cm), time (ms): a sensor is ``ok`` only when three
     standard deviations of each lie within these."""
     time_prior_sigma_ms: float = Field(100.0, ge=0)
-    """How far (one standard deviation) the prior's time offset may be off, for a sensor
-    whose offset the drive cannot observe and the run kept: the space-only calibration
+    """How far (one standard deviation) the prior's time offset may be off. For a sensor
+    whose offset the drive cannot observe and the run kept, the space-only calibration
     absorbs that error as speed times it (Sec. 4.3), so it enters the rotation and
     translation uncertainty. 100 ms is an unsynchronised rig's error (the paper's and the
-    bench's perturbation); a hardware-synchronised rig can say less."""
+    bench's perturbation); a hardware-synchronised rig can say less. An estimate that is not
+    localised (``rotation_prior_sigma_deg``) falls back on it for its time too."""
     uncertainty_scale: float = Field(1.0, gt=0)
     """Factor on the combined uncertainty (statistical spread, distance to the probe
-    optimum, last-epoch movement and, with a kept time offset, what it may hide)."""
+    optimum, last-epoch movement, with a kept time offset what it may hide, the restarts'
+    rivals and, for an estimate not localised, the prior's bound)."""
     seed: int = 0
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"
@@ -269,6 +290,12 @@ ASSESSMENT_FIELDS = (
     "quality_patches",
     "quality_lidar_rays",
     "ok_tolerance",
+    "quality_restart_distances_m",
+    "quality_restart_steps",
+    "quality_restart_patches",
+    "quality_restart_sigmas",
+    "rotation_prior_sigma_deg",
+    "translation_prior_sigma_cm",
     "time_prior_sigma_ms",
     "uncertainty_scale",
 )

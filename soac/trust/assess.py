@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from soac.calib.dataset import LidarBatch, sample_lidar, sample_patches
+from soac.calib.progress import StopCallback
 from soac.calib.scan_match import partner_frames
 from soac.calibration import pose_difference
 from soac.log.schema import SensorPose
@@ -24,10 +25,12 @@ from soac.trust.evidence import (
     spread_of,
 )
 from soac.trust.observability import TimeObservability, scene_structure
+from soac.trust.restarts import Restarts, restart_spread
 from soac.trust.schema import Residual, SensorQuality, Spread, worst
 from soac.trust.verdict import Tolerance, combine, judge
 
 if TYPE_CHECKING:
+    from soac.calib.config import CalibConfig
     from soac.calib.trainer import Calibrator
 
 PROBE_SEED_OFFSET = 7_654_321
@@ -56,6 +59,50 @@ def _hidden_by_time(obs: TimeObservability | None, sigma_ms: float) -> Spread | 
         return None
     rot, tr = obs.hidden_by_time(sigma_ms / 1e3)
     return Spread(rotation_deg=rot, translation_cm=tr, time_ms=None)
+
+
+def _restarts(cal: Calibrator, sid: str, should_stop: StopCallback | None) -> Restarts | None:
+    from soac.calib.soac_method import SoacCalibrator
+
+    # MOISST has no other camera's NeRF to register a camera against.
+    if sid not in cal.cameras or not isinstance(cal, SoacCalibrator):
+        return None
+    return restart_spread(cal, sid, should_stop)
+
+
+def _prior_bound(change: Spread, cfg: CalibConfig) -> Spread:
+    """What is known of an estimate's error when the loss does not localise it: its change
+    from the prior plus how far the prior may be off (triangle inequality)."""
+    return Spread(
+        rotation_deg=(change.rotation_deg or 0.0) + cfg.rotation_prior_sigma_deg,
+        translation_cm=(change.translation_cm or 0.0) + cfg.translation_prior_sigma_cm,
+        time_ms=None if change.time_ms is None else change.time_ms + cfg.time_prior_sigma_ms,
+    )
+
+
+def _not_localised(restarts: Restarts | None, bound: Spread | None) -> str | None:
+    if restarts is None or bound is None:
+        return None
+    return (
+        f"not localised: {restarts.far_rivals} of the restarts {restarts.distances_m[-1]:g} m "
+        f"away end inside its {restarts.sigmas:g}σ loss region ({restarts.rivals} of "
+        f"{restarts.starts} in all), so the registration does not tell it from poses a "
+        f"metre off; its error is known only to within its change from the prior plus the "
+        f"prior's own σ ({bound.rotation_deg:.3g}°, {bound.translation_cm:.3g} cm"
+        + ("" if bound.time_ms is None else f", {bound.time_ms:.3g} ms")
+        + "), which the uncertainty includes"
+    )
+
+
+def _better_minimum(restarts: Restarts | None, gain: float) -> str | None:
+    """Words for a restart that fitted clearly better (by the basin hop's margin)."""
+    if restarts is None or restarts.best_loss >= (1.0 - gain) * restarts.loss:
+        return None
+    return (
+        f"a restart {restarts.best_cm:.0f} cm away fits clearly better (loss "
+        f"{restarts.loss:.4g} → {restarts.best_loss:.4g}): the estimate is not the best "
+        "minimum nearby"
+    )
 
 
 def _time_state(cal: Calibrator, sid: str) -> str:
@@ -104,9 +151,12 @@ def _scan_evidence(
     return [probe], fit
 
 
-def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+def assess(
+    cal: Calibrator, should_stop: StopCallback | None = None
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     """Per-sensor ``quality`` dicts and run-level extras (``verdict``, ``observability``,
-    ``warnings``) for a calibrator that has finished its run."""
+    ``warnings``) for a calibrator that has finished its run; ``should_stop`` is asked
+    through the restarts (:mod:`soac.trust.restarts`), the part that takes minutes."""
     cfg = cal.cfg
     tol = Tolerance(*cfg.ok_tolerance)
     gen = torch.Generator().manual_seed(cfg.seed + PROBE_SEED_OFFSET)
@@ -163,7 +213,11 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         moved = _last_epoch_change(cal, sid, learn_time)
         obs = cal.time_observability.get(sid)
         hidden = _hidden_by_time(obs, cfg.time_prior_sigma_ms) if not learn_time else None
-        terms = (statistical, offset, moved) + ((hidden,) if hidden is not None else ())
+        restarts = _restarts(cal, sid, should_stop)
+        change = _between(estimate[sid], cal.priors[sid], learn_time)
+        bound = _prior_bound(change, cfg) if restarts and not restarts.localised else None
+        extra = [t for t in (hidden, restarts and restarts.spread, bound) if t is not None]
+        terms = (statistical, offset, moved, *extra)
         uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
             f"time offset unobservable on this drive ({obs.describe() if obs else ''}); "
@@ -183,13 +237,17 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             uncertainty=uncertainty,
             last_epoch_change=moved,
             change_from_prior=_between(estimate[sid], cal.priors[sid]),
+            not_localised=_not_localised(restarts, bound),
             at_bound=cal.calib.at_bound(sid),
             time_kept=not learn_time,
             time_note=time_note,
             open_scene=open_scene,
             tolerance=tol,
             self_trained=cal.self_trained(sid),
+            better_minimum=_better_minimum(restarts, cfg.hop_min_gain),
         )
+        if restarts is not None and restarts.rivals and restarts.localised:
+            reasons = [*reasons, restarts.describe()]
         if sid in hops:
             reasons = [*reasons, hops[sid].describe()]
         q = SensorQuality(
@@ -205,6 +263,8 @@ def assess(cal: Calibrator) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
             statistical=statistical,
             optimum_offset=offset,
             time_compensation=hidden,
+            restart_spread=restarts.spread if restarts is not None else None,
+            prior_bound=bound,
             uncertainty=uncertainty,
             time_offset=_time_state(cal, sid),  # type: ignore[arg-type]
             time_signature_mps=obs.signature_mps if obs else None,

@@ -69,6 +69,15 @@ class SensorQuality(_Model):
     time_compensation: Spread | None = None
     """Time offset kept at the prior: the rotation and translation that the prior's
     assumed time error (``time_prior_sigma_ms``) hides in the space-only estimate."""
+    restart_spread: Spread | None = None
+    """Cameras (SOAC): the farthest distance from the estimate at which a restart around
+    it ended inside its loss's ``quality_restart_sigmas`` region, divided by that many
+    sigmas, a lower bound on one standard deviation (:mod:`soac.trust.restarts`); zero
+    where none did."""
+    prior_bound: Spread | None = None
+    """Cameras whose estimate the restarts found not localised: its change from the prior
+    plus the prior's own σ (``rotation_prior_sigma_deg`` and the like), all that is known
+    of its error."""
     uncertainty: Spread
     """One standard deviation per parameter group."""
     time_offset: Literal["estimated", "kept-prior"]

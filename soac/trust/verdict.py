@@ -83,9 +83,13 @@ def judge(
     tolerance: Tolerance,
     self_trained: bool = False,
     scan: Residual | None = None,
+    not_localised: str | None = None,
+    better_minimum: str | None = None,
 ) -> tuple[str, list[str]]:
-    """The verdict and its reasons, most decisive first."""
-    unreliable: list[str] = []
+    """The verdict and its reasons, most decisive first; ``not_localised`` says that
+    restarts a metre away fit as well as the estimate, ``better_minimum`` that one fitted
+    clearly better (:mod:`soac.trust.restarts`)."""
+    unreliable = [r for r in (not_localised, better_minimum) if r]
     review: list[str] = []
     if (
         scan is not None

@@ -35,6 +35,8 @@ TINY_OVERRIDES: dict[str, object] = {
     "lidar_delay_fraction": 0.0,
     # The service tests send these on top of the cpu preset: no basin hop in a 2-epoch job.
     "hop_fraction": None,
+    # Nor restarts in the assessment: tests/trust/test_restarts.py asks for them.
+    "quality_restart_distances_m": (),
 }
 
 

@@ -1,0 +1,184 @@
+"""Restarts: does the registration loss localise a camera's estimate at the metre scale?
+
+The probe's curvature (:mod:`soac.trust.evidence`) describes the minimum the estimate sits
+in, not whether it is the right one: on `soac bench --trust` cameras 76-316 cm and 8-32°
+off had 3σ of 3-4 m in translation but 6-20° in rotation, and a side camera 47 cm and 56 ms
+off, 3σ of 84 ms. So, once trained, each non-reference camera is registered again, the
+NeRFs frozen, from the basin hop's starts around its estimate
+(:func:`soac.calib.hop.starts`), its learning rates falling from the run's first to its
+last, and each end's loss is compared with the estimate's on the same fixed probe patches.
+
+Reading the mean loss over ``n`` patches as a likelihood with the patches as independent
+units, an end whose loss ``L`` satisfies ``n (L - L0) / L0 <= k²`` lies inside the ``k``σ
+region of the estimate's (``k`` = ``quality_restart_sigmas``): a *rival*. Its distance
+``d`` from the estimate then says one standard deviation is at least ``d / k``. A rival
+among the farthest starts means the loss does not rise over that distance at all around
+the estimate: it is *not localised*, and what the data say about its error is no more than
+how far it moved from the prior plus how far the prior may be off.
+
+On the trust bench's first seed (cpu preset) the estimates that were not localised were
+exactly the five cameras that had failed (the 20° / 2 m prior's two, the straight drive's
+two, the side camera), with 7 to 16 rivals each; the eight cameras within 10 cm had 0 to 2
+rivals, none at 1 m, their 1 m ends at 1.28 to 3.2 times the estimate's loss.
+
+The calibration and the torch generators are as they were afterwards.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from soac.calib.dataset import sample_patches
+from soac.calib.hop import (
+    MIN_RAY_SHARE,
+    HopStopped,
+    descend_from,
+    probe_loss,
+    snapshot,
+    starts,
+)
+from soac.calib.progress import CalibrationStopped, StopCallback
+from soac.calibration import pose_difference
+from soac.trust.schema import Spread
+
+if TYPE_CHECKING:
+    from soac.calib.soac_method import SoacCalibrator
+
+RESTART_SEED_OFFSET = 4_242_421
+
+
+@dataclass(frozen=True)
+class Restarts:
+    distances_m: tuple[float, ...]
+    """How far from the estimate the starts lay."""
+    starts: int
+    """Starts whose end saw enough of the probe to compare (:data:`MIN_RAY_SHARE`)."""
+    rivals: int
+    """Of those, the ends inside the estimate's ``sigmas`` region (or that fit better)."""
+    far_rivals: int
+    """Rivals among the starts at the largest distance."""
+    spread: Spread
+    """Per group, the farthest rival's distance from the estimate divided by ``sigmas``:
+    a lower bound on one standard deviation; zero without rivals."""
+    sigmas: float
+    loss: float
+    """The estimate's loss on the probe patches."""
+    best_loss: float
+    best_cm: float
+    """The best end's loss, and how far from the estimate it lies."""
+
+    @property
+    def localised(self) -> bool:
+        return self.far_rivals == 0
+
+    def describe(self) -> str:
+        away = "-".join(f"{d:g}" for d in self.distances_m) + " m away"
+        if self.rivals == 0:
+            return (
+                f"each of {self.starts} restarts {away} ended outside the estimate's "
+                f"{self.sigmas:g}σ loss region or back at it (loss {self.loss:.4g})"
+            )
+        cm = self.sigmas * (self.spread.translation_cm or 0.0)
+        deg = self.sigmas * (self.spread.rotation_deg or 0.0)
+        return (
+            f"{self.rivals} of {self.starts} restarts {away} ended inside the estimate's "
+            f"{self.sigmas:g}σ loss region, {self.far_rivals} of them from "
+            f"{self.distances_m[-1]:g} m; the farthest {cm:.0f} cm and {deg:.2g}° from it "
+            f"(best loss {self.best_loss:.4g} {self.best_cm:.0f} cm away, estimate "
+            f"{self.loss:.4g}), which the uncertainty includes"
+        )
+
+
+def is_rival(loss: float, base: float, patches: int, sigmas: float) -> bool:
+    """Whether an end's probe ``loss`` lies within ``sigmas`` of the estimate's ``base``,
+    the mean over ``patches`` patches read as a likelihood (patches independent)."""
+    return patches * (loss - base) / base <= sigmas**2
+
+
+def restart_spread(
+    cal: SoacCalibrator, cid: str, should_stop: StopCallback | None = None
+) -> Restarts | None:
+    """The :class:`Restarts` of camera ``cid``; ``None`` when it has no NeRF to register
+    against or the config asks for no restarts. ``should_stop`` is asked before every
+    step; a ``True`` raises :class:`soac.calib.progress.CalibrationStopped` with the run as
+    it was."""
+    cfg = cal.cfg
+    distances = tuple(sorted(cfg.quality_restart_distances_m))
+    if not distances or cid == cal.reference:
+        return None
+    usable = cal.usable_nerfs(cfg.epochs - 1)
+    if not any(n in usable for n in cal.camera_nerfs[cid]):
+        return None
+    sigmas = cfg.quality_restart_sigmas
+    gen = torch.Generator().manual_seed(cfg.seed + RESTART_SEED_OFFSET)
+    torch_state = torch.get_rng_state()
+    cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
+    calib_state = copy.deepcopy(cal.calib.state_dict())
+    corr = cal.calib.corrections[cid]
+    start = snapshot(corr)
+    here = cal.calib.estimate()[cid]
+    n = cfg.quality_restart_patches
+    probe = sample_patches(cal.cameras[cid], n, cfg.patch_size, gen)
+    # From the run's first learning rates (enough to come back a metre) to its last.
+    lr = {
+        "rotation": cfg.lr_calib_start,
+        "translation": cfg.lr_calib_start * cfg.lr_translation_scale,
+        "time": cfg.lr_calib_start * cfg.lr_time_scale,
+    }
+    decay_to = cfg.lr_calib_end / cfg.lr_calib_start
+    cal._set_fields_trainable(False)
+    try:
+        base, base_rays = probe_loss(cal, cid, probe, usable)
+        if base_rays == 0:
+            return None
+        t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
+        counted, rivals, far_rivals = 0, 0, 0
+        far = [0.0, 0.0, 0.0]
+        best = (math.inf, 0.0)
+        for dist, offset in ((d, o) for d in distances for o in starts((d,))):
+            corr.load_state_dict(start)
+            descend_from(
+                cal, cid, t_start, offset, lr, usable, gen, should_stop,
+                cfg.quality_restart_steps, decay_to,
+            )  # fmt: skip
+            loss, rays = probe_loss(cal, cid, probe, usable)
+            if rays < MIN_RAY_SHARE * base_rays:
+                continue
+            counted += 1
+            rot, tr, dt = pose_difference(cal.calib.estimate()[cid], here)
+            if loss < best[0]:
+                best = (loss, 100 * tr)
+            if is_rival(loss, base, n, sigmas):
+                rivals += 1
+                far_rivals += dist == distances[-1]
+                far = [max(far[0], rot), max(far[1], 100 * tr), max(far[2], 1e3 * dt)]
+    except HopStopped:
+        raise CalibrationStopped(cal.step) from None
+    finally:
+        cal.calib.load_state_dict(calib_state)
+        torch.set_rng_state(torch_state)
+        if cuda_state is not None:
+            torch.cuda.set_rng_state_all(cuda_state)
+        cal._set_fields_trainable(True)
+    if counted == 0:
+        return None
+    return Restarts(
+        distances_m=distances,
+        starts=counted,
+        rivals=rivals,
+        far_rivals=far_rivals,
+        spread=Spread(
+            rotation_deg=far[0] / sigmas,
+            translation_cm=far[1] / sigmas,
+            time_ms=far[2] / sigmas if cal.calib.learns_time(cid) else None,
+        ),
+        sigmas=sigmas,
+        loss=base,
+        best_loss=best[0],
+        best_cm=best[1],
+    )

@@ -1,0 +1,118 @@
+"""Restarts around a trained camera's estimate (real tiny runs)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from soac.calib.progress import CalibrationStopped
+from soac.calib.soac_method import SoacCalibrator
+from soac.log import DriveLog
+from soac.trust.assess import _better_minimum, assess
+from soac.trust.restarts import Restarts, is_rival, restart_spread
+from soac.trust.schema import SensorQuality, Spread
+from tests.calib.conftest import tiny_config
+
+RESTARTS = {"quality_restart_distances_m": (0.25, 0.5), "quality_restart_steps": 3}
+
+
+@pytest.fixture(scope="module")
+def trained(curve_log: DriveLog) -> SoacCalibrator:
+    cal = SoacCalibrator(curve_log, tiny_config(epochs=3, **RESTARTS))
+    cal.run()
+    return cal
+
+
+def _with(cal: SoacCalibrator, **update: object) -> SoacCalibrator:
+    cal.cfg = cal.cfg.model_copy(update=update)
+    return cal
+
+
+def test_restarts_leave_the_calibration_and_the_generators_as_they_were(
+    trained: SoacCalibrator,
+) -> None:
+    calib = {k: v.clone() for k, v in trained.calib.state_dict().items()}
+    rng = torch.get_rng_state()
+    r = restart_spread(trained, "cam_front_left")
+    assert r is not None
+    assert 0 < r.starts <= 16 and 0 <= r.far_rivals <= r.rivals <= r.starts
+    assert r.spread.translation_cm is not None and r.spread.translation_cm >= 0
+    assert r.loss > 0 and r.best_loss > 0
+    for k, v in trained.calib.state_dict().items():
+        assert torch.equal(v, calib[k]), k
+    assert torch.equal(torch.get_rng_state(), rng)
+    assert all(p.requires_grad for r in trained.renderers.values() for p in r.parameters())
+
+
+def test_the_reference_and_a_run_without_restarts_get_none(curve_log: DriveLog) -> None:
+    cal = SoacCalibrator(curve_log, tiny_config(epochs=1, quality_restart_distances_m=()))
+    assert restart_spread(cal, "cam_front_left") is None
+    cal2 = SoacCalibrator(curve_log, tiny_config(epochs=1, **RESTARTS))
+    assert restart_spread(cal2, curve_log.reference) is None
+
+
+def test_a_rival_lies_inside_the_estimates_sigma_region() -> None:
+    # 200 patches, 3 sigma: up to 9/200 = 4.5% above the estimate's loss.
+    assert is_rival(0.0104, 0.01, 200, 3.0)
+    assert not is_rival(0.0105, 0.01, 200, 3.0)
+    assert is_rival(0.009, 0.01, 200, 3.0)
+    assert is_rival(0.0105, 0.01, 100, 3.0)
+
+
+def test_rivals_bound_the_uncertainty_from_below(trained: SoacCalibrator) -> None:
+    wide = restart_spread(_with(trained, quality_restart_sigmas=1e4), "cam_front_left")
+    strict = restart_spread(_with(trained, quality_restart_sigmas=1e-3), "cam_front_left")
+    assert wide is not None and strict is not None
+    assert wide.rivals == wide.starts and wide.far_rivals == 8 and not wide.localised
+    assert strict.rivals <= wide.rivals
+    # Divided by sigmas: a rival at distance d says one sigma is at least d / sigmas.
+    assert strict.spread.translation_cm is not None and wide.spread.translation_cm is not None
+    assert wide.spread.translation_cm < 0.1
+
+
+def test_an_estimate_not_localised_is_unreliable_with_the_priors_bound(
+    trained: SoacCalibrator,
+) -> None:
+    cfg = trained.cfg
+    quality, _ = assess(_with(trained, quality_restart_sigmas=1e4))
+    for cid in ("cam_front_left", "cam_front_right"):
+        q = SensorQuality.model_validate(quality[cid])
+        assert q.verdict == "unreliable" and q.reasons[0].startswith("not localised")
+        assert q.prior_bound is not None and q.prior_bound.rotation_deg is not None
+        assert q.prior_bound.rotation_deg >= cfg.rotation_prior_sigma_deg
+        assert q.uncertainty.translation_cm is not None
+        assert q.uncertainty.translation_cm >= cfg.translation_prior_sigma_cm
+    assert SensorQuality.model_validate(quality["lidar_top"]).prior_bound is None
+    # A localised estimate has no such bound.
+    quality, _ = assess(_with(trained, quality_restart_sigmas=1e-3))
+    q = SensorQuality.model_validate(quality["cam_front_left"])
+    assert q.restart_spread is not None
+    if restart_spread(trained, "cam_front_left").localised:  # type: ignore[union-attr]
+        assert q.prior_bound is None
+        assert not any(r.startswith("not localised") for r in q.reasons)
+    trained.cfg = cfg
+
+
+def test_a_restart_that_fits_clearly_better_makes_the_camera_unreliable() -> None:
+    spread = Spread(rotation_deg=1.0, translation_cm=20.0, time_ms=5.0)
+    worse = Restarts((0.5, 1.0), 16, 3, 0, spread, 3.0, loss=0.03, best_loss=0.028, best_cm=60.0)
+    assert _better_minimum(worse, 0.2) is None
+    better = Restarts((0.5, 1.0), 16, 3, 0, spread, 3.0, loss=0.03, best_loss=0.02, best_cm=95.0)
+    note = _better_minimum(better, 0.2)
+    assert note is not None and "95 cm away fits clearly better" in note
+
+
+def test_a_stop_during_the_restarts_is_honoured_with_the_run_as_it_was(
+    trained: SoacCalibrator,
+) -> None:
+    calib = {k: v.clone() for k, v in trained.calib.state_dict().items()}
+    asked = [0]
+
+    def stop() -> bool:
+        asked[0] += 1
+        return asked[0] > 3
+
+    with pytest.raises(CalibrationStopped):
+        assess(trained, should_stop=stop)
+    for k, v in trained.calib.state_dict().items():
+        assert torch.equal(v, calib[k]), k
