@@ -8,7 +8,7 @@ from typing import Any
 
 from soac.calib.config import CalibConfig, make_config
 from soac.calib.moisst import MoisstCalibrator
-from soac.calib.progress import ProgressCallback, StopCallback
+from soac.calib.progress import ProgressCallback, ProgressEvent, StopCallback
 from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import build_result
 from soac.log.drivelog import DriveLog
@@ -42,10 +42,31 @@ def calibrate(
     estimate = calibrator.run(progress, should_stop, checkpoint_dir, resume)
     quality: dict[str, dict[str, Any]] = {}
     trust: dict[str, Any] = {}
+
+    def emit(phase: str, message: str) -> None:
+        if progress is not None:
+            steps = config.total_steps
+            progress(
+                ProgressEvent(
+                    phase,
+                    config.epochs,
+                    config.epochs,
+                    steps,
+                    steps,
+                    time.perf_counter() - start,
+                    dict(calibrator.losses),
+                    calibrator.estimates_json(),
+                    message,
+                )
+            )
+
     if config.quality:
         from soac.trust.assess import assess
 
+        # The assessment's restarts take a minute or two on a CPU; say what is going on.
+        emit("assess", "checking the result: probes and restarts")
         quality, trust = assess(calibrator, should_stop)
+    emit("done", "")
     return build_result(
         log,
         estimate,

@@ -10,7 +10,8 @@ from typing import Any
 @dataclass
 class ProgressEvent:
     phase: str
-    """``setup``, ``train``, ``checkpoint`` or ``done``."""
+    """``setup``, ``train``, ``checkpoint``, ``trained`` (the optimizer's last step),
+    ``assess`` (the quality assessment after it) and ``done``."""
     epoch: int
     epochs: int
     step: int

@@ -419,5 +419,5 @@ class Calibrator(ABC):
                 last = time.perf_counter()
         # The evidence and previews that follow render with every level.
         self.set_coarse_to_fine(None)
-        emit("done")
+        emit("trained")
         return self.calib.estimate()

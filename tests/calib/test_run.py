@@ -25,11 +25,14 @@ def test_runs_and_reports(small_log: DriveLog, method: str) -> None:
     assert set(result.sensors) == {s.id for s in small_log.manifest.sensors}
     assert result.sensors[small_log.reference].translation == [0.0, 0.0, 0.0]
     phases = [e.phase for e in events]
-    assert phases[0] == "setup" and phases[-1] == "done"
-    assert events[-1].step == events[-1].steps == 6
-    assert events[-1].fraction == 1.0
-    assert set(events[-1].estimates) == {"cam_front_left", "cam_front_right", "lidar_top"}
-    assert any(k.startswith("nerf/") for k in events[-1].losses)
+    # Training ends with "trained"; the quality assessment after it says so too.
+    assert phases[0] == "setup" and phases[-3:] == ["trained", "assess", "done"]
+    done = events[-1]
+    assert done.step == done.steps == 6 and events[-3].step == 6
+    assert done.fraction == 1.0
+    assert set(done.estimates) == {"cam_front_left", "cam_front_right", "lidar_top"}
+    assert events[-3].estimates == done.estimates
+    assert any(k.startswith("nerf/") for k in done.losses)
     moved = [r.change_from_prior for sid, r in result.sensors.items() if sid != small_log.reference]
     assert any(c.rotation_deg > 0 for c in moved)
 
