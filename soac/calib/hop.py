@@ -81,34 +81,39 @@ def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in module.named_parameters()}
 
 
-def descend(
-    cal: SoacCalibrator,
-    cid: str,
-    lr: dict[str, float],
-    usable: list[str],
-    gen: torch.Generator,
-    should_stop: StopCallback | None,
-    steps: int | None = None,
-    decay_to: float = 1.0,
-) -> None:
-    """``steps`` (``cfg.hop_steps``) registration steps of camera ``cid`` alone from where
-    it is, the learning rates ``lr`` falling exponentially to ``decay_to`` times them."""
+@dataclass(frozen=True)
+class Descent:
+    """How a camera is registered alone from a start, the fields frozen."""
+
+    lr: dict[str, float]
+    """Adam's learning rate per correction kind (``rotation``, ``translation``, ``time``)."""
+    usable: list[str]
+    """The NeRFs it may register against."""
+    gen: torch.Generator
+    """Draws its patches."""
+    should_stop: StopCallback | None
+    steps: int
+    decay_to: float
+    """The learning rates fall exponentially to this share of ``lr`` over the steps."""
+
+
+def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
+    """``how.steps`` registration steps of camera ``cid`` alone from where it is."""
     cfg = cal.cfg
-    steps = cfg.hop_steps if steps is None else steps
     opt = torch.optim.Adam(
         [
-            {"params": params, "lr": lr[kind]}
+            {"params": params, "lr": how.lr[kind]}
             for kind, params in cal.calib.parameter_groups([cid]).items()
             if params
         ]
     )
-    decay = torch.optim.lr_scheduler.ExponentialLR(opt, decay_to ** (1 / max(steps, 1)))
-    for _ in range(steps):
-        if should_stop is not None and should_stop():
+    decay = torch.optim.lr_scheduler.ExponentialLR(opt, how.decay_to ** (1 / max(how.steps, 1)))
+    for _ in range(how.steps):
+        if how.should_stop is not None and how.should_stop():
             raise HopStopped
-        patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, gen)
+        patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen)
         opt.zero_grad(set_to_none=True)
-        reg = cal.camera_registration(cid, patches, usable)
+        reg = cal.camera_registration(cid, patches, how.usable)
         if reg is None:
             return
         reg.loss.backward()
@@ -127,12 +132,7 @@ def descend_from(
     cid: str,
     t_start: torch.Tensor,
     offset: tuple[float, float],
-    lr: dict[str, float],
-    usable: list[str],
-    gen: torch.Generator,
-    should_stop: StopCallback | None,
-    steps: int | None = None,
-    decay_to: float = 1.0,
+    how: Descent,
 ) -> None:
     """Camera ``cid``'s translation set to ``t_start`` ``(3,)`` moved by ``offset`` along
     the reference camera's x and z, then :func:`descend` from there."""
@@ -140,7 +140,7 @@ def descend_from(
     target[0] += offset[0]
     target[2] += offset[1]
     cal.calib.set_translation(cid, target)
-    descend(cal, cid, lr, usable, gen, should_stop, steps, decay_to)
+    descend(cal, cid, how)
 
 
 def _hop_camera(
@@ -164,9 +164,10 @@ def _hop_camera(
     restore = corr.load_state_dict
 
     best: tuple[float, tuple[float, float], dict[str, torch.Tensor]] | None = None
+    how = Descent(lr, usable, gen, should_stop, cfg.hop_steps, 1.0)
     for offset in starts(cfg.hop_distances_m):
         restore(start)
-        descend_from(cal, cid, t_start, offset, lr, usable, gen, should_stop)
+        descend_from(cal, cid, t_start, offset, how)
         loss, rays = probe_loss(cal, cid, probe, usable)
         if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
             best = (loss, offset, snapshot(corr))

@@ -36,6 +36,7 @@ import torch
 from soac.calib.dataset import sample_patches
 from soac.calib.hop import (
     MIN_RAY_SHARE,
+    Descent,
     HopStopped,
     descend_from,
     probe_loss,
@@ -131,6 +132,7 @@ def restart_spread(
         "time": cfg.lr_calib_start * cfg.lr_time_scale,
     }
     decay_to = cfg.lr_calib_end / cfg.lr_calib_start
+    how = Descent(lr, usable, gen, should_stop, cfg.quality_restart_steps, decay_to)
     cal._set_fields_trainable(False)
     try:
         base, base_rays = probe_loss(cal, cid, probe, usable)
@@ -142,10 +144,7 @@ def restart_spread(
         best = (math.inf, 0.0)
         for dist, offset in ((d, o) for d in distances for o in starts((d,))):
             corr.load_state_dict(start)
-            descend_from(
-                cal, cid, t_start, offset, lr, usable, gen, should_stop,
-                cfg.quality_restart_steps, decay_to,
-            )  # fmt: skip
+            descend_from(cal, cid, t_start, offset, how)
             loss, rays = probe_loss(cal, cid, probe, usable)
             if rays < MIN_RAY_SHARE * base_rays:
                 continue
