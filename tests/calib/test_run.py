@@ -84,8 +84,9 @@ def test_a_finished_run_is_reassessed_without_retraining(
         resume=True,
         progress=events.append,
     )
-    # Set up at the checkpoint's last step and done: not a single step ran again.
-    assert [e.phase for e in events] == ["setup", "done"]
+    # Set up at the checkpoint's last step, then straight to the assessment: not a single
+    # training step ran again.
+    assert [e.phase for e in events] == ["setup", "trained", "assess", "done"]
     assert events[0].step == events[0].steps
     lidar, cam = "lidar_top", "cam_front_left"
     assert again.sensors[lidar].translation == first.sensors[lidar].translation
