@@ -215,8 +215,10 @@ def assess(
         hidden = _hidden_by_time(obs, cfg.time_prior_sigma_ms) if not learn_time else None
         restarts = _restarts(cal, sid, should_stop)
         change = _between(estimate[sid], cal.priors[sid], learn_time)
-        bound = _prior_bound(change, cfg) if restarts and not restarts.localised else None
-        extra = [t for t in (hidden, restarts and restarts.spread, bound) if t is not None]
+        localised = restarts is None or restarts.localised
+        bound = None if localised else _prior_bound(change, cfg)
+        rivals = restarts.spread if restarts is not None else None
+        extra = [t for t in (hidden, rivals, bound) if t is not None]
         terms = (statistical, offset, moved, *extra)
         uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
@@ -263,7 +265,7 @@ def assess(
             statistical=statistical,
             optimum_offset=offset,
             time_compensation=hidden,
-            restart_spread=restarts.spread if restarts is not None else None,
+            restart_spread=rivals,
             prior_bound=bound,
             uncertainty=uncertainty,
             time_offset=_time_state(cal, sid),  # type: ignore[arg-type]
