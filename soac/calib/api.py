@@ -8,7 +8,7 @@ from typing import Any
 
 from soac.calib.config import CalibConfig, make_config
 from soac.calib.moisst import MoisstCalibrator
-from soac.calib.progress import ProgressCallback, ProgressEvent, StopCallback
+from soac.calib.progress import ProgressCallback, StopCallback
 from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import build_result
 from soac.log.drivelog import DriveLog
@@ -45,20 +45,7 @@ def calibrate(
 
     def emit(phase: str, message: str) -> None:
         if progress is not None:
-            steps = config.total_steps
-            progress(
-                ProgressEvent(
-                    phase,
-                    config.epochs,
-                    config.epochs,
-                    steps,
-                    steps,
-                    time.perf_counter() - start,
-                    dict(calibrator.losses),
-                    calibrator.estimates_json(),
-                    message,
-                )
-            )
+            progress(calibrator.progress_event(phase, time.perf_counter() - start, message))
 
     if config.quality:
         from soac.trust.assess import assess

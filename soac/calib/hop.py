@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -182,6 +184,22 @@ def _hop_camera(
     return Hop(cid, epoch, best[1], base, best[0], 100 * float(moved.norm()))
 
 
+@contextmanager
+def frozen_and_unseen(cal: SoacCalibrator) -> Iterator[None]:
+    """The fields frozen inside, and the torch generators (CPU, and CUDA where the run is
+    on it) as they were before, afterwards: what runs inside leaves the run's draws alone."""
+    torch_state = torch.get_rng_state()
+    cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
+    cal._set_fields_trainable(False)
+    try:
+        yield
+    finally:
+        torch.set_rng_state(torch_state)
+        if cuda_state is not None:
+            torch.cuda.set_rng_state_all(cuda_state)
+        cal._set_fields_trainable(True)
+
+
 def basin_hop(
     cal: SoacCalibrator, epoch: int, should_stop: StopCallback | None = None
 ) -> list[Hop] | None:
@@ -191,27 +209,20 @@ def basin_hop(
     before it began (a resume runs it again, the same way)."""
     usable = cal.usable_nerfs(epoch)
     gen = torch.Generator().manual_seed(cal.cfg.seed + HOP_SEED_OFFSET + epoch)
-    torch_state = torch.get_rng_state()
-    cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
     calib_state = copy.deepcopy(cal.calib.state_dict())
     opt_state = copy.deepcopy(cal.calib_opt.state_dict())
     lr = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
     hops: list[Hop] = []
-    cal._set_fields_trainable(False)
     try:
-        for cid in cal.cameras:
-            if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
-                continue
-            hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
-            if hop is not None:
-                hops.append(hop)
+        with frozen_and_unseen(cal):
+            for cid in cal.cameras:
+                if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
+                    continue
+                hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
+                if hop is not None:
+                    hops.append(hop)
     except HopStopped:
         cal.calib.load_state_dict(calib_state)
         cal.calib_opt.load_state_dict(opt_state)
         return None
-    finally:
-        torch.set_rng_state(torch_state)
-        if cuda_state is not None:
-            torch.cuda.set_rng_state_all(cuda_state)
-        cal._set_fields_trainable(True)
     return hops

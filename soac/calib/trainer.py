@@ -360,6 +360,20 @@ class Calibrator(ABC):
         torch.set_rng_state(state["torch_rng"])
         self.pending_epoch_end = state.get("pending_epoch_end")
 
+    def progress_event(self, phase: str, elapsed_s: float, message: str = "") -> ProgressEvent:
+        """What the run reports now: its step, losses and current estimates."""
+        return ProgressEvent(
+            phase,
+            self.epoch_of(self.step),
+            self.cfg.epochs,
+            self.step,
+            self.cfg.total_steps,
+            elapsed_s,
+            dict(self.losses),
+            self.estimates_json(),
+            message,
+        )
+
     def run(
         self,
         progress: ProgressCallback | None = None,
@@ -377,19 +391,7 @@ class Calibrator(ABC):
 
         def emit(phase: str, message: str = "") -> None:
             if progress is not None:
-                progress(
-                    ProgressEvent(
-                        phase,
-                        self.epoch_of(self.step),
-                        cfg.epochs,
-                        self.step,
-                        total,
-                        time.perf_counter() - start,
-                        dict(self.losses),
-                        self.estimates_json(),
-                        message,
-                    )
-                )
+                progress(self.progress_event(phase, time.perf_counter() - start, message))
 
         emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
         last = time.perf_counter()

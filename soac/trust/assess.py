@@ -70,13 +70,15 @@ def _restarts(cal: Calibrator, sid: str, should_stop: StopCallback | None) -> Re
     return restart_spread(cal, sid, should_stop)
 
 
-def _prior_bound(change: Spread, cfg: CalibConfig) -> Spread:
+def _prior_bound(change: Spread, cfg: CalibConfig, with_time: bool) -> Spread:
     """What is known of an estimate's error when the loss does not localise it: its change
-    from the prior plus how far the prior may be off (triangle inequality)."""
+    from the prior plus how far the prior may be off (triangle inequality); no time where
+    the offset was kept."""
+    time_ms = (change.time_ms or 0.0) + cfg.time_prior_sigma_ms if with_time else None
     return Spread(
         rotation_deg=(change.rotation_deg or 0.0) + cfg.rotation_prior_sigma_deg,
         translation_cm=(change.translation_cm or 0.0) + cfg.translation_prior_sigma_cm,
-        time_ms=None if change.time_ms is None else change.time_ms + cfg.time_prior_sigma_ms,
+        time_ms=time_ms,
     )
 
 
@@ -214,9 +216,9 @@ def assess(
         obs = cal.time_observability.get(sid)
         hidden = _hidden_by_time(obs, cfg.time_prior_sigma_ms) if not learn_time else None
         restarts = _restarts(cal, sid, should_stop)
-        change = _between(estimate[sid], cal.priors[sid], learn_time)
+        change = _between(estimate[sid], cal.priors[sid])
         localised = restarts is None or restarts.localised
-        bound = None if localised else _prior_bound(change, cfg)
+        bound = None if localised else _prior_bound(change, cfg, learn_time)
         rivals = restarts.spread if restarts is not None else None
         extra = [t for t in (hidden, rivals, bound) if t is not None]
         terms = (statistical, offset, moved, *extra)
@@ -238,7 +240,7 @@ def assess(
             overlap_fraction=ev.overlap_fraction,
             uncertainty=uncertainty,
             last_epoch_change=moved,
-            change_from_prior=_between(estimate[sid], cal.priors[sid]),
+            change_from_prior=change,
             not_localised=_not_localised(restarts, bound),
             at_bound=cal.calib.at_bound(sid),
             time_kept=not learn_time,

@@ -39,6 +39,7 @@ from soac.calib.hop import (
     Descent,
     HopStopped,
     descend_from,
+    frozen_and_unseen,
     probe_loss,
     snapshot,
     starts,
@@ -117,8 +118,6 @@ def restart_spread(
         return None
     sigmas = cfg.quality_restart_sigmas
     gen = torch.Generator().manual_seed(cfg.seed + RESTART_SEED_OFFSET)
-    torch_state = torch.get_rng_state()
-    cuda_state = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
     calib_state = copy.deepcopy(cal.calib.state_dict())
     corr = cal.calib.corrections[cid]
     start = snapshot(corr)
@@ -133,37 +132,33 @@ def restart_spread(
     }
     decay_to = cfg.lr_calib_end / cfg.lr_calib_start
     how = Descent(lr, usable, gen, should_stop, cfg.quality_restart_steps, decay_to)
-    cal._set_fields_trainable(False)
     try:
-        base, base_rays = probe_loss(cal, cid, probe, usable)
-        if base_rays == 0:
-            return None
-        t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
-        counted, rivals, far_rivals = 0, 0, 0
-        far = [0.0, 0.0, 0.0]
-        best = (math.inf, 0.0)
-        for dist, offset in ((d, o) for d in distances for o in starts((d,))):
-            corr.load_state_dict(start)
-            descend_from(cal, cid, t_start, offset, how)
-            loss, rays = probe_loss(cal, cid, probe, usable)
-            if rays < MIN_RAY_SHARE * base_rays:
-                continue
-            counted += 1
-            rot, tr, dt = pose_difference(cal.calib.estimate()[cid], here)
-            if loss < best[0]:
-                best = (loss, 100 * tr)
-            if is_rival(loss, base, n, sigmas):
-                rivals += 1
-                far_rivals += dist == distances[-1]
-                far = [max(far[0], rot), max(far[1], 100 * tr), max(far[2], 1e3 * dt)]
+        with frozen_and_unseen(cal):
+            base, base_rays = probe_loss(cal, cid, probe, usable)
+            if base_rays == 0:
+                return None
+            t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
+            counted, rivals, far_rivals = 0, 0, 0
+            far = [0.0, 0.0, 0.0]
+            best = (math.inf, 0.0)
+            for dist, offset in ((d, o) for d in distances for o in starts((d,))):
+                corr.load_state_dict(start)
+                descend_from(cal, cid, t_start, offset, how)
+                loss, rays = probe_loss(cal, cid, probe, usable)
+                if rays < MIN_RAY_SHARE * base_rays:
+                    continue
+                counted += 1
+                rot, tr, dt = pose_difference(cal.calib.estimate()[cid], here)
+                if loss < best[0]:
+                    best = (loss, 100 * tr)
+                if is_rival(loss, base, n, sigmas):
+                    rivals += 1
+                    far_rivals += dist == distances[-1]
+                    far = [max(far[0], rot), max(far[1], 100 * tr), max(far[2], 1e3 * dt)]
     except HopStopped:
         raise CalibrationStopped(cal.step) from None
     finally:
         cal.calib.load_state_dict(calib_state)
-        torch.set_rng_state(torch_state)
-        if cuda_state is not None:
-            torch.cuda.set_rng_state_all(cuda_state)
-        cal._set_fields_trainable(True)
     if counted == 0:
         return None
     return Restarts(
