@@ -4,8 +4,11 @@ fixed errors, every method on every seed, per-sensor medians."""
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +33,12 @@ class BenchSpec:
     device: str = "auto"
     overrides: dict[str, Any] = field(default_factory=dict)
     """Config fields set on top of ``preset`` for every method and seed."""
+    first_seed: int = 0
+    """The seeds are ``first_seed`` to ``first_seed + seeds - 1``: a bench split across
+    machines or sessions perturbs each seed exactly as the whole one would."""
+    jobs: int = 1
+    """Runs at once, each in its own process with ``cpu_count // jobs`` torch threads.
+    The runs are independent, and one run leaves cores idle between its small kernels."""
 
 
 def initial_error(spec: BenchSpec) -> SensorError:
@@ -56,50 +65,42 @@ def run_protocol(
         generate(log_dir, spec.synth)
         log_line(f"synthetic log {log_dir} in {time.perf_counter() - t:.1f} s")
     clean = read_log(log_dir)
-    _, truth = calibration_from("ground-truth", clean)
-    runs: dict[str, list[dict[str, SensorError]]] = {m: [] for m in spec.methods}
-    records = []
-    for seed in range(spec.seeds):
-        manifest = perturb_manifest(
-            clean.manifest, spec.rotation_deg, spec.translation_m, spec.time_ms, seed
-        )
+    seeds = range(spec.first_seed, spec.first_seed + spec.seeds)
+    for seed in seeds:
         seed_dir = out / f"seed{seed}"
         if not (seed_dir / "manifest.json").is_file():
+            manifest = perturb_manifest(
+                clean.manifest, spec.rotation_deg, spec.translation_m, spec.time_ms, seed
+            )
             copy_log(clean, seed_dir, manifest)
-        log = read_log(seed_dir)
-        for method in spec.methods:
-            cfg = make_config(
-                spec.preset,
-                {**spec.overrides, "method": method, "device": spec.device, "seed": seed},
-            )
-            result = calibrate(log, cfg)
-            errors = calibration_errors(
-                {k: r.pose() for k, r in result.sensors.items()}, truth, clean.reference
-            )
-            runs[method].append(errors)
-            (out / f"result_{method}_seed{seed}.json").write_text(
-                json.dumps(result.model_dump(mode="json"), indent=2)
-            )
-            records.append(
-                {
-                    "seed": seed,
-                    "method": method,
-                    "runtime_s": result.runtime_s,
-                    "device": result.device,
-                    "errors": errors_json(errors),
-                }
-            )
-            worst = max(errors.values(), key=lambda e: e.rotation_deg)
-            log_line(
-                f"seed {seed} {method}: {result.runtime_s:.0f} s, worst sensor "
-                f"{worst.rotation_deg:.2f}° / "
-                f"{max(e.translation_cm for e in errors.values()):.1f} cm / "
-                f"{max(e.time_ms for e in errors.values()):.1f} ms"
-            )
+    tasks = [(seed, method) for seed in seeds for method in spec.methods]
+    if spec.jobs > 1:
+        threads = max(1, (os.cpu_count() or 1) // spec.jobs)
+        # spawn, not fork: a forked child inherits torch's thread pool in whatever state
+        # the parent left it, and CUDA cannot be initialised again after a fork.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(spec.jobs, mp_context=ctx) as pool:
+            futures = [
+                pool.submit(_run_one, spec, seed, method, out, threads) for seed, method in tasks
+            ]
+            done = []
+            for f in futures:
+                done.append(f.result())
+                log_line(done[-1][2])
+    else:
+        done = []
+        for seed, method in tasks:
+            done.append(_run_one(spec, seed, method, out, None))
+            log_line(done[-1][2])
+    runs: dict[str, list[dict[str, SensorError]]] = {m: [] for m in spec.methods}
+    for (_, method), (_, errors, _) in zip(tasks, done, strict=True):
+        runs[method].append(errors)
+    records = [record for record, _, _ in done]
     medians = {m: errors_json(median_errors(r)) for m, r in runs.items()}
     summary = {
         "spec": {
             "seeds": spec.seeds,
+            "first_seed": spec.first_seed,
             "methods": list(spec.methods),
             "preset": spec.preset,
             "overrides": spec.overrides,
@@ -116,6 +117,45 @@ def run_protocol(
 
     box_plots(runs, initial_error(spec), out / "boxplots.png")
     return summary
+
+
+def _run_one(
+    spec: BenchSpec, seed: int, method: str, out: Path, threads: int | None
+) -> tuple[dict[str, Any], dict[str, SensorError], str]:
+    """One method on one seed: writes its result file; returns its record, its errors and
+    its log line."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    clean = read_log(out / "log")
+    _, truth = calibration_from("ground-truth", clean)
+    log = read_log(out / f"seed{seed}")
+    cfg = make_config(
+        spec.preset, {**spec.overrides, "method": method, "device": spec.device, "seed": seed}
+    )
+    result = calibrate(log, cfg)
+    errors = calibration_errors(
+        {k: r.pose() for k, r in result.sensors.items()}, truth, clean.reference
+    )
+    (out / f"result_{method}_seed{seed}.json").write_text(
+        json.dumps(result.model_dump(mode="json"), indent=2)
+    )
+    record = {
+        "seed": seed,
+        "method": method,
+        "runtime_s": result.runtime_s,
+        "device": result.device,
+        "errors": errors_json(errors),
+    }
+    worst = max(errors.values(), key=lambda e: e.rotation_deg)
+    line = (
+        f"seed {seed} {method}: {result.runtime_s:.0f} s, worst sensor "
+        f"{worst.rotation_deg:.2f}° / "
+        f"{max(e.translation_cm for e in errors.values()):.1f} cm / "
+        f"{max(e.time_ms for e in errors.values()):.1f} ms"
+    )
+    return record, errors, line
 
 
 def markdown_table(

@@ -15,6 +15,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="SOAC vs MOISST over seeds; field throughput")
     p.add_argument("--out", type=Path, default=Path("bench-output"))
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument(
+        "--first-seed", type=int, default=0, help="seeds FIRST to FIRST+SEEDS-1 (default 0)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="runs at once, each in its own process with cores/JOBS threads (default 1)",
+    )
     p.add_argument("--methods", default="soac,moisst")
     p.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
     p.add_argument("--cameras", type=int, choices=(3, 5), default=3)
@@ -93,7 +102,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     import torch
 
     overrides = read_overrides(args)
+    if args.seeds < 1 or args.first_seed < 0 or args.jobs < 1:
+        raise CommandError("--seeds and --jobs must be at least 1, --first-seed at least 0")
     if args.trust:
+        if args.jobs != 1 or args.first_seed != 0:
+            raise CommandError("--jobs and --first-seed are for the protocol bench, not --trust")
         args.out.mkdir(parents=True, exist_ok=True)
         return cmd_trust(args, overrides)
     from soac.bench.plots import throughput_plot
@@ -120,6 +133,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     w, h = parse_size(args.size)
     spec = BenchSpec(
         seeds=args.seeds,
+        first_seed=args.first_seed,
+        jobs=args.jobs,
         methods=tuple(args.methods.split(",")),
         preset=args.preset,
         device=args.device,

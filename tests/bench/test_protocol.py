@@ -39,6 +39,29 @@ def test_the_protocol_runs_every_method_on_every_seed_with_the_overrides(tmp_pat
     assert "| soac | overall |" in (tmp_path / "summary.md").read_text()
 
 
+def test_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: Path) -> None:
+    spec = BenchSpec(
+        seeds=2,
+        first_seed=3,
+        methods=("soac",),
+        preset="paper",
+        device="cpu",
+        synth=BASE,
+        overrides={**TINY_OVERRIDES, "quality": False},
+    )
+    serial = run_protocol(spec, tmp_path / "serial", log_line=lambda _: None)
+    lines: list[str] = []
+    parallel = run_protocol(
+        BenchSpec(**{**spec.__dict__, "jobs": 2}), tmp_path / "parallel", log_line=lines.append
+    )
+    assert [r["seed"] for r in parallel["runs"]] == [3, 4]
+    assert [r["errors"] for r in parallel["runs"]] == [r["errors"] for r in serial["runs"]]
+    assert parallel["medians"] == serial["medians"]
+    assert parallel["spec"]["first_seed"] == 3
+    assert sum("seed 3 soac" in line or "seed 4 soac" in line for line in lines) == 2
+    assert sorted(p.name for p in (tmp_path / "parallel").glob("seed*")) == ["seed3", "seed4"]
+
+
 @pytest.mark.parametrize(
     ("content", "named"), [('{"epochs": 0}', "epochs"), ("[1]", "JSON object"), ("{", "JSON")]
 )
