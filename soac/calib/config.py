@@ -106,6 +106,10 @@ class CalibConfig(BaseModel):
     """Weight of the depth smoothness loss."""
     w_interlevel: float = 1.0
     """Weight of the proposal (interlevel) loss."""
+    w_distortion: float = Field(0.0, ge=0)
+    """Weight of Mip-NeRF 360's distortion loss on camera rays while the NeRFs train (in the
+    sampler's normalised spacing; nerfacto uses 0.002): it pulls each ray's weight into one
+    surface. 0 is the paper's losses alone."""
 
     translation_bound_m: float = Field(2.0, gt=0)
     """Translation corrections are bounded by a scaled sigmoid to this (per axis)."""

@@ -232,7 +232,7 @@ class SoacCalibrator(Calibrator):
         for cid, renderer in self.renderers.items():
             out = self.render_patches(renderer, cid, patches[cid], detach_pose=True)
             loss, l2 = self.patch_loss(out, patches[cid])
-            total = total + loss + cfg.w_interlevel * out.interlevel
+            total = total + loss + self.field_regularizer(out)
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
             for lid in depth_teachers if cid in self.lidar_nerfs else ():

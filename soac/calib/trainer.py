@@ -203,6 +203,15 @@ class Calibrator(ABC):
         o, d = camera_rays(poses, cam, batch)
         return renderer(o, d, train=True, interlevel=interlevel)
 
+    def field_regularizer(self, out: RenderOutput) -> torch.Tensor:
+        """What a camera batch adds to the NeRFs' own loss while they train: the proposal
+        loss, and the distortion loss where it is on. Never in registration."""
+        cfg = self.cfg
+        reg = cfg.w_interlevel * out.interlevel
+        if cfg.w_distortion > 0:
+            reg = reg + cfg.w_distortion * losses.distortion(out.edges, out.weights)
+        return reg
+
     def patch_loss(
         self, out: RenderOutput, batch: PatchBatch, valid: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, float]:

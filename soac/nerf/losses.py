@@ -1,4 +1,5 @@
-"""Losses: photometric L2, patch DSSIM, LiDAR depth L1, depth smoothness (RegNeRF)."""
+"""Losses: photometric L2, patch DSSIM, LiDAR depth L1, depth smoothness (RegNeRF),
+distortion (Mip-NeRF 360)."""
 
 from __future__ import annotations
 
@@ -103,3 +104,24 @@ def surface_miss(
     if weights.numel() == 0:
         return weights.sum()
     return (1.0 - surface_hit(weights, distances, target, width)).mean()
+
+
+def distortion(edges: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Mip-NeRF 360's distortion loss, the mean over rays of ``(R, S)`` ``weights`` on
+    intervals with ``(R, S + 1)`` ``edges`` (normalised spacing).
+
+    ``sum_ij w_i w_j |m_i - m_j| + sum_i w_i^2 (e_i+1 - e_i) / 3`` is smallest when a ray's
+    weight sits in one short interval: a surface, not a half-transparent fog spread in
+    depth, which looks right from the views it was fitted to and wrong from any other.
+    """
+    if weights.dim() != 2 or edges.shape != (weights.shape[0], weights.shape[1] + 1):
+        raise ValueError(
+            f"distortion: weights {tuple(weights.shape)} must be (R, S) and edges "
+            f"{tuple(edges.shape)} (R, S + 1)"
+        )
+    if weights.numel() == 0:
+        return weights.sum()
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    width = edges[:, 1:] - edges[:, :-1]
+    inter = weights[:, :, None] * weights[:, None, :] * (mid[:, :, None] - mid[:, None, :]).abs()
+    return (inter.sum((1, 2)) + (weights**2 * width).sum(-1) / 3.0).mean()

@@ -30,6 +30,9 @@ class RenderOutput:
     """Scalar proposal loss."""
     distances: torch.Tensor
     """``(R, S)`` metres along each ray of the fine samples' midpoints (detached)."""
+    edges: torch.Tensor
+    """``(R, S + 1)`` the fine samples' interval edges in the sampler's normalised spacing
+    ``[0, 1]`` (detached)."""
 
 
 def guide_half_width(range_m: torch.Tensor) -> torch.Tensor:
@@ -153,4 +156,6 @@ class VolumeRenderer(nn.Module):
         if train and interlevel:
             for s_p, w_p in history:
                 loss = loss + interlevel_loss(s_fine, w, s_p, w_p)
-        return RenderOutput(color, depth, acc, w, x.detach(), trans.detach(), loss, mid.detach())
+        return RenderOutput(
+            color, depth, acc, w, x.detach(), trans.detach(), loss, mid.detach(), s_fine.detach()
+        )

@@ -273,6 +273,22 @@ def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
     assert _differ(*states)
 
 
+@pytest.mark.parametrize("cls", [SoacCalibrator, MoisstCalibrator])
+def test_distortion_weight_reaches_the_nerfs_and_not_the_registration(
+    small_log: DriveLog, cls: type
+) -> None:
+    states = []
+    calib = []
+    for w in (0.0, 0.5):
+        # Warm-up only: the calibration stays at the priors, so only the fields can differ.
+        cal = cls(small_log, tiny_config(warmup_epochs=2, w_distortion=w))
+        cal.run()
+        states.append(_nerfs(cal) if cls is SoacCalibrator else {"nerf": cal.renderer.state_dict()})
+        calib.append({k: v.detach().clone() for k, v in cal.calib.named_parameters()})
+    assert _differ(*states)
+    assert all(torch.equal(calib[0][k], calib[1][k]) for k in calib[0])
+
+
 class _LidarPathRecorder(SoacCalibrator):
     """Records which NeRFs the LiDAR is rendered through, per step kind."""
 

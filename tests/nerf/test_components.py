@@ -231,3 +231,35 @@ def test_seen_space_limits_where_the_renderer_finds_density() -> None:
     assert float(free.acc.min()) > 0
     assert float(nothing.acc.abs().max()) == 0.0
     assert torch.allclose(everything.acc, free.acc) and torch.allclose(everything.rgb, free.rgb)
+
+
+def test_distortion_matches_its_definition_and_prefers_one_surface_to_a_fog() -> None:
+    edges = torch.tensor([[0.0, 0.1, 0.3, 0.6, 1.0]])
+    w = torch.tensor([[0.1, 0.4, 0.3, 0.2]])
+    mid = (edges[0, 1:] + edges[0, :-1]) / 2
+    width = edges[0, 1:] - edges[0, :-1]
+    by_hand = (
+        sum(float(w[0, i] * w[0, j] * (mid[i] - mid[j]).abs()) for i in range(4) for j in range(4))
+        + float((w[0] ** 2 * width).sum()) / 3
+    )
+    assert float(losses.distortion(edges, w)) == pytest.approx(by_hand, rel=1e-6)
+    # The same total weight: all in one interval against spread over the ray.
+    surface = torch.tensor([[0.0, 0.0, 0.9, 0.0]])
+    fog = torch.full((1, 4), 0.225)
+    assert float(losses.distortion(edges, surface)) < float(losses.distortion(edges, fog))
+    # Its gradient moves weight from the far intervals towards where most of it is.
+    w = w.clone().requires_grad_(True)
+    losses.distortion(edges, w).backward()
+    assert w.grad is not None and float(w.grad[0, 3]) > float(w.grad[0, 1])
+    with pytest.raises(ValueError, match="edges"):
+        losses.distortion(edges[:, :-1], w)
+
+
+def test_renderer_gives_the_edges_of_its_fine_samples() -> None:
+    r = _renderer()
+    d = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    out = r(torch.zeros(5, 3), d, guide_m=torch.full((5,), 4.0), guide_samples=4)
+    assert out.edges.shape == (5, out.weights.shape[1] + 1)
+    assert bool((out.edges[:, 1:] >= out.edges[:, :-1]).all())
+    assert float(out.edges.min()) >= 0.0 and float(out.edges.max()) <= 1.0
+    assert float(losses.distortion(out.edges, out.weights)) >= 0.0
