@@ -368,6 +368,10 @@ class Calibrator(ABC):
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.pending_epoch_end = state.get("pending_epoch_end")
+        if self.step > 0:
+            # The schedules as the last step left them: a finished run resumed for its
+            # assessment renders with the sampling it ended with, not a fresh renderer's.
+            self.prepare_step(self.step - 1)
 
     def progress_event(self, phase: str, elapsed_s: float, message: str = "") -> ProgressEvent:
         """What the run reports now: its step, losses and current estimates."""

@@ -273,6 +273,21 @@ def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
     assert _differ(*states)
 
 
+def test_a_finished_run_resumed_renders_as_it_ended(small_log: DriveLog, tmp_path: Path) -> None:
+    # The proposal warm-up outlasts the run: it ends with sampling still half uniform.
+    cfg = tiny_config(proposal_warmup_steps=12)
+    renders = []
+    for _ in range(2):
+        cal = SoacCalibrator(small_log, cfg)
+        cal.run(checkpoint_dir=tmp_path, resume=True)
+        torch.manual_seed(0)
+        o = torch.zeros(16, 3)
+        d = torch.nn.functional.normalize(torch.randn(16, 3), dim=-1)
+        with torch.no_grad():
+            renders.append(cal.renderers[cal.reference](o, d, train=False).depth)
+    assert torch.equal(renders[0], renders[1])
+
+
 @pytest.mark.parametrize("cls", [SoacCalibrator, MoisstCalibrator])
 def test_distortion_weight_reaches_the_nerfs_and_not_the_registration(
     small_log: DriveLog, cls: type
