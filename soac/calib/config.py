@@ -182,6 +182,10 @@ class CalibConfig(BaseModel):
     lidar_delay_fraction: float = Field(0.3, ge=0, lt=1)
     """Default LiDAR delay as a fraction of the epochs (the paper's 6 of 20 on KITTI-360);
     until then the LiDAR is not used at all."""
+    polish_steps: int = Field(0, ge=0)
+    """SOAC: after the last epoch, each non-reference camera is registered this many steps
+    more against the final NeRFs, frozen (``soac/calib/polish.py``): during training it
+    trails NeRFs that every step changes. 0 ends with the last training step."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts

@@ -25,6 +25,7 @@ import torch
 
 from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
 from soac.calib.hop import basin_hop
+from soac.calib.polish import polish
 from soac.calib.progress import StopCallback
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
@@ -190,12 +191,13 @@ class SoacCalibrator(Calibrator):
         return Registration(total, per_nerf, rays)
 
     def after_epoch(self, epoch: int, should_stop: StopCallback | None) -> bool:
-        if self.cfg.hop_epoch is None or epoch != self.cfg.hop_epoch:
-            return True
-        hops = basin_hop(self, epoch, should_stop)
-        if hops is None:
-            return False
-        self.hops.extend(hops)
+        if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
+            hops = basin_hop(self, epoch, should_stop)
+            if hops is None:
+                return False
+            self.hops.extend(hops)
+        if epoch == self.cfg.epochs - 1 and self.cfg.polish_steps > 0:
+            return polish(self, should_stop)
         return True
 
     def train_step(self, step: int) -> dict[str, float]:

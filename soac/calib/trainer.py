@@ -432,6 +432,16 @@ class Calibrator(ABC):
             elif time.perf_counter() - last >= PROGRESS_EVERY_S:
                 emit("train")
                 last = time.perf_counter()
+        if self.pending_epoch_end is not None:
+            # The last epoch's end (SOAC's polish) runs once; its checkpoint says it ran.
+            self.prepare_step(self.step - 1)
+            if not self.after_epoch(self.pending_epoch_end, should_stop):
+                if checkpoint_dir is not None:
+                    ckpt.save_checkpoint(checkpoint_dir, self.state())
+                raise CalibrationStopped(self.step)
+            self.pending_epoch_end = None
+            if checkpoint_dir is not None:
+                ckpt.save_checkpoint(checkpoint_dir, self.state())
         # The evidence and previews that follow render with every level.
         self.set_coarse_to_fine(None)
         emit("trained")

@@ -1,0 +1,53 @@
+"""Polishing: the cameras registered once more against the final, frozen NeRFs.
+
+During training every registration step aims at NeRFs that the next step changes, and by
+the last epochs the calibration's learning rate is a tenth of its start: along directions
+where the loss is nearly flat the estimate trails the NeRFs it is registered against. At the
+end of bench seed 0 (cpu preset), everything else at the truth, the front-right camera's
+loss against the final reference NeRF was lowest within 1 cm of the truth along the
+reference camera's z, while its estimate sat 6.9 cm forward; 400 registration steps with
+the fields frozen took it to 3.5 cm, and from the truth the same descent stayed within 3 cm.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import TYPE_CHECKING
+
+import torch
+
+from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen
+from soac.calib.progress import StopCallback
+
+if TYPE_CHECKING:
+    from soac.calib.soac_method import SoacCalibrator
+
+POLISH_SEED_OFFSET = 104729
+
+
+def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
+    """``cfg.polish_steps`` registration steps of every non-reference camera alone, the
+    fields frozen, the learning rate falling from the run's first to its last. Returns
+    ``False`` when ``should_stop`` interrupted it, with the calibration as it was before
+    (a resume polishes again, the same way)."""
+    cfg = cal.cfg
+    usable = cal.usable_nerfs(cfg.epochs - 1)
+    lr = {
+        "rotation": cfg.lr_calib_start,
+        "translation": cfg.lr_calib_start * cfg.lr_translation_scale,
+        "time": cfg.lr_calib_start * cfg.lr_time_scale,
+    }
+    decay_to = cfg.lr_calib_end / cfg.lr_calib_start
+    gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
+    calib_state = copy.deepcopy(cal.calib.state_dict())
+    try:
+        with frozen_and_unseen(cal):
+            for cid in cal.cameras:
+                if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
+                    continue
+                how = Descent(lr, usable, gen, should_stop, cfg.polish_steps, decay_to)
+                descend(cal, cid, how)
+    except HopStopped:
+        cal.calib.load_state_dict(calib_state)
+        return False
+    return True
