@@ -262,4 +262,4 @@ def test_renderer_gives_the_edges_of_its_fine_samples() -> None:
     assert out.edges.shape == (5, out.weights.shape[1] + 1)
     assert bool((out.edges[:, 1:] >= out.edges[:, :-1]).all())
     assert float(out.edges.min()) >= 0.0 and float(out.edges.max()) <= 1.0
-    assert float(losses.distortion(out.edges, out.weights)) >= 0.0
+    assert float(losses.distortion(out.edges, out.weights).detach()) >= 0.0
