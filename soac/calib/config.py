@@ -389,6 +389,13 @@ _CPU_PRESET: dict[str, Any] = {
     # 7 of 12 epochs (now after 11 of 18): the NeRFs are sharp, and a third of the run
     # remains to settle after a hop.
     "hop_fraction": 7 / 12,
+    # The cameras trail NeRFs that every step changes, and the front-left camera of bench
+    # seed 3 ended in a second minimum (4.6° / 56 cm) that the hop did not leave. 400 steps
+    # against the frozen final NeRFs, the learning rate falling from the run's first to its
+    # last (five seeds, the same training): front-left 8.2 / 4.9 / 6.8 / 55.7 / 1.6 cm to
+    # 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm (seed 3's at 0.12°), front-right 7.0 / 3.2 / 0.7 / 4.3
+    # / 2.2 cm to 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm.
+    "polish_steps": 400,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -37,6 +37,8 @@ TINY_OVERRIDES: dict[str, object] = {
     "hop_fraction": None,
     # Nor restarts in the assessment: tests/trust/test_restarts.py asks for them.
     "quality_restart_distances_m": (),
+    # Nor a polish: tests/calib/test_polish.py asks for it.
+    "polish_steps": 0,
 }
 
 
