@@ -37,8 +37,8 @@ class BenchSpec:
     """The seeds are ``first_seed`` to ``first_seed + seeds - 1``: a bench split across
     machines or sessions perturbs each seed exactly as the whole one would."""
     jobs: int = 1
-    """Runs at once, each in its own process with ``cpu_count // jobs`` torch threads.
-    The runs are independent, and one run leaves cores idle between its small kernels."""
+    """Runs at once, each in its own process with ``cpu_count // jobs`` torch threads; the
+    runs are independent, so their estimates are those of one run at a time."""
 
 
 def initial_error(spec: BenchSpec) -> SensorError:
