@@ -30,6 +30,7 @@ from soac.calib.dataset import PatchBatch, sample_patches
 from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
+    from soac.calib.config import CalibConfig
     from soac.calib.soac_method import SoacCalibrator
 
 HOP_SEED_OFFSET = 7919
@@ -97,6 +98,33 @@ class Descent:
     steps: int
     decay_to: float
     """The learning rates fall exponentially to this share of ``lr`` over the steps."""
+
+    @classmethod
+    def over_the_run(
+        cls,
+        cfg: CalibConfig,
+        usable: list[str],
+        gen: torch.Generator,
+        should_stop: StopCallback | None,
+        steps: int,
+    ) -> Descent:
+        """From the run's first calibration learning rates (enough to come back a metre)
+        to its last, each correction kind at its scale."""
+        lr = {
+            "rotation": cfg.lr_calib_start,
+            "translation": cfg.lr_calib_start * cfg.lr_translation_scale,
+            "time": cfg.lr_calib_start * cfg.lr_time_scale,
+        }
+        return cls(lr, usable, gen, should_stop, steps, cfg.lr_calib_end / cfg.lr_calib_start)
+
+
+def registered_cameras(cal: SoacCalibrator, usable: list[str]) -> list[str]:
+    """The non-reference cameras with a NeRF among ``usable`` to register against."""
+    return [
+        cid
+        for cid in cal.cameras
+        if cid != cal.reference and any(n in usable for n in cal.camera_nerfs[cid])
+    ]
 
 
 def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
@@ -215,9 +243,7 @@ def basin_hop(
     hops: list[Hop] = []
     try:
         with frozen_and_unseen(cal):
-            for cid in cal.cameras:
-                if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
-                    continue
+            for cid in registered_cameras(cal, usable):
                 hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
                 if hop is not None:
                     hops.append(hop)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen
+from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen, registered_cameras
 from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
@@ -36,20 +36,12 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     (a resume polishes again, the same way)."""
     cfg = cal.cfg
     usable = cal.usable_nerfs(cfg.epochs - 1)
-    lr = {
-        "rotation": cfg.lr_calib_start,
-        "translation": cfg.lr_calib_start * cfg.lr_translation_scale,
-        "time": cfg.lr_calib_start * cfg.lr_time_scale,
-    }
-    decay_to = cfg.lr_calib_end / cfg.lr_calib_start
     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
+    how = Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps)
     calib_state = copy.deepcopy(cal.calib.state_dict())
     try:
         with frozen_and_unseen(cal):
-            for cid in cal.cameras:
-                if cid == cal.reference or not any(n in usable for n in cal.camera_nerfs[cid]):
-                    continue
-                how = Descent(lr, usable, gen, should_stop, cfg.polish_steps, decay_to)
+            for cid in registered_cameras(cal, usable):
                 descend(cal, cid, how)
     except HopStopped:
         cal.calib.load_state_dict(calib_state)

@@ -408,17 +408,22 @@ class Calibrator(ABC):
 
         emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
         last = time.perf_counter()
-        while self.step < total:
+        while True:
             if should_stop is not None and should_stop():
                 if checkpoint_dir is not None:
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
                 raise CalibrationStopped(self.step)
             if self.pending_epoch_end is not None:
-                # As the epoch's last step left them, also after a resume.
-                self.prepare_step(self.step - 1)
+                # The schedules are as the epoch's last step left them (load_state sets
+                # them so after a resume).
                 if not self.after_epoch(self.pending_epoch_end, should_stop):
                     continue  # interrupted: the stop check above saves and raises
                 self.pending_epoch_end = None
+                if self.step >= total and checkpoint_dir is not None:
+                    # The last epoch's end (SOAC's polish) runs once; its checkpoint says so.
+                    ckpt.save_checkpoint(checkpoint_dir, self.state())
+            if self.step >= total:
+                break
             self.prepare_step(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
@@ -432,16 +437,6 @@ class Calibrator(ABC):
             elif time.perf_counter() - last >= PROGRESS_EVERY_S:
                 emit("train")
                 last = time.perf_counter()
-        if self.pending_epoch_end is not None:
-            # The last epoch's end (SOAC's polish) runs once; its checkpoint says it ran.
-            self.prepare_step(self.step - 1)
-            if not self.after_epoch(self.pending_epoch_end, should_stop):
-                if checkpoint_dir is not None:
-                    ckpt.save_checkpoint(checkpoint_dir, self.state())
-                raise CalibrationStopped(self.step)
-            self.pending_epoch_end = None
-            if checkpoint_dir is not None:
-                ckpt.save_checkpoint(checkpoint_dir, self.state())
         # The evidence and previews that follow render with every level.
         self.set_coarse_to_fine(None)
         emit("trained")

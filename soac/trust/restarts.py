@@ -41,6 +41,7 @@ from soac.calib.hop import (
     descend_from,
     frozen_and_unseen,
     probe_loss,
+    registered_cameras,
     snapshot,
     starts,
 )
@@ -114,7 +115,7 @@ def restart_spread(
     if not distances or cid == cal.reference:
         return None
     usable = cal.usable_nerfs(cfg.epochs - 1)
-    if not any(n in usable for n in cal.camera_nerfs[cid]):
+    if cid not in registered_cameras(cal, usable):
         return None
     sigmas = cfg.quality_restart_sigmas
     gen = torch.Generator().manual_seed(cfg.seed + RESTART_SEED_OFFSET)
@@ -124,14 +125,7 @@ def restart_spread(
     here = cal.calib.estimate()[cid]
     n = cfg.quality_restart_patches
     probe = sample_patches(cal.cameras[cid], n, cfg.patch_size, gen)
-    # From the run's first learning rates (enough to come back a metre) to its last.
-    lr = {
-        "rotation": cfg.lr_calib_start,
-        "translation": cfg.lr_calib_start * cfg.lr_translation_scale,
-        "time": cfg.lr_calib_start * cfg.lr_time_scale,
-    }
-    decay_to = cfg.lr_calib_end / cfg.lr_calib_start
-    how = Descent(lr, usable, gen, should_stop, cfg.quality_restart_steps, decay_to)
+    how = Descent.over_the_run(cfg, usable, gen, should_stop, cfg.quality_restart_steps)
     try:
         with frozen_and_unseen(cal):
             base, base_rays = probe_loss(cal, cid, probe, usable)
