@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from soac.calib import calibrate, make_config
-from soac.calibration import calibration_from, read_result
+from soac.calibration import Calibration, calibration_from, read_result
 from soac.evaluate import SensorError, calibration_errors
 from soac.log import copy_log, read_log
 from soac.perturb import perturb_manifest
@@ -130,10 +133,16 @@ def run_trust(
     reassess: bool = False,
     overrides: dict[str, Any] | None = None,
     log_line: Callable[[str], None] = print,
+    jobs: int = 1,
 ) -> dict[str, Any]:
+    """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1; a run whose result
+    file is there is read, not run again. With ``jobs`` > 1 the runs go side by side in
+    spawned processes with ``cpu_count // jobs`` torch threads each, as in
+    :func:`soac.bench.protocol.run_protocol`: each is the same run it would be alone."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    runs: list[TrustRun] = []
+    truths: dict[str, tuple[Calibration, str]] = {}
+    tasks: list[tuple[str, int]] = []
     for sc in scenarios(base):
         if only and sc.name not in only:
             continue
@@ -141,46 +150,87 @@ def run_trust(
         if not (log_dir / "manifest.json").is_file():
             generate(log_dir, sc.synth)
         clean = read_log(log_dir)
-        _, truth = calibration_from("ground-truth", clean)
+        truths[sc.name] = (calibration_from("ground-truth", clean)[1], clean.reference)
         for seed in range(seeds):
             seed_dir = out / sc.name / f"seed{seed}"
-            result_file = out / sc.name / f"result_seed{seed}.json"
             if not (seed_dir / "manifest.json").is_file():
                 copy_log(clean, seed_dir, perturb_manifest(clean.manifest, *sc.perturbation, seed))
-            ckpt_dir = out / sc.name / f"checkpoints_seed{seed}"
-            if result_file.is_file() and not reassess:
-                result = read_result(result_file)
-            else:
-                # With the final checkpoint kept, ``reassess`` recomputes only the quality
-                # block (the run resumes at its last step), so the trust model can be
-                # revised without retraining.
-                cfg = make_config(preset, {**(overrides or {}), "device": device, "seed": seed})
-                result = calibrate(
-                    read_log(seed_dir), cfg, checkpoint_dir=ckpt_dir, resume=reassess
-                )
-                result_file.write_text(json.dumps(result.model_dump(mode="json"), indent=2))
-            errors = calibration_errors(
-                {k: r.pose() for k, r in result.sensors.items()}, truth, clean.reference
+            tasks.append((sc.name, seed))
+    job = _TrustJob(out, preset, device, overrides or {}, reassess)
+    runs: list[TrustRun] = []
+
+    def collect(name: str, seed: int) -> None:
+        truth, reference = truths[name]
+        result = read_result(out / name / f"result_seed{seed}.json")
+        errors = calibration_errors(
+            {k: r.pose() for k, r in result.sensors.items()}, truth, reference
+        )
+        run = TrustRun(
+            name,
+            seed,
+            worst([result.sensors[s].quality["verdict"] for s in errors]),
+            {s: sensor_row(e, result.sensors[s].quality) for s, e in errors.items()},
+        )
+        runs.append(run)
+        log_line(
+            f"{name} seed {seed}: verdict {run.verdict}, "
+            + ", ".join(
+                f"{s} {r['verdict']} {r['error']['rotation_deg']:.2f}°/"
+                f"{r['error']['translation_cm']:.1f}cm/{r['error']['time_ms']:.1f}ms"
+                for s, r in run.sensors.items()
             )
-            run = TrustRun(
-                sc.name,
-                seed,
-                worst([result.sensors[s].quality["verdict"] for s in errors]),
-                {s: sensor_row(e, result.sensors[s].quality) for s, e in errors.items()},
-            )
-            runs.append(run)
-            log_line(
-                f"{sc.name} seed {seed}: verdict {run.verdict}, "
-                + ", ".join(
-                    f"{s} {r['verdict']} {r['error']['rotation_deg']:.2f}°/"
-                    f"{r['error']['translation_cm']:.1f}cm/{r['error']['time_ms']:.1f}ms"
-                    for s, r in run.sensors.items()
-                )
-            )
+        )
+
+    if jobs > 1:
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        # spawn, not fork: see run_protocol.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+            futures = [pool.submit(job.run, name, seed, threads) for name, seed in tasks]
+            for (name, seed), f in zip(tasks, futures, strict=True):
+                f.result()
+                collect(name, seed)
+    else:
+        for name, seed in tasks:
+            job.run(name, seed, None)
+            collect(name, seed)
     summary = summarize(runs)
     (out / "trust.json").write_text(json.dumps(summary, indent=2))
     (out / "trust.md").write_text(markdown(summary))
     return summary
+
+
+@dataclass(frozen=True)
+class _TrustJob:
+    """One trust run's settings, sent whole to a worker process."""
+
+    out: Path
+    preset: str
+    device: str
+    overrides: dict[str, Any]
+    reassess: bool
+
+    def run(self, name: str, seed: int, threads: int | None) -> None:
+        """Calibrates ``name``'s seed ``seed`` into its result file, unless that file is
+        there and this is no reassessment."""
+        result_file = self.out / name / f"result_seed{seed}.json"
+        if result_file.is_file() and not self.reassess:
+            return
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
+        cfg = make_config(self.preset, {**self.overrides, "device": self.device, "seed": seed})
+        # With the final checkpoint kept, ``reassess`` recomputes only the quality block
+        # (the run resumes at its last step), so the trust model can be revised without
+        # retraining.
+        result = calibrate(
+            read_log(self.out / name / f"seed{seed}"),
+            cfg,
+            checkpoint_dir=self.out / name / f"checkpoints_seed{seed}",
+            resume=self.reassess,
+        )
+        result_file.write_text(json.dumps(result.model_dump(mode="json"), indent=2))
 
 
 def summarize(runs: list[TrustRun]) -> dict[str, Any]:

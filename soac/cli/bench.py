@@ -92,6 +92,7 @@ def cmd_trust(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
         reassess=args.reassess,
         overrides=overrides,
         log_line=console.print,
+        jobs=args.jobs,
     )
     console.print((args.out / "trust.md").read_text())
     console.print(f"wrote {args.out}/trust.md and trust.json")
@@ -105,8 +106,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.first_seed < 0 or args.jobs < 1:
         raise CommandError("--seeds and --jobs must be at least 1, --first-seed at least 0")
     if args.trust:
-        if args.jobs != 1 or args.first_seed != 0:
-            raise CommandError("--jobs and --first-seed are for the protocol bench, not --trust")
+        if args.first_seed != 0:
+            raise CommandError("--first-seed is for the protocol bench, not --trust")
         args.out.mkdir(parents=True, exist_ok=True)
         return cmd_trust(args, overrides)
     from soac.bench.plots import throughput_plot

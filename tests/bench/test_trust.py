@@ -67,3 +67,27 @@ def test_unknown_scenario_is_named(tmp_path: Path, capsys) -> None:
     code = main(["bench", "--trust", "--scenarios", "good,nope", "--out", str(tmp_path)])
     assert code != 0
     assert "nope" in capsys.readouterr().err
+
+
+def test_trust_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: Path) -> None:
+    kwargs = dict(
+        preset="paper",
+        device="cpu",
+        only=["good", "straight"],
+        overrides=TINY_OVERRIDES,
+        log_line=lambda _: None,
+    )
+    serial = run_trust(BASE, 1, tmp_path / "serial", **kwargs)
+    lines: list[str] = []
+    parallel = run_trust(
+        BASE, 1, tmp_path / "parallel", **{**kwargs, "log_line": lines.append}, jobs=2
+    )
+    assert [(r["scenario"], r["seed"]) for r in parallel["runs"]] == [("good", 0), ("straight", 0)]
+    assert parallel["runs"] == serial["runs"]
+    assert [line.split(":")[0] for line in lines] == ["good seed 0", "straight seed 0"]
+    for name in ("good", "straight"):
+        a = json.loads((tmp_path / "serial" / name / "result_seed0.json").read_text())
+        b = json.loads((tmp_path / "parallel" / name / "result_seed0.json").read_text())
+        assert {k: v["matrix"] for k, v in a["sensors"].items()} == {
+            k: v["matrix"] for k, v in b["sensors"].items()
+        }
