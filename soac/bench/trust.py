@@ -138,7 +138,9 @@ def run_trust(
     """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1; a run whose result
     file is there is read, not run again. With ``jobs`` > 1 the runs go side by side in
     spawned processes with ``cpu_count // jobs`` torch threads each, as in
-    :func:`soac.bench.protocol.run_protocol`: each is the same run it would be alone."""
+    :func:`soac.bench.protocol.run_protocol`: each is the run it would be alone with that
+    many threads (the assessment's sums, rounded otherwise with another count, can move an
+    ill-conditioned sigma)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     truths: dict[str, tuple[Calibration, str]] = {}

@@ -1,7 +1,10 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+
+import torch
 
 from soac.bench.trust import run_trust, scenarios
 from soac.synth import SynthConfig
@@ -77,7 +80,15 @@ def test_trust_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: P
         overrides=TINY_OVERRIDES,
         log_line=lambda _: None,
     )
-    serial = run_trust(BASE, 1, tmp_path / "serial", **kwargs)
+    # The workers run with cpu_count // jobs threads; the assessment's covariance of a
+    # six-step run is ill-conditioned enough that another thread count changes its sums'
+    # rounding and so its sigma, so the serial runs use the same count.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // 2))
+    try:
+        serial = run_trust(BASE, 1, tmp_path / "serial", **kwargs)
+    finally:
+        torch.set_num_threads(threads)
     lines: list[str] = []
     parallel = run_trust(
         BASE, 1, tmp_path / "parallel", **{**kwargs, "log_line": lines.append}, jobs=2
