@@ -217,7 +217,11 @@ class CalibConfig(BaseModel):
     the good run's cameras `ok` (1σ 2.5 and 2.2 cm for errors of 0.9 and 3.9 cm), and also
     the side camera of the low-overlap run, 52.7 cm off (1σ 2.2 cm), and a camera 10.6 cm
     off among unmasked moving cars; with 96 and 2048 every sensor beyond 1° / 10 cm / 10 ms
-    is `review` or `unreliable`."""
+    is `review` or `unreliable`. Since the restarts, with the polish (same bench, 12 runs
+    reassessed): 1024 and 16,384 made 11 of the 26 camera-runs `ok` and left every bad run
+    flagged, but one camera 9.2 cm off was `ok` at 3σ 5.9 cm, and the one run within 0.3° /
+    3 cm / 3 ms stayed `review` by its LiDAR (3σ 14.7 cm); 96 and 2048 leave every sensor of
+    it at 3σ 20-23 cm."""
     quality_lidar_rays: int = Field(2048, ge=32)
     """Rays per LiDAR in the quality probes."""
     quality_restart_distances_m: tuple[float, ...] = (0.5, 1.0)
