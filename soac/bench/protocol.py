@@ -4,15 +4,13 @@ fixed errors, every method on every seed, per-sensor medians."""
 from __future__ import annotations
 
 import json
-import multiprocessing
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from soac.bench.parallel import side_by_side
 from soac.calib import calibrate, make_config
 from soac.calibration import calibration_from
 from soac.evaluate import SensorError, calibration_errors, errors_json, median_errors
@@ -74,24 +72,10 @@ def run_protocol(
             )
             copy_log(clean, seed_dir, manifest)
     tasks = [(seed, method) for seed in seeds for method in spec.methods]
-    if spec.jobs > 1:
-        threads = max(1, (os.cpu_count() or 1) // spec.jobs)
-        # spawn, not fork: a forked child inherits torch's thread pool in whatever state
-        # the parent left it, and CUDA cannot be initialised again after a fork.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(spec.jobs, mp_context=ctx) as pool:
-            futures = [
-                pool.submit(_run_one, spec, seed, method, out, threads) for seed, method in tasks
-            ]
-            done = []
-            for f in futures:
-                done.append(f.result())
-                log_line(done[-1][2])
-    else:
-        done = []
-        for seed, method in tasks:
-            done.append(_run_one(spec, seed, method, out, None))
-            log_line(done[-1][2])
+    done = []
+    for one in side_by_side(_run_one, [(spec, s, m, out) for s, m in tasks], spec.jobs):
+        done.append(one)
+        log_line(one[2])
     runs: dict[str, list[dict[str, SensorError]]] = {m: [] for m in spec.methods}
     for (_, method), (_, errors, _) in zip(tasks, done, strict=True):
         runs[method].append(errors)
@@ -120,14 +104,10 @@ def run_protocol(
 
 
 def _run_one(
-    spec: BenchSpec, seed: int, method: str, out: Path, threads: int | None
+    spec: BenchSpec, seed: int, method: str, out: Path
 ) -> tuple[dict[str, Any], dict[str, SensorError], str]:
     """One method on one seed: writes its result file; returns its record, its errors and
     its log line."""
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(threads)
     clean = read_log(out / "log")
     _, truth = calibration_from("ground-truth", clean)
     log = read_log(out / f"seed{seed}")

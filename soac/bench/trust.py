@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from soac.bench.parallel import side_by_side
 from soac.calib import calibrate, make_config
 from soac.calibration import Calibration, calibration_from, read_result
 from soac.evaluate import SensorError, calibration_errors
@@ -137,10 +135,9 @@ def run_trust(
 ) -> dict[str, Any]:
     """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1; a run whose result
     file is there is read, not run again. With ``jobs`` > 1 the runs go side by side in
-    spawned processes with ``cpu_count // jobs`` torch threads each, as in
-    :func:`soac.bench.protocol.run_protocol`: each is the run it would be alone with that
-    many threads (the assessment's sums, rounded otherwise with another count, can move an
-    ill-conditioned sigma)."""
+    spawned processes (:func:`soac.bench.parallel.side_by_side`): each is the run it would
+    be alone with that many threads (the assessment's sums, rounded otherwise with another
+    count, can move an ill-conditioned sigma)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     truths: dict[str, tuple[Calibration, str]] = {}
@@ -183,19 +180,8 @@ def run_trust(
             )
         )
 
-    if jobs > 1:
-        threads = max(1, (os.cpu_count() or 1) // jobs)
-        # spawn, not fork: see run_protocol.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-            futures = [pool.submit(job.run, name, seed, threads) for name, seed in tasks]
-            for (name, seed), f in zip(tasks, futures, strict=True):
-                f.result()
-                collect(name, seed)
-    else:
-        for name, seed in tasks:
-            job.run(name, seed, None)
-            collect(name, seed)
+    for (name, seed), _ in zip(tasks, side_by_side(job.run, tasks, jobs), strict=True):
+        collect(name, seed)
     summary = summarize(runs)
     (out / "trust.json").write_text(json.dumps(summary, indent=2))
     (out / "trust.md").write_text(markdown(summary))
@@ -212,16 +198,12 @@ class _TrustJob:
     overrides: dict[str, Any]
     reassess: bool
 
-    def run(self, name: str, seed: int, threads: int | None) -> None:
+    def run(self, name: str, seed: int) -> None:
         """Calibrates ``name``'s seed ``seed`` into its result file, unless that file is
         there and this is no reassessment."""
         result_file = self.out / name / f"result_seed{seed}.json"
         if result_file.is_file() and not self.reassess:
             return
-        if threads is not None:
-            import torch
-
-            torch.set_num_threads(threads)
         cfg = make_config(self.preset, {**self.overrides, "device": self.device, "seed": seed})
         # With the final checkpoint kept, ``reassess`` recomputes only the quality block
         # (the run resumes at its last step), so the trust model can be revised without

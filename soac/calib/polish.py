@@ -2,15 +2,14 @@
 
 During training every registration step aims at NeRFs that the next step changes, and by
 the last epochs the calibration's learning rate is a tenth of its start: along directions
-where the loss is nearly flat
-the estimate trails the NeRFs it is registered against. At the end of bench seed 0 (cpu
-preset), everything else at the truth, the front-right camera's loss against the final
-reference NeRF was lowest at the truth of the ±4 cm steps along the reference camera's z,
-while its estimate sat 6.9 cm forward; 400 registration steps with the fields frozen took it
-to 3.5 cm, and 120 from the truth left it within 3 cm. Over the five bench seeds the polish
-took the front-left camera's median from 6.84 to 5.67 cm and one that had settled in a
-second minimum (4.6°, 56 cm) to 0.12° and 8.9 cm: it starts again at the run's first
-learning rate.
+where the loss is nearly flat the estimate trails the NeRFs it is registered against. At the
+end of bench seed 0 (cpu preset), everything else at the truth, the front-right camera's
+loss against the final reference NeRF was lowest at the truth of the ±4 cm steps along the
+reference camera's z, while its estimate sat 6.9 cm forward; 400 registration steps with the
+fields frozen took it to 3.5 cm, and 120 from the truth left it within 3 cm. Over the five
+bench seeds the polish took the front-left camera's median from 6.84 to 5.67 cm and one that
+had settled in a second minimum (4.6°, 56 cm) to 0.12° and 8.9 cm: it starts again at the
+run's first learning rate.
 """
 
 from __future__ import annotations

@@ -112,10 +112,9 @@ def restart_spread(
     it was."""
     cfg = cal.cfg
     distances = tuple(sorted(cfg.quality_restart_distances_m))
-    if not distances or cid == cal.reference:
-        return None
     usable = cal.usable_nerfs(cfg.epochs - 1)
-    if cid not in registered_cameras(cal, usable):
+    # The reference camera is not among them: it is never registered.
+    if not distances or cid not in registered_cameras(cal, usable):
         return None
     sigmas = cfg.quality_restart_sigmas
     gen = torch.Generator().manual_seed(cfg.seed + RESTART_SEED_OFFSET)
