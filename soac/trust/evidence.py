@@ -9,8 +9,8 @@ through another sensor's NeRF, as a residual vector ``r(Δ)`` of a small physica
 - a cluster-robust ("sandwich") covariance ``H⁻¹ (Σ_c g_c g_cᵀ) H⁻¹`` with ``H = JᵀJ`` and
   ``g_c = J_cᵀ r_c`` per patch or LiDAR scan: neighbouring pixels share their errors, so
   treating each pixel as independent would claim far too much certainty;
-- the Gauss-Newton step ``-H⁻¹ Jᵀ r``, shortened until the probe's loss confirms it: how far
-  the estimate sits from the probe's optimum.
+- the Gauss-Newton step ``-H⁻¹ Jᵀ r``, at the length (full, halved, ...) with the lowest probe
+  loss: how far the estimate sits from the probe's optimum.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ class Evidence:
     covariance: torch.Tensor | None
     """``(P, P)`` in rad / m / s units, ``P`` = 7 or 6 (no time); ``None`` without data."""
     step: torch.Tensor | None
-    """``(P,)`` Gauss-Newton step to the probe optimum, shortened until the probe confirms it."""
+    """``(P,)`` Gauss-Newton step to the probe optimum, at the length the probe's loss prefers."""
 
 
 def perturbed_poses(
@@ -338,14 +338,16 @@ def evaluate(
 def _verified_step(
     fitted: list[Probe], sqrt_w: torch.Tensor, r_fit: torch.Tensor, step: torch.Tensor
 ) -> torch.Tensor:
-    """The Gauss-Newton ``step`` ``(P,)``, halved until it lowers the probes' weighted loss
-    (at most :data:`STEP_HALVINGS` times); zero if no length does.
+    """The length of the Gauss-Newton ``step`` ``(P,)`` (1, 1/2, ... 1/2^STEP_HALVINGS) with
+    the lowest weighted probe loss; zero if none lowers it.
 
     The step is reported as how far the estimate sits from the probe's optimum. On a loss
     far from quadratic the full step can overshoot the probe's minimum: at the end of bench
     seed 0 (16,384 rays) the LiDAR's full step through the reference NeRF, 7.4 cm, raised its
-    surface miss (3.4671 to 3.4697); half of it lowered it. The cameras' full steps held."""
-    base = float(r_fit.pow(2).sum())
+    surface miss (3.4671 to 3.4697); half of it lowered it. Merely lowering the loss is no
+    sign of the minimum either: on a quadratic every length up to twice the optimum's does."""
+    best_loss = float(r_fit.pow(2).sum())
+    best = torch.zeros_like(step)
     delta = torch.zeros(7, dtype=torch.float64, device=step.device)
     for k in range(STEP_HALVINGS + 1):
         trial = step * 0.5**k
@@ -354,9 +356,10 @@ def _verified_step(
             r = torch.cat([p.residual(delta) for p in fitted]) * sqrt_w
         except TrajectoryCoverageError:
             continue  # a time step past the trajectory's ends: no pose to check it at
-        if float(r.pow(2).sum()) < base:
-            return trial
-    return torch.zeros_like(step)
+        loss = float(r.pow(2).sum())
+        if loss < best_loss:
+            best_loss, best = loss, trial
+    return best
 
 
 def spread_of(

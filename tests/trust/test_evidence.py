@@ -151,6 +151,30 @@ def test_a_step_that_overshoots_is_shortened_until_the_probe_confirms_it() -> No
     assert 0 < float(ev.step.norm()) < float(full.norm())
 
 
+def test_the_reported_step_is_the_length_with_the_lowest_probe_loss() -> None:
+    gen = torch.Generator().manual_seed(6)
+    A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
+    x_hat = torch.full((7,), 0.1, dtype=torch.float64)
+
+    def residual(delta: torch.Tensor) -> torch.Tensor:
+        return torch.atan(3.0 * (A @ (x_hat + delta)))
+
+    def loss(delta: torch.Tensor) -> float:
+        return float(residual(delta).pow(2).sum())
+
+    probe = Probe("saturating", "photometric", residual, torch.arange(300) // 10, 300)
+    ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
+    assert ev.step is not None
+    r0 = residual(torch.zeros(7, dtype=torch.float64))
+    J = 3.0 * A / (1 + (3.0 * (A @ x_hat)) ** 2)[:, None]
+    full = -torch.linalg.solve(J.T @ J, J.T @ r0)
+    # The full step lowers the loss, but lands about as far past the minimum along its
+    # line as the estimate sits before it: the distance to the optimum is half of it.
+    assert loss(full) < loss(torch.zeros(7, dtype=torch.float64))
+    assert loss(full / 2) < loss(full) / 2
+    assert torch.allclose(ev.step, full / 2, rtol=1e-3, atol=1e-6)
+
+
 def test_no_step_is_reported_where_the_estimate_is_already_the_probe_optimum() -> None:
     gen = torch.Generator().manual_seed(4)
     A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
