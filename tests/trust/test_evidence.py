@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 
@@ -129,50 +130,43 @@ def test_delta_to_the_prior_reproduces_the_prior_poses(curve_log: DriveLog) -> N
     assert torch.allclose(got, want, atol=1e-9)
 
 
-def test_a_step_that_overshoots_is_shortened_until_the_probe_confirms_it() -> None:
-    gen = torch.Generator().manual_seed(3)
+def saturating(
+    seed: int, x: float
+) -> tuple[Callable[[torch.Tensor], float], torch.Tensor, torch.Tensor]:
+    """A saturating residual ``atan(3 A (x + Δ))``, far from whose zero the linear model's
+    step lands past it: its loss, the reported step and the full Gauss-Newton step."""
+    gen = torch.Generator().manual_seed(seed)
     A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
-    x_hat = torch.full((7,), 0.6, dtype=torch.float64)
+    x_hat = torch.full((7,), x, dtype=torch.float64)
 
-    # A saturating residual: far from its zero the linear model's step lands past it.
     def residual(delta: torch.Tensor) -> torch.Tensor:
         return torch.atan(3.0 * (A @ (x_hat + delta)))
 
     probe = Probe("saturating", "photometric", residual, torch.arange(300) // 10, 300)
     ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
     assert ev.step is not None
-    zero = float(residual(torch.zeros(7, dtype=torch.float64)).pow(2).sum())
-    assert float(residual(ev.step).pow(2).sum()) < zero
-    # The full Gauss-Newton step from here raises the loss, so what is reported is shorter.
     r0 = residual(torch.zeros(7, dtype=torch.float64))
     J = 3.0 * A / (1 + (3.0 * (A @ x_hat)) ** 2)[:, None]
     full = -torch.linalg.solve(J.T @ J, J.T @ r0)
-    assert float(residual(full).pow(2).sum()) > zero
-    assert 0 < float(ev.step.norm()) < float(full.norm())
+    return (lambda delta: float(residual(delta).pow(2).sum())), ev.step, full
+
+
+def test_a_step_that_overshoots_is_shortened_until_the_probe_confirms_it() -> None:
+    loss, step, full = saturating(3, 0.6)
+    zero = loss(torch.zeros(7, dtype=torch.float64))
+    assert loss(step) < zero
+    # The full Gauss-Newton step from here raises the loss, so what is reported is shorter.
+    assert loss(full) > zero
+    assert 0 < float(step.norm()) < float(full.norm())
 
 
 def test_the_reported_step_is_the_length_with_the_lowest_probe_loss() -> None:
-    gen = torch.Generator().manual_seed(6)
-    A = torch.randn(300, 7, generator=gen, dtype=torch.float64)
-    x_hat = torch.full((7,), 0.1, dtype=torch.float64)
-
-    def residual(delta: torch.Tensor) -> torch.Tensor:
-        return torch.atan(3.0 * (A @ (x_hat + delta)))
-
-    def loss(delta: torch.Tensor) -> float:
-        return float(residual(delta).pow(2).sum())
-
-    probe = Probe("saturating", "photometric", residual, torch.arange(300) // 10, 300)
-    ev = evaluate([probe], torch.zeros(7, dtype=torch.float64), learn_time=True)
-    assert ev.step is not None
-    r0 = residual(torch.zeros(7, dtype=torch.float64))
-    J = 3.0 * A / (1 + (3.0 * (A @ x_hat)) ** 2)[:, None]
-    full = -torch.linalg.solve(J.T @ J, J.T @ r0)
+    loss, step, full = saturating(6, 0.1)
     # The full step lowers the loss, but lands about as far past the minimum along its
     # line as the estimate sits before it: the distance to the optimum is half of it.
     assert loss(full) < loss(torch.zeros(7, dtype=torch.float64))
     assert loss(full / 2) < loss(full) / 2
-    assert torch.allclose(ev.step, full / 2, rtol=1e-3, atol=1e-6)
+    assert torch.allclose(step, full / 2, rtol=1e-3, atol=1e-6)
 
 
 def test_no_step_is_reported_where_the_estimate_is_already_the_probe_optimum() -> None:
