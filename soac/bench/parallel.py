@@ -11,6 +11,11 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+def threads_per_job(jobs: int) -> int:
+    """Torch threads each of ``jobs`` side-by-side runs gets: its share of the cores."""
+    return max(1, (os.cpu_count() or 1) // jobs)
+
+
 def side_by_side(fn: Callable[..., T], calls: Sequence[tuple[Any, ...]], jobs: int) -> Iterator[T]:
     """``fn(*args)`` for each of ``calls``, yielded in their order as each is done.
 
@@ -23,7 +28,7 @@ def side_by_side(fn: Callable[..., T], calls: Sequence[tuple[Any, ...]], jobs: i
         for args in calls:
             yield fn(*args)
         return
-    threads = max(1, (os.cpu_count() or 1) // jobs)
+    threads = threads_per_job(jobs)
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, and CUDA cannot be initialised again after a fork.
     ctx = multiprocessing.get_context("spawn")

@@ -1,11 +1,11 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import torch
 
+from soac.bench.parallel import threads_per_job
 from soac.bench.trust import run_trust, scenarios
 from soac.synth import SynthConfig
 from tests.calib.conftest import TINY_OVERRIDES
@@ -84,7 +84,7 @@ def test_trust_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: P
     # six-step run is ill-conditioned enough that another thread count changes its sums'
     # rounding and so its sigma, so the serial runs use the same count.
     threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // 2))
+    torch.set_num_threads(threads_per_job(2))
     try:
         serial = run_trust(BASE, 1, tmp_path / "serial", **kwargs)
     finally:
