@@ -186,6 +186,9 @@ class CalibConfig(BaseModel):
     """SOAC: after the last epoch, each non-reference camera is registered this many steps
     more against the final NeRFs, frozen (``soac/calib/polish.py``): during training it
     trails NeRFs that every step changes. 0 ends with the last training step."""
+    polish_w_dssim: float | None = Field(None, ge=0)
+    """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
+    not the NeRFs' blurred or view-dependent colour, is what places a camera."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts
@@ -400,6 +403,11 @@ _CPU_PRESET: dict[str, Any] = {
     # 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm (seed 3's at 0.12°), front-right 7.0 / 3.2 / 0.7 / 4.3
     # / 2.2 cm to 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm.
     "polish_steps": 400,
+    # The same five trained runs polished with DSSIM at 0.5 instead of the run's 0.1:
+    # front-left 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm to 8.3 / 4.2 / 5.1 / 8.2 / 4.4 cm,
+    # front-right 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm to 3.8 / 3.1 / 1.3 / 4.0 / 0.7 cm. Over
+    # 8 x 8 patches, or at 1.0 for 800 steps, the front-left camera of seed 2 or 3 fared worse.
+    "polish_w_dssim": 0.5,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -98,6 +98,8 @@ class Descent:
     steps: int
     decay_to: float
     """The learning rates fall exponentially to this share of ``lr`` over the steps."""
+    w_dssim: float | None = None
+    """DSSIM weight of its loss; ``None``: the run's."""
 
     @classmethod
     def over_the_run(
@@ -143,7 +145,7 @@ def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
             raise HopStopped
         patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen)
         opt.zero_grad(set_to_none=True)
-        reg = cal.camera_registration(cid, patches, how.usable)
+        reg = cal.camera_registration(cid, patches, how.usable, how.w_dssim)
         if reg is None:
             return
         reg.loss.backward()

@@ -15,6 +15,7 @@ run's first learning rate.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from typing import TYPE_CHECKING
 
 import torch
@@ -36,7 +37,10 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     cfg = cal.cfg
     usable = cal.usable_nerfs(cfg.epochs - 1)
     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
-    how = Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps)
+    how = dataclasses.replace(
+        Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps),
+        w_dssim=cfg.polish_w_dssim,
+    )
     calib_state = copy.deepcopy(cal.calib.state_dict())
     try:
         with frozen_and_unseen(cal):

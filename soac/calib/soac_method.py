@@ -162,11 +162,12 @@ class SoacCalibrator(Calibrator):
         return [cid for cid in self.renderers if epoch >= self.delays[cid]]
 
     def camera_registration(
-        self, cid: str, patches: PatchBatch, usable: list[str]
+        self, cid: str, patches: PatchBatch, usable: list[str], w_dssim: float | None = None
     ) -> Registration | None:
         """Camera ``cid``'s registration loss (Eq. 4, 6) on ``patches`` against each NeRF
         it is registered against, over the rays that cross that NeRF's seen space; the
-        gradient reaches only its calibration while the fields are frozen."""
+        gradient reaches only its calibration while the fields are frozen. ``w_dssim``
+        replaces the config's DSSIM weight."""
         cfg = self.cfg
         total: torch.Tensor | None = None
         per_nerf: dict[str, float] = {}
@@ -182,7 +183,7 @@ class SoacCalibrator(Calibrator):
             n = int(valid.sum())
             if n == 0:
                 continue
-            loss, l2 = self.patch_loss(out, patches, valid)
+            loss, l2 = self.patch_loss(out, patches, valid, w_dssim)
             total = loss if total is None else total + loss
             per_nerf[f"reg/{cid}@{nid}"] = l2
             rays += n

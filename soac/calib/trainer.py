@@ -213,10 +213,16 @@ class Calibrator(ABC):
         return reg
 
     def patch_loss(
-        self, out: RenderOutput, batch: PatchBatch, valid: torch.Tensor | None = None
+        self,
+        out: RenderOutput,
+        batch: PatchBatch,
+        valid: torch.Tensor | None = None,
+        w_dssim: float | None = None,
     ) -> tuple[torch.Tensor, float]:
-        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2)."""
+        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2).
+        ``w_dssim`` replaces the config's DSSIM weight (the polish weighs it more)."""
         cfg = self.cfg
+        w_dssim = cfg.w_dssim if w_dssim is None else w_dssim
         b, p = batch.v.shape[:2]
         valid = batch.valid if valid is None else valid
         l2 = losses.photometric(out.rgb, batch.rgb.reshape(-1, 3), valid.reshape(-1))
@@ -225,7 +231,7 @@ class Calibrator(ABC):
         # sky line and would swamp every other loss.
         disparity = cfg.unit_m / out.depth.clamp_min(cfg.near_m)
         sm = losses.depth_smoothness(disparity.view(b, p, p))
-        return cfg.w_photo * l2 + cfg.w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
+        return cfg.w_photo * l2 + w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
 
     def lidar_scan_term(self, lid: str, batch: LidarBatch) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's

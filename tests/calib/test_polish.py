@@ -5,6 +5,7 @@ truth is a matter for the bench: the test logs' NeRFs are too coarse to have a m
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ import torch
 
 from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
+from soac.calib.polish import polish
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from tests.calib.conftest import tiny_config
@@ -38,6 +40,28 @@ def test_polish_moves_the_cameras_alone_and_leaves_the_nerfs_and_the_lidar(
     assert all(a[c] != b[c] for c in cameras)
     fa, fb = _fields(plain), _fields(polished)
     assert all(torch.equal(fa[k][n], fb[k][n]) for k in fa for n in fa[k])
+
+
+def test_the_polish_weighs_dssim_by_its_own_weight_where_one_is_set(
+    small_log: DriveLog,
+) -> None:
+    cfg = tiny_config(quality=False, polish_steps=0)
+    cal = SoacCalibrator(small_log, cfg)
+    cal.run()
+    trained = copy.deepcopy(cal.state())
+
+    def polished(**weights: float | None) -> dict[str, object]:
+        cal.load_state(copy.deepcopy(trained))
+        cal.cfg = cfg.model_copy(update={"polish_steps": 5, **weights})
+        polish(cal)
+        return dict(cal.calib.estimate())
+
+    as_run = polished(polish_w_dssim=None)
+    assert polished(polish_w_dssim=cfg.w_dssim) == as_run
+    heavier = polished(polish_w_dssim=5 * cfg.w_dssim + 0.5)
+    cameras = [c for c in cal.cameras if c != cal.reference]
+    assert all(heavier[c] != as_run[c] for c in cameras)
+    assert heavier[LIDAR] == as_run[LIDAR]
 
 
 def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
