@@ -7,12 +7,11 @@ end of bench seed 0 (cpu preset), everything else at the truth, the front-right 
 loss against the final reference NeRF was lowest at the truth of the ±4 cm steps along the
 reference camera's z, while its estimate sat 6.9 cm forward; 400 registration steps with the
 fields frozen took it to 3.5 cm, and 120 from the truth left it within 3 cm. Over the five
-bench seeds (then 60 steps an epoch) the polish took the front-left camera's median from
-6.84 to 5.67 cm and one that had settled in a second minimum (4.6°, 56 cm) to 0.12° and
-8.9 cm: it starts again at the run's first learning rate. Weighing DSSIM at 0.5 rather than
-the run's 0.1 (``polish_w_dssim``) took that median on to 5.08 cm, the front-right camera's
-from 3.32 to 3.05 cm. With 80 steps an epoch a second minimum (bench seed 3, 3.5°, 89 cm)
-was not left.
+bench seeds the polish took the front-left camera's median from 6.84 to 5.67 cm and one that
+had settled in a second minimum (4.6°, 56 cm) to 0.12° and 8.9 cm: it starts again at the
+run's first learning rate. Weighing DSSIM at 0.5 rather than the run's 0.1
+(``polish_w_dssim``) took that median on to 5.08 cm, the front-right camera's from 3.32 to
+3.05 cm.
 """
 
 from __future__ import annotations
