@@ -324,12 +324,7 @@ _CPU_PRESET: dict[str, Any] = {
     # 14.0 cm, front-right 5.3 and 3.6 cm at the end); after 18, 1.2 / 4.9 and 4.5 / 3.0 cm.
     # A run stays well inside 15 minutes on two cores.
     "epochs": 18,
-    # 80 steps an epoch instead of 60, the rest as it was (bench, five seeds, one thread
-    # each, 667-751 s a run): front-left 8.3 / 4.2 / 5.1 / 8.2 / 4.4 cm to 3.2 / 1.6 / 2.2
-    # / 88.9 / 5.0 cm, seed 0's LiDAR 27.1 to 1.8 cm, every median under 3.3 cm; but seed
-    # 3's front-left camera settled in a second minimum (3.5°, 89 cm) that neither the hop
-    # nor the polish left, where with 60 the polish took it out of one (56 to 8.2 cm).
-    "steps_per_epoch": 80,
+    "steps_per_epoch": 60,
     "patch_size": 4,
     "patches_per_camera": 48,
     "lidar_rays": 512,
