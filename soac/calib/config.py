@@ -324,6 +324,8 @@ _CPU_PRESET: dict[str, Any] = {
     # 14.0 cm, front-right 5.3 and 3.6 cm at the end); after 18, 1.2 / 4.9 and 4.5 / 3.0 cm.
     # A run stays well inside 15 minutes on two cores.
     "epochs": 18,
+    # 80 steps an epoch brought every bench median under 3.3 cm, but the front-left camera
+    # settled a metre off in a second minimum in 3 of 7 runs (README, "Tried and not kept").
     "steps_per_epoch": 60,
     "patch_size": 4,
     "patches_per_camera": 48,
