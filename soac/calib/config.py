@@ -24,7 +24,14 @@ class CalibConfig(BaseModel):
     epochs: int = Field(20, ge=1)
     """Epochs of training; schedules (delays, grid rebuilds, lr decay) count in epochs."""
     steps_per_epoch: int = Field(200, ge=1)
-    """Mini-batches per epoch."""
+    """Mini-batches per epoch (before ``late_steps_per_epoch``'s first epoch)."""
+    late_steps_per_epoch: tuple[int, int] | None = None
+    """``(first epoch, steps)``: from that epoch (counted from 0) on, each epoch has
+    ``steps`` mini-batches instead of ``steps_per_epoch``. The schedules stay in epochs
+    (learning rates decay over the epochs, not the steps), so the epochs before it run
+    exactly as without it. ``None``: every epoch has ``steps_per_epoch``. Late epochs
+    refine cameras the hop has already placed; early ones, longer, let a camera settle
+    deeper into whatever minimum it first falls in."""
     patch_size: int = Field(15, ge=3)
     """Side of the square pixel patches (DSSIM and depth smoothness need patches)."""
     patches_per_camera: int = Field(100, ge=1)
@@ -274,7 +281,46 @@ class CalibConfig(BaseModel):
                     f"coarse_to_fine_epochs: need 0 <= start < end <= epochs ({self.epochs}), "
                     f"got ({start}, {end})"
                 )
+        if self.late_steps_per_epoch is not None:
+            first, steps = self.late_steps_per_epoch
+            if not 1 <= first < self.epochs or steps < 1:
+                raise ValueError(
+                    f"late_steps_per_epoch: need 1 <= first epoch < epochs ({self.epochs}) "
+                    f"and at least one step, got ({first}, {steps})"
+                )
         return self
+
+    def epoch_steps(self, epoch: int) -> int:
+        """Mini-batches of ``epoch`` (counted from 0)."""
+        late = self.late_steps_per_epoch
+        return late[1] if late is not None and epoch >= late[0] else self.steps_per_epoch
+
+    def epoch_start(self, epoch: int) -> int:
+        """The step at which ``epoch`` (0 to ``epochs``; ``epochs`` is the end) begins."""
+        late = self.late_steps_per_epoch
+        if late is None or epoch <= late[0]:
+            return epoch * self.steps_per_epoch
+        return late[0] * self.steps_per_epoch + (epoch - late[0]) * late[1]
+
+    def epoch_of(self, step: int) -> int:
+        """The epoch (counted from 0) that ``step`` belongs to; ``epochs`` past the end."""
+        late = self.late_steps_per_epoch
+        if late is None or step < late[0] * self.steps_per_epoch:
+            return step // self.steps_per_epoch
+        return late[0] + (step - late[0] * self.steps_per_epoch) // late[1]
+
+    def schedule_step(self, step: int) -> float:
+        """Where ``step`` lies on the schedules, in ``steps_per_epoch`` units: ``step``
+        itself where every epoch has ``steps_per_epoch`` mini-batches."""
+        epoch = self.epoch_of(step)
+        within = step - self.epoch_start(epoch)
+        per = self.steps_per_epoch
+        return epoch * per + within * per / self.epoch_steps(epoch)
+
+    @property
+    def schedule_steps(self) -> int:
+        """The run's length on the schedules (:meth:`schedule_step`)."""
+        return self.epochs * self.steps_per_epoch
 
     @property
     def hop_epoch(self) -> int | None:
@@ -297,7 +343,7 @@ class CalibConfig(BaseModel):
 
     @property
     def total_steps(self) -> int:
-        return self.epochs * self.steps_per_epoch
+        return self.epoch_start(self.epochs)
 
 
 ASSESSMENT_FIELDS = (

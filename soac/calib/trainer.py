@@ -55,7 +55,7 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def _lr(start: float, end: float, step: int, total: int) -> float:
+def _lr(start: float, end: float, step: float, total: int) -> float:
     return start * (end / start) ** (step / max(total - 1, 1))
 
 
@@ -188,7 +188,7 @@ class Calibrator(ABC):
         return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15)
 
     def epoch_of(self, step: int) -> int:
-        return step // self.cfg.steps_per_epoch
+        return self.cfg.epoch_of(step)
 
     def render_patches(
         self,
@@ -268,10 +268,11 @@ class Calibrator(ABC):
 
     def set_lr(self, step: int) -> None:
         cfg = self.cfg
-        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
+        at, total = cfg.schedule_step(step), cfg.schedule_steps
+        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, at, total)
         for g in self.calib_opt.param_groups:
             g["lr"] = lr_c * g["lr_scale"]
-        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
+        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, at, total)
         for opt in self.field_optimizers():
             for g in opt.param_groups:
                 g["lr"] = lr_f
@@ -291,7 +292,7 @@ class Calibrator(ABC):
         if schedule is None or step is None:
             return float("inf")
         start, end = schedule
-        epoch = step / self.cfg.steps_per_epoch
+        epoch = self.cfg.schedule_step(step) / self.cfg.steps_per_epoch
         share = min(max((epoch - start) / (end - start), 0.0), 1.0)
         first = float(min(self.cfg.coarse_to_fine_levels, len(self.cfg.resolutions)))
         return first + share * (levels - first)
@@ -433,7 +434,7 @@ class Calibrator(ABC):
             self.prepare_step(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
-            if self.step % cfg.steps_per_epoch == 0:
+            if self.step == cfg.epoch_start(self.epoch_of(self.step)):
                 self.pending_epoch_end = self.epoch_of(self.step) - 1
                 self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:
