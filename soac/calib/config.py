@@ -196,6 +196,13 @@ class CalibConfig(BaseModel):
     polish_w_dssim: float | None = Field(None, ge=0)
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
+    polish_lr_end: float | None = Field(None, gt=0)
+    """The polish's calibration learning rate at its last step (each correction kind at its
+    scale), falling exponentially from ``lr_calib_start``; ``None``: ``lr_calib_end``. Along
+    the reference camera's z, where the loss is shallow, the run's last rate still lets the
+    patches' noise move a camera by centimetres."""
+    polish_patches: int | None = Field(None, ge=1)
+    """Patches per camera in each polish step; ``None``: ``patches_per_camera``."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts

@@ -39,9 +39,12 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     cfg = cal.cfg
     usable = cal.usable_nerfs(cfg.epochs - 1)
     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
+    end = cfg.lr_calib_end if cfg.polish_lr_end is None else cfg.polish_lr_end
     how = dataclasses.replace(
         Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps),
         w_dssim=cfg.polish_w_dssim,
+        decay_to=end / cfg.lr_calib_start,
+        patches=cfg.polish_patches,
     )
     calib_state = copy.deepcopy(cal.calib.state_dict())
     try:
