@@ -196,13 +196,18 @@ class CalibConfig(BaseModel):
     polish_w_dssim: float | None = Field(None, ge=0)
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
-    polish_lr_end: float | None = Field(None, gt=0)
-    """The polish's calibration learning rate at its last step (each correction kind at its
-    scale), falling exponentially from ``lr_calib_start``; ``None``: ``lr_calib_end``. Along
-    the reference camera's z, where the loss is shallow, the run's last rate still lets the
-    patches' noise move a camera by centimetres."""
-    polish_patches: int | None = Field(None, ge=1)
-    """Patches per camera in each polish step; ``None``: ``patches_per_camera``."""
+    polish_refine_steps: int = Field(0, ge=0)
+    """SOAC: after the polish, each non-reference camera is registered this many steps more,
+    fields still frozen, on ``polish_refine_patches`` patches a step, the learning rate
+    falling from ``polish_refine_lr`` to ``lr_calib_end``. The polish's few patches a step
+    are what lets it leave a second minimum, but along the reference camera's z the loss is
+    so shallow that their noise outweighs its slope, and Adam, which divides by that noise,
+    barely moves the camera there. 0: no refinement."""
+    polish_refine_patches: int = Field(192, ge=1)
+    """Patches per camera in each refinement step."""
+    polish_refine_lr: float = Field(2e-3, gt=0)
+    """The refinement's first calibration learning rate (each correction kind at its scale);
+    low enough not to leave the minimum the polish found."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts
@@ -463,6 +468,14 @@ _CPU_PRESET: dict[str, Any] = {
     # front-right 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm to 3.8 / 3.1 / 1.3 / 4.0 / 0.7 cm. Over
     # 8 x 8 patches, or at 1.0 for 800 steps, the front-left camera of seed 2 or 3 fared worse.
     "polish_w_dssim": 0.5,
+    # Bench seeds 0-3, each trained once without the polish, then finished each way: the
+    # front-left camera after the polish 8.25 / 4.21 / 5.08 / 8.17 cm; then 200 steps of
+    # 192 patches, the rate from 2e-3 to the run's last, 4.54 / 3.09 / 5.32 / 9.27 cm (from
+    # 8e-3, seeds 0 and 3: 3.95 / 9.25, the same minima). Ending the polish itself at a lower
+    # rate (2e-4 or 1e-4) moved seed 3's camera to 4.9 or 13.1 cm, and averaging its last
+    # 200 steps left it 6.2-7.6 cm off on seeds 0 and 3: it had not arrived, it was drifting.
+    # 192 patches in the polish itself kept seed 3's camera in its second minimum (122 cm).
+    "polish_refine_steps": 200,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -64,15 +64,13 @@ def test_the_polish_weighs_dssim_by_its_own_weight_where_one_is_set(
     assert heavier[LIDAR] == as_run[LIDAR]
 
 
-def test_the_polish_takes_its_own_last_learning_rate_and_patch_count_where_set(
-    small_log: DriveLog,
-) -> None:
+def test_the_refinement_moves_the_cameras_alone_after_the_polish(small_log: DriveLog) -> None:
     cfg = tiny_config(quality=False, polish_steps=0)
     cal = SoacCalibrator(small_log, cfg)
     cal.run()
     trained = copy.deepcopy(cal.state())
 
-    def polished(**settings: float | None) -> dict[str, object]:
+    def polished(**settings: object) -> dict[str, object]:
         cal.load_state(copy.deepcopy(trained))
         cal.cfg = cfg.model_copy(update={"polish_steps": 6, **settings})
         polish(cal)
@@ -80,14 +78,19 @@ def test_the_polish_takes_its_own_last_learning_rate_and_patch_count_where_set(
 
     as_run = polished()
     cameras = [c for c in cal.cameras if c != cal.reference]
-    assert polished(polish_lr_end=cfg.lr_calib_end) == as_run
-    assert polished(polish_patches=cfg.patches_per_camera) == as_run
-    for changed in (
-        polished(polish_lr_end=cfg.lr_calib_end / 20),
-        polished(polish_patches=3 * cfg.patches_per_camera),
+    refined = polished(polish_refine_steps=4, polish_refine_patches=3 * cfg.patches_per_camera)
+    assert all(refined[c] != as_run[c] for c in cameras)
+    assert refined[LIDAR] == as_run[LIDAR]
+    # Its own rate and patch count are what it runs with.
+    for other in (
+        polished(polish_refine_steps=4, polish_refine_patches=cfg.patches_per_camera),
+        polished(
+            polish_refine_steps=4,
+            polish_refine_patches=3 * cfg.patches_per_camera,
+            polish_refine_lr=cfg.lr_calib_start,
+        ),
     ):
-        assert all(changed[c] != as_run[c] for c in cameras)
-        assert changed[LIDAR] == as_run[LIDAR]
+        assert all(other[c] != refined[c] for c in cameras)
 
 
 def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(

@@ -125,8 +125,9 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
         ("lidar_nerfs", "nearest"),
         ("lidar_registration_loss", "chamfer"),
         ("lidar_teaches", "sometimes"),
-        ("polish_lr_end", 0.0),
-        ("polish_patches", 0),
+        ("polish_refine_steps", -1),
+        ("polish_refine_patches", 0),
+        ("polish_refine_lr", 0.0),
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
