@@ -24,14 +24,7 @@ class CalibConfig(BaseModel):
     epochs: int = Field(20, ge=1)
     """Epochs of training; schedules (delays, grid rebuilds, lr decay) count in epochs."""
     steps_per_epoch: int = Field(200, ge=1)
-    """Mini-batches per epoch (before ``late_steps_per_epoch``'s first epoch)."""
-    late_steps_per_epoch: tuple[int, int] | None = None
-    """``(first epoch, steps)``: from that epoch (counted from 0) on, each epoch has
-    ``steps`` mini-batches instead of ``steps_per_epoch``. The schedules stay in epochs
-    (learning rates decay over the epochs, not the steps), so the epochs before it run
-    exactly as without it. ``None``: every epoch has ``steps_per_epoch``. Late epochs
-    refine cameras the hop has already placed; early ones, longer, let a camera settle
-    deeper into whatever minimum it first falls in."""
+    """Mini-batches per epoch."""
     patch_size: int = Field(15, ge=3)
     """Side of the square pixel patches (DSSIM and depth smoothness need patches)."""
     patches_per_camera: int = Field(100, ge=1)
@@ -196,18 +189,6 @@ class CalibConfig(BaseModel):
     polish_w_dssim: float | None = Field(None, ge=0)
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
-    polish_refine_steps: int = Field(0, ge=0)
-    """SOAC: after the polish, each non-reference camera is registered this many steps more,
-    fields still frozen, on ``polish_refine_patches`` patches a step, the learning rate
-    falling from ``polish_refine_lr`` to ``lr_calib_end``. The polish's few patches a step
-    are what lets it leave a second minimum, but along the reference camera's z the loss is
-    so shallow that their noise outweighs its slope, and Adam, which divides by that noise,
-    barely moves the camera there. 0: no refinement."""
-    polish_refine_patches: int = Field(192, ge=1)
-    """Patches per camera in each refinement step."""
-    polish_refine_lr: float = Field(2e-3, gt=0)
-    """The refinement's first calibration learning rate (each correction kind at its scale);
-    low enough not to leave the minimum the polish found."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts
@@ -293,46 +274,7 @@ class CalibConfig(BaseModel):
                     f"coarse_to_fine_epochs: need 0 <= start < end <= epochs ({self.epochs}), "
                     f"got ({start}, {end})"
                 )
-        if self.late_steps_per_epoch is not None:
-            first, steps = self.late_steps_per_epoch
-            if not 1 <= first < self.epochs or steps < 1:
-                raise ValueError(
-                    f"late_steps_per_epoch: need 1 <= first epoch < epochs ({self.epochs}) "
-                    f"and at least one step, got ({first}, {steps})"
-                )
         return self
-
-    def epoch_steps(self, epoch: int) -> int:
-        """Mini-batches of ``epoch`` (counted from 0)."""
-        late = self.late_steps_per_epoch
-        return late[1] if late is not None and epoch >= late[0] else self.steps_per_epoch
-
-    def epoch_start(self, epoch: int) -> int:
-        """The step at which ``epoch`` (0 to ``epochs``; ``epochs`` is the end) begins."""
-        late = self.late_steps_per_epoch
-        if late is None or epoch <= late[0]:
-            return epoch * self.steps_per_epoch
-        return late[0] * self.steps_per_epoch + (epoch - late[0]) * late[1]
-
-    def epoch_of(self, step: int) -> int:
-        """The epoch (counted from 0) that ``step`` belongs to; ``epochs`` past the end."""
-        late = self.late_steps_per_epoch
-        if late is None or step < late[0] * self.steps_per_epoch:
-            return step // self.steps_per_epoch
-        return late[0] + (step - late[0] * self.steps_per_epoch) // late[1]
-
-    def schedule_step(self, step: int) -> float:
-        """Where ``step`` lies on the schedules, in ``steps_per_epoch`` units: ``step``
-        itself where every epoch has ``steps_per_epoch`` mini-batches."""
-        epoch = self.epoch_of(step)
-        within = step - self.epoch_start(epoch)
-        per = self.steps_per_epoch
-        return epoch * per + within * per / self.epoch_steps(epoch)
-
-    @property
-    def schedule_steps(self) -> int:
-        """The run's length on the schedules (:meth:`schedule_step`)."""
-        return self.epochs * self.steps_per_epoch
 
     @property
     def hop_epoch(self) -> int | None:
@@ -355,7 +297,7 @@ class CalibConfig(BaseModel):
 
     @property
     def total_steps(self) -> int:
-        return self.epoch_start(self.epochs)
+        return self.epochs * self.steps_per_epoch
 
 
 ASSESSMENT_FIELDS = (
@@ -468,14 +410,6 @@ _CPU_PRESET: dict[str, Any] = {
     # front-right 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm to 3.8 / 3.1 / 1.3 / 4.0 / 0.7 cm. Over
     # 8 x 8 patches, or at 1.0 for 800 steps, the front-left camera of seed 2 or 3 fared worse.
     "polish_w_dssim": 0.5,
-    # Bench seeds 0-3, each trained once without the polish, then finished each way: the
-    # front-left camera after the polish 8.25 / 4.21 / 5.08 / 8.17 cm; then 200 steps of
-    # 192 patches, the rate from 2e-3 to the run's last, 4.54 / 3.09 / 5.32 / 9.27 cm (from
-    # 8e-3, seeds 0 and 3: 3.95 / 9.25, the same minima). Ending the polish itself at a lower
-    # rate (2e-4 or 1e-4) moved seed 3's camera to 4.9 or 13.1 cm, and averaging its last
-    # 200 steps left it 6.2-7.6 cm off on seeds 0 and 3: it had not arrived, it was drifting.
-    # 192 patches in the polish itself kept seed 3's camera in its second minimum (122 cm).
-    "polish_refine_steps": 200,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

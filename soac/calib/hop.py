@@ -100,8 +100,6 @@ class Descent:
     """The learning rates fall exponentially to this share of ``lr`` over the steps."""
     w_dssim: float | None = None
     """DSSIM weight of its loss; ``None``: the run's."""
-    patches: int | None = None
-    """Patches drawn a step; ``None``: the run's ``patches_per_camera``."""
 
     @classmethod
     def over_the_run(
@@ -145,8 +143,7 @@ def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
     for _ in range(how.steps):
         if how.should_stop is not None and how.should_stop():
             raise HopStopped
-        count = cfg.patches_per_camera if how.patches is None else how.patches
-        patches = sample_patches(cal.cameras[cid], count, cfg.patch_size, how.gen)
+        patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen)
         opt.zero_grad(set_to_none=True)
         reg = cal.camera_registration(cid, patches, how.usable, how.w_dssim)
         if reg is None:

@@ -43,28 +43,11 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
         Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps),
         w_dssim=cfg.polish_w_dssim,
     )
-    stages = [how]
-    if cfg.polish_refine_steps > 0:
-        refine = cfg.model_copy(update={"lr_calib_start": cfg.polish_refine_lr})
-        stages.append(
-            dataclasses.replace(
-                Descent.over_the_run(
-                    refine,
-                    usable,
-                    torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1),
-                    should_stop,
-                    cfg.polish_refine_steps,
-                ),
-                w_dssim=cfg.polish_w_dssim,
-                patches=cfg.polish_refine_patches,
-            )
-        )
     calib_state = copy.deepcopy(cal.calib.state_dict())
     try:
         with frozen_and_unseen(cal):
-            for stage in stages:
-                for cid in registered_cameras(cal, usable):
-                    descend(cal, cid, stage)
+            for cid in registered_cameras(cal, usable):
+                descend(cal, cid, how)
     except HopStopped:
         cal.calib.load_state_dict(calib_state)
         return False

@@ -204,8 +204,7 @@ class SoacCalibrator(Calibrator):
     def train_step(self, step: int) -> dict[str, float]:
         cfg = self.cfg
         epoch = self.epoch_of(step)
-        rebuild = epoch % cfg.visibility_rebuild_epochs == 0
-        if epoch > 0 and rebuild and step == cfg.epoch_start(epoch):
+        if epoch > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
             for g in self.grids.values():
                 g.reset()
         patches = {

@@ -55,7 +55,7 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def _lr(start: float, end: float, step: float, total: int) -> float:
+def _lr(start: float, end: float, step: int, total: int) -> float:
     return start * (end / start) ** (step / max(total - 1, 1))
 
 
@@ -188,7 +188,7 @@ class Calibrator(ABC):
         return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15)
 
     def epoch_of(self, step: int) -> int:
-        return self.cfg.epoch_of(step)
+        return step // self.cfg.steps_per_epoch
 
     def render_patches(
         self,
@@ -268,11 +268,10 @@ class Calibrator(ABC):
 
     def set_lr(self, step: int) -> None:
         cfg = self.cfg
-        at, total = cfg.schedule_step(step), cfg.schedule_steps
-        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, at, total)
+        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
         for g in self.calib_opt.param_groups:
             g["lr"] = lr_c * g["lr_scale"]
-        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, at, total)
+        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
         for opt in self.field_optimizers():
             for g in opt.param_groups:
                 g["lr"] = lr_f
@@ -292,7 +291,7 @@ class Calibrator(ABC):
         if schedule is None or step is None:
             return float("inf")
         start, end = schedule
-        epoch = self.cfg.schedule_step(step) / self.cfg.steps_per_epoch
+        epoch = step / self.cfg.steps_per_epoch
         share = min(max((epoch - start) / (end - start), 0.0), 1.0)
         first = float(min(self.cfg.coarse_to_fine_levels, len(self.cfg.resolutions)))
         return first + share * (levels - first)
@@ -434,7 +433,7 @@ class Calibrator(ABC):
             self.prepare_step(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
-            if self.step == cfg.epoch_start(self.epoch_of(self.step)):
+            if self.step % cfg.steps_per_epoch == 0:
                 self.pending_epoch_end = self.epoch_of(self.step) - 1
                 self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:

@@ -64,35 +64,6 @@ def test_the_polish_weighs_dssim_by_its_own_weight_where_one_is_set(
     assert heavier[LIDAR] == as_run[LIDAR]
 
 
-def test_the_refinement_moves_the_cameras_alone_after_the_polish(small_log: DriveLog) -> None:
-    cfg = tiny_config(quality=False, polish_steps=0)
-    cal = SoacCalibrator(small_log, cfg)
-    cal.run()
-    trained = copy.deepcopy(cal.state())
-
-    def polished(**settings: object) -> dict[str, object]:
-        cal.load_state(copy.deepcopy(trained))
-        cal.cfg = cfg.model_copy(update={"polish_steps": 6, **settings})
-        polish(cal)
-        return dict(cal.calib.estimate())
-
-    as_run = polished()
-    cameras = [c for c in cal.cameras if c != cal.reference]
-    refined = polished(polish_refine_steps=4, polish_refine_patches=3 * cfg.patches_per_camera)
-    assert all(refined[c] != as_run[c] for c in cameras)
-    assert refined[LIDAR] == as_run[LIDAR]
-    # Its own rate and patch count are what it runs with.
-    for other in (
-        polished(polish_refine_steps=4, polish_refine_patches=cfg.patches_per_camera),
-        polished(
-            polish_refine_steps=4,
-            polish_refine_patches=3 * cfg.patches_per_camera,
-            polish_refine_lr=cfg.lr_calib_start,
-        ),
-    ):
-        assert all(other[c] != refined[c] for c in cameras)
-
-
 def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
     small_log: DriveLog, tmp_path: Path
 ) -> None:

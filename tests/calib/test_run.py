@@ -125,9 +125,6 @@ def test_new_optimizer_fields_refuse_bad_values_by_name() -> None:
         ("lidar_nerfs", "nearest"),
         ("lidar_registration_loss", "chamfer"),
         ("lidar_teaches", "sometimes"),
-        ("polish_refine_steps", -1),
-        ("polish_refine_patches", 0),
-        ("polish_refine_lr", 0.0),
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
@@ -397,27 +394,3 @@ def test_a_lidar_kept_to_the_reference_nerf_is_registered_through_it_alone(
     cal.run()
     assert cal.through == {"teach": set(), "register": {cal.reference}}
     assert [t.name for t in cal.registration_targets("lidar_top")] == [cal.reference]
-
-
-def test_late_epochs_change_nothing_before_them_and_keep_the_schedules_in_epochs(
-    small_log: DriveLog, tmp_path: Path
-) -> None:
-    uniform = tiny_config(epochs=3, quality=False)
-    late = tiny_config(epochs=3, quality=False, late_steps_per_epoch=(1, 5))
-    ends: dict[str, dict[int, dict[str, Any]]] = {}
-    for name, cfg in (("uniform", uniform), ("late", late)):
-        events: list[Any] = []
-        calibrate(small_log, cfg, progress=events.append, checkpoint_dir=tmp_path / name)
-        ends[name] = {e.step: e.estimates for e in events if e.phase == "checkpoint"}
-    assert sorted(ends["uniform"]) == [3, 6, 9]
-    assert sorted(ends["late"]) == [3, 8, 13]
-    assert ends["late"][3] == ends["uniform"][3]
-    assert ends["late"][8] != ends["uniform"][6]
-    # Learning rates follow the epochs: a late epoch starts where the uniform one does.
-    a, b = SoacCalibrator(small_log, uniform), SoacCalibrator(small_log, late)
-    for step_a, step_b in ((2, 2), (3, 3), (6, 8)):
-        a.set_lr(step_a)
-        b.set_lr(step_b)
-        assert [g["lr"] for g in a.calib_opt.param_groups] == [
-            g["lr"] for g in b.calib_opt.param_groups
-        ]
