@@ -393,8 +393,10 @@ _CPU_PRESET: dict[str, Any] = {
     # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m
     # along -x ending with a fifth less loss (0.0287 to 0.0227) and ended 2.5 cm off;
     # seed 3's, 18° off as well, found none; no other seed's camera hopped. (All with 12
-    # epochs. With 18 neither settled a metre off, and no camera of the five seeds hopped:
-    # the hop stays as a net that costs nothing to the run when it finds nothing.)
+    # epochs. With 18, seed 4's camera hopped 110 cm after epoch 11, loss 0.0314 to
+    # 0.0202, and ended the training 1.6 cm off; no other camera of the five seeds hopped.
+    # A hop at the last epoch, before the polish, found nothing on seeds 0 and 3, seed 3's
+    # camera then 4.6° / 56 cm off: 58 s for nothing.)
     # 7 of 12 epochs (now after 11 of 18): the NeRFs are sharp, and a third of the run
     # remains to settle after a hop.
     "hop_fraction": 7 / 12,
@@ -409,6 +411,8 @@ _CPU_PRESET: dict[str, Any] = {
     # front-left 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm to 8.3 / 4.2 / 5.1 / 8.2 / 4.4 cm,
     # front-right 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm to 3.8 / 3.1 / 1.3 / 4.0 / 0.7 cm. Over
     # 8 x 8 patches, or at 1.0 for 800 steps, the front-left camera of seed 2 or 3 fared worse.
+    # Neither a lower last rate for the polish, averaging its last steps, more patches in
+    # it, nor a refinement on 4x the patches after it helped (README, "Tried and not kept").
     "polish_w_dssim": 0.5,
 }
 
