@@ -27,7 +27,7 @@ from soac.trust.evidence import (
 from soac.trust.observability import TimeObservability, scene_structure
 from soac.trust.restarts import Restarts, restart_spread
 from soac.trust.schema import Residual, SensorQuality, Spread, worst
-from soac.trust.verdict import Tolerance, combine, judge
+from soac.trust.verdict import Tolerance, combine, judge, probe_spread
 
 if TYPE_CHECKING:
     from soac.calib.config import CalibConfig
@@ -221,7 +221,7 @@ def assess(
         bound = None if localised else _prior_bound(change, cfg, learn_time)
         rivals = restarts.spread if restarts is not None else None
         extra = [t for t in (hidden, rivals, bound) if t is not None]
-        terms = (statistical, offset, moved, *extra)
+        terms = (probe_spread(statistical, offset), moved, *extra)
         uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
             f"time offset unobservable on this drive ({obs.describe() if obs else ''}); "

@@ -59,6 +59,26 @@ def combine(*spreads: Spread, scale: float = 1.0) -> Spread:
     )
 
 
+def probe_spread(statistical: Spread, offset: Spread) -> Spread:
+    """What the probe says of the estimate's error, per group: the larger of its
+    statistical spread and the estimate's distance to its optimum.
+
+    The probe's optimum is itself off the optimum of all the sensor's data by the probe's
+    own noise, whose second moment is the statistical variance: with the estimate at that
+    optimum the distance is that noise alone, and with it far away the distance is the
+    error. Adding the two in quadrature counts the noise twice, up to √2 too wide where
+    they are alike."""
+
+    def larger(a: float | None, b: float | None) -> float | None:
+        return None if a is None or b is None else max(a, b)
+
+    return Spread(
+        rotation_deg=larger(statistical.rotation_deg, offset.rotation_deg),
+        translation_cm=larger(statistical.translation_cm, offset.translation_cm),
+        time_ms=larger(statistical.time_ms, offset.time_ms),
+    )
+
+
 def three_sigma(s: Spread) -> Spread:
     def x3(v: float | None) -> float | None:
         return None if v is None else 3 * v

@@ -3,7 +3,7 @@ from __future__ import annotations
 from typing import Any
 
 from soac.trust.schema import Residual, Spread, worst
-from soac.trust.verdict import Tolerance, combine, judge
+from soac.trust.verdict import Tolerance, combine, judge, probe_spread
 
 TOL = Tolerance(1.0, 10.0, 10.0)
 
@@ -89,6 +89,18 @@ def test_combine_and_worst() -> None:
     assert worst(["ok", "unreliable", "review"]) == "unreliable"
     assert worst(["ok", "review"]) == "review"
     assert worst([]) == "ok"
+
+
+def test_probe_spread_counts_the_probes_noise_once() -> None:
+    # An estimate at the probe's optimum but for the probe's own noise: the distance is
+    # that noise, not more evidence of error on top of it.
+    noise_only = probe_spread(spread(0.2, 5.0, 3.0), spread(0.19, 5.1, 2.0))
+    assert noise_only.rotation_deg == 0.2 and noise_only.translation_cm == 5.1
+    assert noise_only.time_ms == 3.0
+    far = probe_spread(spread(0.1, 1.0, None), spread(0.5, 12.0, None))
+    assert far.rotation_deg == 0.5 and far.translation_cm == 12.0 and far.time_ms is None
+    unknown = probe_spread(spread(None, None, None), spread(0.5, 12.0, None))
+    assert unknown.rotation_deg is None and unknown.translation_cm is None
 
 
 def test_scans_that_agree_less_than_at_the_prior_are_unreliable() -> None:
