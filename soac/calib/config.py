@@ -213,20 +213,18 @@ class CalibConfig(BaseModel):
     registering against a NeRF that has seen a few hundred rays only adds noise."""
     quality: bool = True
     """After calibrating, compute each sensor's evidence, uncertainty and verdict."""
-    quality_patches: int = Field(96, ge=4)
+    quality_patches: int = Field(1024, ge=4)
     """Patches per camera in the quality probes. More shrink the probe's spread and its
-    optimum's offset, but not towards the error of a sensor settled in a wrong minimum: on
-    `soac bench --trust` (cpu preset, 18 epochs) 1024 patches and 16,384 LiDAR rays made
-    the good run's cameras `ok` (1σ 2.5 and 2.2 cm for errors of 0.9 and 3.9 cm), and also
-    the side camera of the low-overlap run, 52.7 cm off (1σ 2.2 cm), and a camera 10.6 cm
-    off among unmasked moving cars; with 96 and 2048 every sensor beyond 1° / 10 cm / 10 ms
-    is `review` or `unreliable`. Since the restarts, with the polish (same bench, 12 runs
-    reassessed): 1024 and 16,384 made 11 of the 26 camera-runs `ok` and left every bad run
-    flagged, but one camera 9.2 cm off was `ok` at 3σ 5.9 cm, and the one run within 0.3° /
-    3 cm / 3 ms stayed `review` by its LiDAR (3σ 14.7 cm); 96 and 2048 leave every sensor of
-    it at 3σ 20-23 cm."""
-    quality_lidar_rays: int = Field(2048, ge=32)
-    """Rays per LiDAR in the quality probes."""
+    optimum's offset, but not towards the error of a sensor settled in a wrong minimum:
+    that is what the restarts are for. With 96 patches and 2,048 LiDAR rays (the default
+    until 2026-12-17) the probe's spread alone was 4-7 cm on every sensor of the trust
+    bench's good runs, so no sensor could be `ok` at a 10 cm tolerance. On `soac bench
+    --trust` (cpu preset, 12 runs reassessed) 1024 and 16,384 left every bad run flagged
+    and made 2 of the 4 good and nearly-right runs `ok` on every sensor; a camera among
+    unmasked moving cars, 6.5 cm off, was then `ok` at 1σ 1.4 cm (README, "Can the result
+    be trusted?"). Before the restarts the same sizes made a side camera 52.7 cm off `ok`."""
+    quality_lidar_rays: int = Field(16384, ge=32)
+    """Rays per LiDAR in the quality probes (see ``quality_patches``)."""
     quality_restart_distances_m: tuple[float, ...] = (0.5, 1.0)
     """Cameras: after the run each is registered again, NeRFs frozen, from starts this far
     from its estimate in eight directions of the reference camera's horizontal plane
@@ -257,9 +255,9 @@ class CalibConfig(BaseModel):
     bench's perturbation); a hardware-synchronised rig can say less. An estimate that is not
     localised (``rotation_prior_sigma_deg``) falls back on it for its time too."""
     uncertainty_scale: float = Field(1.0, gt=0)
-    """Factor on the combined uncertainty (statistical spread, distance to the probe
-    optimum, last-epoch movement, with a kept time offset what it may hide, the restarts'
-    rivals and, for an estimate not localised, the prior's bound)."""
+    """Factor on the combined uncertainty (the larger of the statistical spread and the
+    distance to the probe optimum, last-epoch movement, with a kept time offset what it
+    may hide, the restarts' rivals and, for an estimate not localised, the prior's bound)."""
     seed: int = 0
     """Seeds ray sampling and field initialisation."""
     device: str = "auto"

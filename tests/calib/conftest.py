@@ -37,6 +37,10 @@ TINY_OVERRIDES: dict[str, object] = {
     "hop_fraction": None,
     # Nor restarts in the assessment: tests/trust/test_restarts.py asks for them.
     "quality_restart_distances_m": (),
+    # The presets' probes are ten times larger; these tests check what the assessment
+    # does, not how narrow its spread gets, and would pay for them on every tiny run.
+    "quality_patches": 96,
+    "quality_lidar_rays": 2048,
     # Nor a polish: tests/calib/test_polish.py asks for it.
     "polish_steps": 0,
 }
