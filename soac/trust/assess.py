@@ -27,7 +27,7 @@ from soac.trust.evidence import (
 from soac.trust.observability import TimeObservability, scene_structure
 from soac.trust.restarts import Restarts, restart_spread
 from soac.trust.schema import Residual, SensorQuality, Spread, worst
-from soac.trust.verdict import Tolerance, combine, judge, probe_spread
+from soac.trust.verdict import Tolerance, against_unreliable, combine, judge, probe_spread
 
 if TYPE_CHECKING:
     from soac.calib.config import CalibConfig
@@ -274,6 +274,12 @@ def assess(
             time_signature_mps=obs.signature_mps if obs else None,
         )
         out[sid] = q.model_dump(mode="json")
+    unreliable = {sid for sid, q in out.items() if q["verdict"] == "unreliable"}
+    for sid, q in out.items():
+        if sid == cal.reference:
+            continue
+        partners = sorted({t.name for t in cal.registration_targets(sid)} & unreliable - {sid})
+        q["verdict"], q["reasons"] = against_unreliable(q["verdict"], q["reasons"], partners)
     warnings = [
         f"{sid}: {o.describe()}" for sid, o in cal.time_observability.items() if not o.observable
     ]

@@ -178,3 +178,24 @@ def judge(
     if residual is not None:
         ok = f"{residual_name} {residual.before:.4g} at the prior, {residual.after:.4g} now; " + ok
     return "ok", [ok]
+
+
+def against_unreliable(
+    verdict: str, reasons: list[str], partners: list[str]
+) -> tuple[str, list[str]]:
+    """A sensor's verdict once the sensors whose NeRFs it was checked against are judged:
+    where any of those is ``unreliable`` its scene sits in the wrong place, and a pose
+    that fits it is no evidence of being right, so ``ok`` becomes ``review``.
+
+    On `soac bench --trust` the 20° / 2 m prior's seed-1 LiDAR fitted the NeRFs of two
+    cameras 2.8-3.5 m off and the reference camera's, and ended 169 cm off at 3σ 10.6 cm:
+    nothing in its own evidence spoke against it."""
+    if not partners:
+        return verdict, reasons
+    why = (
+        f"checked against the NeRFs of {', '.join(partners)}, whose own verdict is "
+        "unreliable: fitting a misplaced scene is no evidence"
+    )
+    if verdict == "ok":
+        return "review", [why]
+    return verdict, [*reasons, why]

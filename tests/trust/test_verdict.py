@@ -3,7 +3,7 @@ from __future__ import annotations
 from typing import Any
 
 from soac.trust.schema import Residual, Spread, worst
-from soac.trust.verdict import Tolerance, combine, judge, probe_spread
+from soac.trust.verdict import Tolerance, against_unreliable, combine, judge, probe_spread
 
 TOL = Tolerance(1.0, 10.0, 10.0)
 
@@ -112,3 +112,15 @@ def test_scans_that_agree_less_than_at_the_prior_are_unreliable() -> None:
     assert case(scan=better)[0] == "ok"
     # Barely moved from the prior: its scans' agreement is no test of a change.
     assert case(scan=worse, change_from_prior=spread(0.1, 1.0, 1.0))[0] == "ok"
+
+
+def test_a_fit_to_an_unreliable_sensors_scene_is_at_best_review() -> None:
+    assert against_unreliable("ok", ["3σ within tolerance"], []) == (
+        "ok",
+        ["3σ within tolerance"],
+    )
+    verdict, reasons = against_unreliable("ok", ["3σ within tolerance"], ["cam_a"])
+    assert verdict == "review" and len(reasons) == 1 and "cam_a" in reasons[0]
+    verdict, reasons = against_unreliable("unreliable", ["not localised"], ["cam_a", "cam_b"])
+    assert verdict == "unreliable" and reasons[0] == "not localised"
+    assert "cam_a, cam_b" in reasons[1]
