@@ -65,9 +65,9 @@ def probe_spread(statistical: Spread, offset: Spread) -> Spread:
 
     The probe's optimum is itself off the optimum of all the sensor's data by the probe's
     own noise, whose second moment is the statistical variance: with the estimate at that
-    optimum the distance is that noise alone, and with it far away the distance is the
-    error. Adding the two in quadrature counts the noise twice, up to √2 too wide where
-    they are alike."""
+    optimum the distance is that noise alone, and with it far away the distance is how far
+    the estimate is off what the data prefer. Adding the two in quadrature counts the noise
+    twice, up to √2 too wide where they are alike. Neither sees a bias the NeRFs share."""
 
     def larger(a: float | None, b: float | None) -> float | None:
         return None if a is None or b is None else max(a, b)
