@@ -11,6 +11,7 @@ leaves a parameter unverified. ``unreliable`` means the evidence speaks against 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from soac.trust.schema import Residual, Spread
@@ -44,19 +45,22 @@ class Tolerance:
         return out
 
 
+GROUPS = ("rotation_deg", "translation_cm", "time_ms")
+
+
+def per_group(fn: Callable[..., float], *spreads: Spread) -> Spread:
+    """``fn`` over each group's values of ``spreads``; ``None`` where any of them is."""
+
+    def one(group: str) -> float | None:
+        values = [getattr(s, group) for s in spreads]
+        return None if any(v is None for v in values) else fn(*(float(v) for v in values))
+
+    return Spread(**{g: one(g) for g in GROUPS})
+
+
 def combine(*spreads: Spread, scale: float = 1.0) -> Spread:
     """Root-sum-square of independent error sources, times ``scale``."""
-
-    def rss(values: list[float | None]) -> float | None:
-        if any(v is None for v in values):
-            return None
-        return scale * math.sqrt(sum(float(v) ** 2 for v in values))  # type: ignore[arg-type]
-
-    return Spread(
-        rotation_deg=rss([s.rotation_deg for s in spreads]),
-        translation_cm=rss([s.translation_cm for s in spreads]),
-        time_ms=rss([s.time_ms for s in spreads]),
-    )
+    return per_group(lambda *v: scale * math.sqrt(sum(x**2 for x in v)), *spreads)
 
 
 def probe_spread(statistical: Spread, offset: Spread) -> Spread:
@@ -68,24 +72,11 @@ def probe_spread(statistical: Spread, offset: Spread) -> Spread:
     optimum the distance is that noise alone, and with it far away the distance is how far
     the estimate is off what the data prefer. Adding the two in quadrature counts the noise
     twice, up to √2 too wide where they are alike. Neither sees a bias the NeRFs share."""
-
-    def larger(a: float | None, b: float | None) -> float | None:
-        return None if a is None or b is None else max(a, b)
-
-    return Spread(
-        rotation_deg=larger(statistical.rotation_deg, offset.rotation_deg),
-        translation_cm=larger(statistical.translation_cm, offset.translation_cm),
-        time_ms=larger(statistical.time_ms, offset.time_ms),
-    )
+    return per_group(max, statistical, offset)
 
 
 def three_sigma(s: Spread) -> Spread:
-    def x3(v: float | None) -> float | None:
-        return None if v is None else 3 * v
-
-    return Spread(
-        rotation_deg=x3(s.rotation_deg), translation_cm=x3(s.translation_cm), time_ms=x3(s.time_ms)
-    )
+    return per_group(lambda v: 3 * v, s)
 
 
 def judge(
