@@ -1,0 +1,142 @@
+"""How much of a camera's error is the draw of the reference camera's NeRF.
+
+In the ``cpu`` preset every other sensor is registered against the reference camera's NeRF
+alone, and that NeRF learns from the reference images alone: nothing the other sensors do
+reaches it. So the polish's end, given where training left the cameras, is set by that one
+NeRF. This script trains one bench seed (``soac bench``'s log, priors and preset, the
+assessment off, one thread) and keeps its state before the polish; then, for each draw,
+trains a fresh reference NeRF on the reference images with the run's schedule and that
+torch seed, puts it in place of the run's, polishes, and prints every camera's error.
+
+    .venv/bin/python benchmarks/reference_redraw.py OUT --seed 0 --draws 1000,2024
+
+Run it alone on the machine (see this folder's README). A seed's training takes 8 minutes
+on 2 cores, each draw about 2 more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+import torch
+
+from soac.calib import make_config
+from soac.calib.dataset import sample_patches
+from soac.calib.polish import polish
+from soac.calib.progress import ProgressEvent
+from soac.calib.soac_method import SoacCalibrator
+from soac.calibration import calibration_from
+from soac.evaluate import calibration_errors
+from soac.log import DriveLog, copy_log, read_log
+from soac.perturb import perturb_manifest
+from soac.synth import SynthConfig, generate
+
+PROTOCOL = (5.0, 0.5, 100.0)
+PATCH_SEED_OFFSET = 4242
+"""The redrawn NeRF's patches come from ``seed + PATCH_SEED_OFFSET``: only the torch seed
+(its initial weights and the samples' jitter) differs between draws."""
+
+
+def seed_log(out: Path, seed: int) -> tuple[DriveLog, DriveLog]:
+    """The bench's synthetic log and its seed's perturbed copy (made once)."""
+    if not (out / "log" / "manifest.json").is_file():
+        generate(out / "log", SynthConfig())
+    clean = read_log(out / "log")
+    seeded = out / f"seed{seed}"
+    if not (seeded / "manifest.json").is_file():
+        copy_log(clean, seeded, perturb_manifest(clean.manifest, *PROTOCOL, seed))
+    return clean, read_log(seeded)
+
+
+def calibrator(log: DriveLog, seed: int) -> SoacCalibrator:
+    cfg = make_config("cpu", {"quality": False, "device": "cpu", "seed": seed})
+    return SoacCalibrator(log, cfg)
+
+
+def train_keeping_prepolish(log: DriveLog, seed: int, out: Path) -> SoacCalibrator:
+    """The whole run, with its last epoch's checkpoint (taken before the polish) copied."""
+    cal = calibrator(log, seed)
+    ckpt_dir = out / f"checkpoints_seed{seed}"
+
+    def keep(ev: ProgressEvent) -> None:
+        if ev.phase == "checkpoint" and ev.step == cal.cfg.total_steps:
+            shutil.copy(ckpt_dir / "checkpoint.pt", out / f"prepolish_seed{seed}.pt")
+
+    cal.run(keep, None, ckpt_dir)
+    return cal
+
+
+def redraw_reference(cal: SoacCalibrator, draw: int) -> None:
+    """A fresh reference NeRF trained as the run trains it (as many patches a step, the
+    same learning-rate decay and visibility rebuilds), its weights and jitter from torch
+    seed ``draw``, in place of the run's."""
+    cfg = cal.cfg
+    ref = cal.reference
+    torch.manual_seed(draw)
+    renderer = cal.make_renderer()
+    opt = cal.field_optimizer([renderer])
+    grid = cal.grids[ref]
+    grid.reset()
+    gen = torch.Generator().manual_seed(cfg.seed + PATCH_SEED_OFFSET)
+    total = cfg.total_steps
+    for step in range(total):
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr_field * 0.1 ** (step / total)
+        renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
+        if step > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
+            grid.reset()
+        patches = sample_patches(cal.cameras[ref], cfg.patches_per_camera, cfg.patch_size, gen)
+        opt.zero_grad(set_to_none=True)
+        out = cal.render_patches(renderer, ref, patches, detach_pose=True)
+        loss, _ = cal.patch_loss(out, patches)
+        (loss + cal.field_regularizer(out)).backward()
+        opt.step()
+        grid.mark(out.points, out.transmittance)
+    cal.renderers[ref] = renderer
+
+
+def report(label: str, cal: SoacCalibrator, clean: DriveLog) -> None:
+    _, truth = calibration_from("ground-truth", clean)
+    estimate = cal.calib.estimate()
+    errors = calibration_errors(estimate, truth, clean.reference)
+    parts = []
+    for sid, e in errors.items():
+        if sid not in cal.cameras:
+            continue
+        d = [
+            round(100 * (a - b), 1)
+            for a, b in zip(estimate[sid].translation, truth[sid].translation, strict=True)
+        ]
+        parts.append(
+            f"{sid} {e.rotation_deg:.3f}° / {e.translation_cm:.2f} cm {d} / {e.time_ms:.2f} ms"
+        )
+    print(f"{label}: " + "; ".join(parts), flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--draws", default="1000", help="comma-separated torch seeds")
+    args = ap.parse_args()
+    torch.set_num_threads(1)  # as soac bench --jobs 2 runs each seed
+    args.out.mkdir(parents=True, exist_ok=True)
+    clean, log = seed_log(args.out, args.seed)
+    prepolish = args.out / f"prepolish_seed{args.seed}.pt"
+    if not prepolish.is_file():
+        report(
+            f"seed {args.seed}, the run", train_keeping_prepolish(log, args.seed, args.out), clean
+        )
+    state = torch.load(prepolish, map_location="cpu", weights_only=True)
+    for draw in (int(d) for d in args.draws.split(",")):
+        cal = calibrator(log, args.seed)
+        cal.load_state(state)
+        redraw_reference(cal, draw)
+        polish(cal)
+        report(f"seed {args.seed}, reference NeRF drawn from {draw}", cal, clean)
+
+
+if __name__ == "__main__":
+    main()
