@@ -1,0 +1,45 @@
+"""The redraw benchmark: what it measures rests on replacing the reference camera's NeRF,
+and nothing else, with one that depends on the draw alone."""
+
+from __future__ import annotations
+
+import torch
+
+from benchmarks.reference_redraw import redraw_reference
+from soac.calib.soac_method import SoacCalibrator
+from soac.log import DriveLog
+from tests.calib.conftest import tiny_config
+
+
+def _weights(cal: SoacCalibrator, cid: str) -> dict[str, torch.Tensor]:
+    return {n: t.clone() for n, t in cal.renderers[cid].state_dict().items()}
+
+
+def test_only_the_reference_nerf_is_replaced_and_its_seen_space_rebuilt(
+    small_log: DriveLog,
+) -> None:
+    cal = SoacCalibrator(small_log, tiny_config(quality=False))
+    ref = cal.reference
+    others = {cid: _weights(cal, cid) for cid in cal.renderers if cid != ref}
+    old = cal.renderers[ref]
+    calib = {k: v.clone() for k, v in cal.calib.state_dict().items()}
+    redraw_reference(cal, 7)
+    assert cal.renderers[ref] is not old
+    for cid, weights in others.items():
+        now = _weights(cal, cid)
+        assert all(torch.equal(weights[n], now[n]) for n in weights)
+    assert all(torch.equal(calib[k], v) for k, v in cal.calib.state_dict().items())
+    assert bool(cal.grids[ref].grid.any())
+
+
+def test_the_same_draw_gives_the_same_nerf_and_another_draw_another(
+    small_log: DriveLog,
+) -> None:
+    def drawn(draw: int) -> dict[str, torch.Tensor]:
+        cal = SoacCalibrator(small_log, tiny_config(quality=False))
+        redraw_reference(cal, draw)
+        return _weights(cal, cal.reference)
+
+    a, b, c = drawn(7), drawn(7), drawn(8)
+    assert all(torch.equal(a[n], b[n]) for n in a)
+    assert not all(torch.equal(a[n], c[n]) for n in a)
