@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from soac.bench.protocol import BenchSpec
 from soac.calib import make_config
 from soac.calib.dataset import sample_patches
 from soac.calib.polish import polish
@@ -31,9 +32,10 @@ from soac.calibration import calibration_from
 from soac.evaluate import calibration_errors
 from soac.log import DriveLog, copy_log, read_log
 from soac.perturb import perturb_manifest
-from soac.synth import SynthConfig, generate
+from soac.synth import generate
 
-PROTOCOL = (5.0, 0.5, 100.0)
+BENCH = BenchSpec()
+"""The protocol bench's log and perturbation, so a seed here is that bench's seed."""
 PATCH_SEED_OFFSET = 4242
 """The redrawn NeRF's patches come from ``seed + PATCH_SEED_OFFSET``: only the torch seed
 (its initial weights and the samples' jitter) differs between draws."""
@@ -42,16 +44,19 @@ PATCH_SEED_OFFSET = 4242
 def seed_log(out: Path, seed: int) -> tuple[DriveLog, DriveLog]:
     """The bench's synthetic log and its seed's perturbed copy (made once)."""
     if not (out / "log" / "manifest.json").is_file():
-        generate(out / "log", SynthConfig())
+        generate(out / "log", BENCH.synth)
     clean = read_log(out / "log")
     seeded = out / f"seed{seed}"
     if not (seeded / "manifest.json").is_file():
-        copy_log(clean, seeded, perturb_manifest(clean.manifest, *PROTOCOL, seed))
+        perturbed = perturb_manifest(
+            clean.manifest, BENCH.rotation_deg, BENCH.translation_m, BENCH.time_ms, seed
+        )
+        copy_log(clean, seeded, perturbed)
     return clean, read_log(seeded)
 
 
 def calibrator(log: DriveLog, seed: int) -> SoacCalibrator:
-    cfg = make_config("cpu", {"quality": False, "device": "cpu", "seed": seed})
+    cfg = make_config(BENCH.preset, {"quality": False, "device": "cpu", "seed": seed})
     return SoacCalibrator(log, cfg)
 
 
