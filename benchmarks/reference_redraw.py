@@ -28,7 +28,7 @@ from soac.calib.dataset import sample_patches
 from soac.calib.polish import polish
 from soac.calib.progress import ProgressEvent
 from soac.calib.soac_method import SoacCalibrator
-from soac.calibration import calibration_from
+from soac.calibration import Calibration, calibration_from
 from soac.evaluate import calibration_errors
 from soac.log import DriveLog, copy_log, read_log
 from soac.perturb import perturb_manifest
@@ -102,10 +102,9 @@ def redraw_reference(cal: SoacCalibrator, draw: int) -> None:
     cal.renderers[ref] = renderer
 
 
-def report(label: str, cal: SoacCalibrator, clean: DriveLog) -> None:
-    _, truth = calibration_from("ground-truth", clean)
+def report(label: str, cal: SoacCalibrator, truth: Calibration) -> None:
     estimate = cal.calib.estimate()
-    errors = calibration_errors(estimate, truth, clean.reference)
+    errors = calibration_errors(estimate, truth, cal.reference)
     parts = []
     for sid, e in errors.items():
         if sid not in cal.cameras:
@@ -129,10 +128,11 @@ def main() -> None:
     torch.set_num_threads(1)  # as soac bench --jobs 2 runs each seed
     args.out.mkdir(parents=True, exist_ok=True)
     clean, log = seed_log(args.out, args.seed)
+    _, truth = calibration_from("ground-truth", clean)
     prepolish = args.out / f"prepolish_seed{args.seed}.pt"
     if not prepolish.is_file():
         report(
-            f"seed {args.seed}, the run", train_keeping_prepolish(log, args.seed, args.out), clean
+            f"seed {args.seed}, the run", train_keeping_prepolish(log, args.seed, args.out), truth
         )
     state = torch.load(prepolish, map_location="cpu", weights_only=True)
     for draw in (int(d) for d in args.draws.split(",")):
@@ -140,7 +140,7 @@ def main() -> None:
         cal.load_state(state)
         redraw_reference(cal, draw)
         polish(cal)
-        report(f"seed {args.seed}, reference NeRF drawn from {draw}", cal, clean)
+        report(f"seed {args.seed}, reference NeRF drawn from {draw}", cal, truth)
 
 
 if __name__ == "__main__":

@@ -175,6 +175,8 @@ def assess(
             "reasons": ["the reference sensor defines the frame; it is not calibrated"],
         }
     }
+    checked_against: dict[str, set[str]] = {}
+    """Per calibrated sensor, the NeRFs (named by their cameras) its evidence comes from."""
     for sid in cal.priors:
         if sid == cal.reference:
             continue
@@ -184,12 +186,14 @@ def assess(
         support: list[Probe] = []
         scan: Residual | None = None
         back = delta_to(cal.calib, sid, cal.priors[sid])
+        targets = cal.registration_targets(sid)
+        checked_against[sid] = {t.name for t in targets}
         if sid in cal.cameras:
             cam = cal.cameras[sid]
             patches = sample_patches(cam, cfg.quality_patches, cfg.patch_size, gen)
             probes = [
                 camera_probe(cal.calib, cam, t, patches, cfg.visibility_min_fraction)
-                for t in cal.registration_targets(sid)
+                for t in targets
             ]
             own = _own_fit(cal, sid, patches)
             kind, name = "photometric", "photometric RMSE"
@@ -198,8 +202,7 @@ def assess(
             batch = sample_lidar(lidar, cfg.quality_lidar_rays, gen)
             kind, seen_only = cal.lidar_check()
             probes = [
-                lidar_probe(cal.calib, lidar, t, batch, cal.box, kind, seen_only)
-                for t in cal.registration_targets(sid)
+                lidar_probe(cal.calib, lidar, t, batch, cal.box, kind, seen_only) for t in targets
             ]
             name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
             if sid in cal.scan_targets:
@@ -275,10 +278,9 @@ def assess(
         )
         out[sid] = q.model_dump(mode="json")
     unreliable = {sid for sid, q in out.items() if q["verdict"] == "unreliable"}
-    for sid, q in out.items():
-        if sid == cal.reference:
-            continue
-        partners = sorted({t.name for t in cal.registration_targets(sid)} & unreliable - {sid})
+    for sid, names in checked_against.items():
+        q = out[sid]
+        partners = sorted(names & unreliable - {sid})
         q["verdict"], q["reasons"] = against_unreliable(q["verdict"], q["reasons"], partners)
     warnings = [
         f"{sid}: {o.describe()}" for sid, o in cal.time_observability.items() if not o.observable

@@ -45,9 +45,6 @@ class Tolerance:
         return out
 
 
-GROUPS = ("rotation_deg", "translation_cm", "time_ms")
-
-
 def per_group(fn: Callable[..., float], *spreads: Spread) -> Spread:
     """``fn`` over each group's values of ``spreads``; ``None`` where any of them is."""
 
@@ -55,7 +52,7 @@ def per_group(fn: Callable[..., float], *spreads: Spread) -> Spread:
         values = [getattr(s, group) for s in spreads]
         return None if any(v is None for v in values) else fn(*(float(v) for v in values))
 
-    return Spread(**{g: one(g) for g in GROUPS})
+    return Spread(**{g: one(g) for g in Spread.model_fields})
 
 
 def combine(*spreads: Spread, scale: float = 1.0) -> Spread:
