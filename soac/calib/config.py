@@ -189,6 +189,17 @@ class CalibConfig(BaseModel):
     polish_w_dssim: float | None = Field(None, ge=0)
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
+    polish_reference_draws: int = Field(1, ge=1)
+    """SOAC: reference NeRFs each camera registered against the reference's is polished
+    against, from the same start: the run's, and fresh ones trained on the reference images
+    alone. Their ends are combined (``soac/calib/draws.py``), and their spread enters the
+    uncertainty: where the reference's NeRF is the only one a camera registers against, the
+    draw of that NeRF sets where the polish ends. Each draw costs one NeRF's training."""
+    polish_outlier_deg: float = Field(1.0, gt=0)
+    """An end whose rotation lies this far from the central one of the draws' ends is left
+    out of their mean: it settled in another minimum (bench seed 3's, 4.9° off)."""
+    polish_outlier_cm: float = Field(20.0, gt=0)
+    """An end whose translation lies this far from the central end is left out likewise."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts
@@ -412,6 +423,9 @@ _CPU_PRESET: dict[str, Any] = {
     # Neither a lower last rate for the polish, averaging its last steps, more patches in
     # it, nor a refinement on 4x the patches after it helped (README, "Tried and not kept").
     "polish_w_dssim": 0.5,
+    # Polished against one reference NeRF, the front-left camera's end was mostly the draw
+    # of that NeRF (1.1-10.5 cm over redraws of the same five trained runs; README).
+    "polish_reference_draws": 3,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -7,10 +7,18 @@ zero at initialisation. The reference sensor has no parameters.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
-from soac.geometry.se3 import make_transform, matrix_to_pose, pose_to_matrix, rotvec_to_rotmat
+from soac.geometry.se3 import (
+    make_transform,
+    matrix_to_pose,
+    pose_to_matrix,
+    rotmat_to_rotvec,
+    rotvec_to_rotmat,
+)
 from soac.geometry.trajectory import Trajectory
 from soac.log.schema import SensorPose
 
@@ -82,6 +90,25 @@ class CalibrationModel(nn.Module):
         u = self.corrections[sid].u_translation
         with torch.no_grad():
             u.copy_(torch.log((1 + share) / (1 - share)).to(u))
+
+    def set_rotation(self, sid: str, target: torch.Tensor) -> None:
+        """Set the rotation correction of ``sid`` so that its ``R_ref_s`` is ``target``
+        ``(3, 3)``."""
+        R0, _, _ = self._prior(sid)
+        rotvec = self.corrections[sid].rotvec
+        with torch.no_grad():
+            rotvec.copy_(rotmat_to_rotvec(target.to(R0) @ R0.T).to(rotvec))
+
+    def set_time_offset(self, sid: str, target_s: float) -> None:
+        """Set the bounded time correction of ``sid`` so that its offset is ``target_s``
+        (kept within 98% of the bound); a kept offset stays the prior's."""
+        if not self.learns_time(sid):
+            return
+        _, _, d0 = self._prior(sid)
+        share = min(max((target_s - float(d0)) / self.time_bound_s, -0.98), 0.98)
+        v = self.corrections[sid].v_time
+        with torch.no_grad():
+            v.fill_(math.log((1 + share) / (1 - share)))
 
     def learns_time(self, sid: str) -> bool:
         return sid in self.corrections and sid not in self.fixed_time

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from soac.calib.draws import DrawSpread, End, combine_ends, end_of, train_reference_draw
 from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen, registered_cameras
 from soac.calib.progress import StopCallback
 
@@ -31,24 +32,60 @@ if TYPE_CHECKING:
 POLISH_SEED_OFFSET = 104729
 
 
-def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
-    """``cfg.polish_steps`` registration steps of every non-reference camera alone, the
-    fields frozen, the learning rate falling from the run's first to its last. Returns
-    ``False`` when ``should_stop`` interrupted it, with the calibration as it was before
-    (a resume polishes again, the same way)."""
+def _polish_once(
+    cal: SoacCalibrator, cameras: list[str], usable: list[str], should_stop: StopCallback | None
+) -> None:
     cfg = cal.cfg
-    usable = cal.usable_nerfs(cfg.epochs - 1)
+    # Every draw sees the same patches: only the NeRF differs between ends.
     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
     how = dataclasses.replace(
         Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps),
         w_dssim=cfg.polish_w_dssim,
     )
+    for cid in cameras:
+        descend(cal, cid, how)
+
+
+def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
+    """``cfg.polish_steps`` registration steps of every non-reference camera alone, the
+    fields frozen, the learning rate falling from the run's first to its last; with
+    ``cfg.polish_reference_draws`` above 1, repeated from the same start against that many
+    reference NeRFs less one drawn afresh, and the ends combined (:mod:`soac.calib.draws`).
+    Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
+    NeRFs as they were before (a resume polishes again, the same way)."""
+    cfg = cal.cfg
+    usable = cal.usable_nerfs(cfg.epochs - 1)
+    ref = cal.reference
     calib_state = copy.deepcopy(cal.calib.state_dict())
+    run_nerf = cal.renderers[ref], cal.grids[ref]
+    cameras = registered_cameras(cal, usable)
+    redrawn = [c for c in cameras if ref in cal.camera_nerfs[c]] if ref in usable else []
+    ends: dict[str, list[End]] = {c: [] for c in redrawn}
     try:
         with frozen_and_unseen(cal):
-            for cid in registered_cameras(cal, usable):
-                descend(cal, cid, how)
+            try:
+                for k in range(cfg.polish_reference_draws if redrawn else 1):
+                    if k > 0:
+                        cal.renderers[ref], cal.grids[ref] = train_reference_draw(
+                            cal, k, should_stop
+                        )
+                        cal.calib.load_state_dict(calib_state)
+                    _polish_once(cal, cameras if k == 0 else redrawn, usable, should_stop)
+                    for cid in redrawn:
+                        ends[cid].append(end_of(cal, cid))
+            finally:
+                # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
+                cal.renderers[ref], cal.grids[ref] = run_nerf
     except HopStopped:
         cal.calib.load_state_dict(calib_state)
         return False
+    draws: dict[str, DrawSpread] = {}
+    for cid, its_ends in ends.items():
+        if len(its_ends) < 2:
+            continue
+        end, draws[cid] = combine_ends(its_ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm)
+        cal.calib.set_rotation(cid, end.rotation)
+        cal.calib.set_translation(cid, end.translation)
+        cal.calib.set_time_offset(cid, end.time_offset_s)
+    cal.draws = draws
     return True

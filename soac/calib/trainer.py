@@ -21,6 +21,7 @@ from soac.calib.dataset import (
     load_camera,
     load_lidar,
 )
+from soac.calib.draws import DrawSpread
 from soac.calib.hop import Hop
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
@@ -132,6 +133,8 @@ class Calibrator(ABC):
         self.step = 0
         self.losses: dict[str, float] = {}
         self.hops: list[Hop] = []
+        self.draws: dict[str, DrawSpread] = {}
+        """Per camera, what SOAC's polish against several reference NeRFs left uncertain."""
         """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.pending_epoch_end: int | None = None
         """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
@@ -271,10 +274,15 @@ class Calibrator(ABC):
         lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
         for g in self.calib_opt.param_groups:
             g["lr"] = lr_c * g["lr_scale"]
-        lr_f = _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
+        lr_f = self.field_lr(step)
         for opt in self.field_optimizers():
             for g in opt.param_groups:
                 g["lr"] = lr_f
+
+    def field_lr(self, step: int) -> float:
+        """The fields' learning rate at ``step``: ``lr_field`` falling to a tenth."""
+        cfg = self.cfg
+        return _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
 
     @abstractmethod
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
@@ -304,11 +312,14 @@ class Calibrator(ABC):
         for r in self.all_renderers():
             r.anneal = min(1.0, step / max(self.cfg.proposal_warmup_steps, 1))
 
-    def set_coarse_to_fine(self, step: int | None) -> None:
+    def set_coarse_to_fine(
+        self, step: int | None, renderers: list[VolumeRenderer] | None = None
+    ) -> None:
+        """The encoding levels on at ``step`` in ``renderers`` (``None``: the method's)."""
         if self.cfg.coarse_to_fine_epochs is None:
             return  # every level stays as the encodings start: on
         alpha = self.coarse_to_fine_alpha(step)
-        for r in self.all_renderers():
+        for r in self.all_renderers() if renderers is None else renderers:
             encoding = r.field.encoding
             # A hash grid has its own level count: the share of levels on is what counts.
             scaled = 1.0 + (alpha - 1.0) * (encoding.levels - 1) / max(
@@ -363,6 +374,7 @@ class Calibrator(ABC):
             "generator": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
             "pending_epoch_end": self.pending_epoch_end,
+            "draws": {cid: d.as_dict() for cid, d in self.draws.items()},
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -374,6 +386,7 @@ class Calibrator(ABC):
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.pending_epoch_end = state.get("pending_epoch_end")
+        self.draws = {cid: DrawSpread(**d) for cid, d in state.get("draws", {}).items()}
         if self.step > 0:
             # The schedules as the last step left them: a finished run resumed for its
             # assessment renders with the sampling it ended with, not a fresh renderer's.

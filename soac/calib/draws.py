@@ -1,0 +1,184 @@
+"""Reference NeRF draws: the polish repeated against fresh reference NeRFs, its ends combined.
+
+Where every other camera registers against the reference camera's NeRF alone (the ``cpu``
+preset), that NeRF learns from the reference images alone, and the polish's end is set by
+the draw of that one NeRF: on the five bench seeds (Intel machine, 2026-12-17), the same
+state before the polish, polished against reference NeRFs trained on the same images by the
+same schedule from other torch seeds, left the front-left camera 1.1 to 10.5 cm off, the
+run's own NeRFs 4.2 to 8.3 cm, while the front-right camera stayed within 0.7-4.8 cm.
+Averaging each seed's three ends as vectors would have left it 2.0-6.5 cm off, but for one
+end that fell into a second minimum (4.9°, 44 cm). So each draw is a fresh NeRF, every
+camera that registers against the reference is polished against it from the same start,
+an end far from the others (in rotation or translation) is left out, and the rest are
+averaged: rotation by the projection of the mean rotation matrix onto SO(3), translation and
+time offset arithmetically. Their spread is what the draw of the NeRF leaves uncertain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+import roma
+import torch
+
+from soac.calib.dataset import sample_patches
+from soac.calib.hop import HopStopped
+from soac.calib.progress import StopCallback
+from soac.calib.visibility import VisibilityGrid
+from soac.geometry.se3 import rotation_angle_deg
+
+if TYPE_CHECKING:
+    from soac.calib.soac_method import SoacCalibrator
+    from soac.nerf.renderer import VolumeRenderer
+
+DRAW_TORCH_SEED_OFFSET = 6151
+"""Draw ``k``'s initial weights and sampling jitter come from torch seed
+``seed + DRAW_TORCH_SEED_OFFSET + k``."""
+DRAW_PATCH_SEED_OFFSET = 4242
+"""Its patches from a generator seeded ``seed + DRAW_PATCH_SEED_OFFSET + k``."""
+
+
+@dataclass(frozen=True)
+class End:
+    """Where one polish left a camera."""
+
+    rotation: torch.Tensor
+    """``R_ref_s`` ``(3, 3)``, float64."""
+    translation: torch.Tensor
+    """``t_ref_s`` ``(3,)`` in metres, float64."""
+    time_offset_s: float
+
+
+@dataclass(frozen=True)
+class DrawSpread:
+    """What the reference NeRF draws left of one camera's estimate."""
+
+    draws: int
+    """Polishes combined or left out, the run's own NeRF included."""
+    left_out: list[int]
+    """Draws (0: the run's NeRF) whose end lay too far from the others to be averaged."""
+    rotation_deg: float
+    translation_cm: float
+    time_ms: float
+    """The standard error of the kept ends' mean, per group (0 with one end kept)."""
+    farthest_deg: float
+    farthest_cm: float
+    """How far the farthest end left out lay from the central end (0 with none)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def describe(self) -> str:
+        kept = self.draws - len(self.left_out)
+        text = (
+            f"polished against {self.draws} draws of the reference NeRF, {kept} ends averaged "
+            f"(standard error {self.rotation_deg:.3g}° / {self.translation_cm:.3g} cm / "
+            f"{self.time_ms:.3g} ms)"
+        )
+        if self.left_out:
+            text += (
+                f"; {len(self.left_out)} left out, up to {self.farthest_deg:.2g}° / "
+                f"{self.farthest_cm:.0f} cm from the others (another minimum)"
+            )
+        return text
+
+
+def train_reference_draw(
+    cal: SoacCalibrator, k: int, should_stop: StopCallback | None
+) -> tuple[VolumeRenderer, VisibilityGrid]:
+    """A fresh reference NeRF and its visibility grid, trained as the run trains the
+    reference camera's (as many patches a step, the same learning-rate decay, proposal
+    warm-up and grid rebuilds) on the reference images alone, from draw ``k``'s seeds.
+    Changes torch's global generator: call it where that is restored afterwards."""
+    cfg = cal.cfg
+    ref = cal.reference
+    torch.manual_seed(cfg.seed + DRAW_TORCH_SEED_OFFSET + k)
+    renderer = cal.make_renderer()
+    opt = cal.field_optimizer([renderer])
+    grid = VisibilityGrid(cfg.visibility_resolution, cal.device)
+    gen = torch.Generator().manual_seed(cfg.seed + DRAW_PATCH_SEED_OFFSET + k)
+    total = cfg.total_steps
+    rebuild = cfg.steps_per_epoch * cfg.visibility_rebuild_epochs
+    for step in range(total):
+        if should_stop is not None and should_stop():
+            raise HopStopped
+        for group in opt.param_groups:
+            group["lr"] = cal.field_lr(step)
+        cal.set_coarse_to_fine(step, [renderer])
+        renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
+        if step > 0 and step % rebuild == 0:
+            grid.reset()
+        patches = sample_patches(cal.cameras[ref], cfg.patches_per_camera, cfg.patch_size, gen)
+        opt.zero_grad(set_to_none=True)
+        out = cal.render_patches(renderer, ref, patches, detach_pose=True)
+        loss, _ = cal.patch_loss(out, patches)
+        (loss + cal.field_regularizer(out)).backward()
+        opt.step()
+        grid.mark(out.points, out.transmittance)
+    cal.set_coarse_to_fine(None, [renderer])
+    renderer.requires_grad_(False)
+    return renderer, grid
+
+
+def end_of(cal: SoacCalibrator, cid: str) -> End:
+    with torch.no_grad():
+        T = cal.calib.extrinsic(cid).detach().double().cpu()
+        dt = float(cal.calib.time_offset(cid))
+    return End(T[:3, :3].clone(), T[:3, 3].clone(), dt)
+
+
+def _central(ends: list[End]) -> int:
+    """The end with the least summed rotation angle (degrees) plus translation distance
+    (decimetres) to the others: a medoid, so one end far off cannot be the centre."""
+
+    def cost(i: int) -> float:
+        return sum(
+            float(rotation_angle_deg(ends[i].rotation, e.rotation))
+            + 10 * float((ends[i].translation - e.translation).norm())
+            for e in ends
+        )
+
+    return min(range(len(ends)), key=cost)
+
+
+def combine_ends(ends: list[End], outlier_deg: float, outlier_cm: float) -> tuple[End, DrawSpread]:
+    """The kept ends' mean and their spread. An end more than ``outlier_deg`` in rotation
+    or ``outlier_cm`` in translation from the central end is left out."""
+    if not ends:
+        raise ValueError("no ends to combine")
+    centre = ends[_central(ends)]
+    kept: list[End] = []
+    left_out: list[int] = []
+    far_deg = far_cm = 0.0
+    for i, e in enumerate(ends):
+        deg = float(rotation_angle_deg(centre.rotation, e.rotation))
+        cm = 100 * float((centre.translation - e.translation).norm())
+        if deg > outlier_deg or cm > outlier_cm:
+            left_out.append(i)
+            far_deg, far_cm = max(far_deg, deg), max(far_cm, cm)
+        else:
+            kept.append(e)
+    rotations = torch.stack([e.rotation for e in kept])
+    R = roma.special_procrustes(rotations.mean(dim=0))
+    t = torch.stack([e.translation for e in kept]).mean(dim=0)
+    dt = sum(e.time_offset_s for e in kept) / len(kept)
+    n = len(kept)
+
+    def standard_error(values: list[float]) -> float:
+        # Sample variance (n - 1) of the ends around their mean, over n for the mean's.
+        if n < 2:
+            return 0.0
+        return math.sqrt(sum(v * v for v in values) / (n - 1) / n)
+
+    spread = DrawSpread(
+        draws=len(ends),
+        left_out=left_out,
+        rotation_deg=standard_error([float(rotation_angle_deg(R, e.rotation)) for e in kept]),
+        translation_cm=standard_error([100 * float((e.translation - t).norm()) for e in kept]),
+        time_ms=standard_error([1e3 * (e.time_offset_s - dt) for e in kept]),
+        farthest_deg=far_deg,
+        farthest_cm=far_cm,
+    )
+    return End(R, t, dt), spread
