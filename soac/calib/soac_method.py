@@ -191,6 +191,18 @@ class SoacCalibrator(Calibrator):
             return None
         return Registration(total, per_nerf, rays)
 
+    def epoch_end_work(self, epoch: int) -> str:
+        work = []
+        if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
+            work.append("basin hop: each camera registered again from starts around it")
+        if epoch == self.cfg.epochs - 1 and self.cfg.polish_steps > 0:
+            draws = self.cfg.polish_reference_draws
+            polish = "polish: each camera registered against the frozen NeRFs"
+            if draws > 1:
+                polish += f", {draws} draws of the reference NeRF ({draws - 1} trained now)"
+            work.append(polish)
+        return "; ".join(work)
+
     def after_epoch(self, epoch: int, should_stop: StopCallback | None) -> bool:
         if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
             hops = basin_hop(self, epoch, should_stop)

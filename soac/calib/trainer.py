@@ -337,6 +337,11 @@ class Calibrator(ABC):
         it, and runs again on resume)."""
         return True
 
+    def epoch_end_work(self, epoch: int) -> str:
+        """Words for what :meth:`after_epoch` is about to do at ``epoch``'s end, where it
+        takes long enough to report (empty: nothing of note)."""
+        return ""
+
     def self_trained(self, sensor_id: str) -> bool:
         """Whether every NeRF the sensor is checked against was also trained on its own
         data (at its moving pose): then a wrong pose can fit them, and their residual is no
@@ -435,6 +440,9 @@ class Calibrator(ABC):
             if self.pending_epoch_end is not None:
                 # The schedules are as the epoch's last step left them (load_state sets
                 # them so after a resume).
+                work = self.epoch_end_work(self.pending_epoch_end)
+                if work:
+                    emit("train", work)
                 if not self.after_epoch(self.pending_epoch_end, should_stop):
                     continue  # interrupted: the stop check above saves and raises
                 self.pending_epoch_end = None
