@@ -6,7 +6,11 @@ reaches it. So the polish's end, given where training left the cameras, is set b
 NeRF. This script trains one bench seed (``soac bench``'s log, priors and preset, the
 assessment off, one thread) and keeps its state before the polish; then, for each draw,
 trains a fresh reference NeRF on the reference images with the run's schedule and that
-torch seed, puts it in place of the run's, polishes, and prints every camera's error.
+torch seed (``soac.calib.draws.train_reference_draw``, which the polish's own draws use),
+puts it in place of the run's, polishes against it alone, and prints every camera's error.
+The README's table of draws was measured before that function moved into the library, with
+its learning rate falling over ``total`` steps rather than ``total - 1``: the same draws now
+end a little differently.
 
     .venv/bin/python benchmarks/reference_redraw.py OUT --seed 0 --draws 1000,2024
 
@@ -24,7 +28,7 @@ import torch
 
 from soac.bench.protocol import BenchSpec
 from soac.calib import make_config
-from soac.calib.dataset import sample_patches
+from soac.calib.draws import train_reference_draw
 from soac.calib.polish import polish
 from soac.calib.progress import ProgressEvent
 from soac.calib.soac_method import SoacCalibrator
@@ -56,7 +60,9 @@ def seed_log(out: Path, seed: int) -> tuple[DriveLog, DriveLog]:
 
 
 def calibrator(log: DriveLog, seed: int) -> SoacCalibrator:
-    cfg = make_config(BENCH.preset, {"quality": False, "device": "cpu", "seed": seed})
+    # One NeRF a polish: what is measured is each draw alone, not the preset's combination.
+    overrides = {"quality": False, "device": "cpu", "seed": seed, "polish_reference_draws": 1}
+    cfg = make_config(BENCH.preset, overrides)
     return SoacCalibrator(log, cfg)
 
 
@@ -77,29 +83,10 @@ def redraw_reference(cal: SoacCalibrator, draw: int) -> None:
     """A fresh reference NeRF trained as the run trains it (as many patches a step, the
     same learning-rate decay and visibility rebuilds), its weights and jitter from torch
     seed ``draw``, in place of the run's."""
-    cfg = cal.cfg
     ref = cal.reference
-    torch.manual_seed(draw)
-    renderer = cal.make_renderer()
-    opt = cal.field_optimizer([renderer])
-    grid = cal.grids[ref]
-    grid.reset()
-    gen = torch.Generator().manual_seed(cfg.seed + PATCH_SEED_OFFSET)
-    total = cfg.total_steps
-    for step in range(total):
-        for group in opt.param_groups:
-            group["lr"] = cfg.lr_field * 0.1 ** (step / total)
-        renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
-        if step > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
-            grid.reset()
-        patches = sample_patches(cal.cameras[ref], cfg.patches_per_camera, cfg.patch_size, gen)
-        opt.zero_grad(set_to_none=True)
-        out = cal.render_patches(renderer, ref, patches, detach_pose=True)
-        loss, _ = cal.patch_loss(out, patches)
-        (loss + cal.field_regularizer(out)).backward()
-        opt.step()
-        grid.mark(out.points, out.transmittance)
-    cal.renderers[ref] = renderer
+    cal.renderers[ref], cal.grids[ref] = train_reference_draw(
+        cal, draw, cal.cfg.seed + PATCH_SEED_OFFSET
+    )
 
 
 def report(label: str, cal: SoacCalibrator, truth: Calibration) -> None:

@@ -34,10 +34,10 @@ if TYPE_CHECKING:
     from soac.nerf.renderer import VolumeRenderer
 
 DRAW_TORCH_SEED_OFFSET = 6151
-"""Draw ``k``'s initial weights and sampling jitter come from torch seed
-``seed + DRAW_TORCH_SEED_OFFSET + k``."""
 DRAW_PATCH_SEED_OFFSET = 4242
-"""Its patches from a generator seeded ``seed + DRAW_PATCH_SEED_OFFSET + k``."""
+"""Draw ``k`` of a run seeded ``seed`` takes its initial weights and sampling jitter from
+torch seed ``seed + DRAW_TORCH_SEED_OFFSET + k``, its patches from a generator seeded
+``seed + DRAW_PATCH_SEED_OFFSET + k``: apart from the run's, and from each other."""
 
 
 @dataclass(frozen=True)
@@ -85,20 +85,30 @@ class DrawSpread:
         return text
 
 
+def draw_seeds(seed: int, k: int) -> tuple[int, int]:
+    """Draw ``k``'s torch seed and patch seed in a run seeded ``seed``."""
+    return seed + DRAW_TORCH_SEED_OFFSET + k, seed + DRAW_PATCH_SEED_OFFSET + k
+
+
 def train_reference_draw(
-    cal: SoacCalibrator, k: int, should_stop: StopCallback | None
+    cal: SoacCalibrator,
+    torch_seed: int,
+    patch_seed: int,
+    should_stop: StopCallback | None = None,
 ) -> tuple[VolumeRenderer, VisibilityGrid]:
-    """A fresh reference NeRF and its visibility grid, trained as the run trains the
-    reference camera's (as many patches a step, the same learning-rate decay, proposal
-    warm-up and grid rebuilds) on the reference images alone, from draw ``k``'s seeds.
-    Changes torch's global generator: call it where that is restored afterwards."""
+    """A fresh reference NeRF, frozen, and its visibility grid, trained as the run trains
+    the reference camera's (as many patches a step, the same learning-rate decay, proposal
+    warm-up and grid rebuilds) on the reference images alone: its initial weights and
+    sampling jitter from ``torch_seed``, its patches from ``patch_seed``. Changes torch's
+    global generator: call it where that is restored afterwards. Raises
+    :class:`HopStopped` when ``should_stop`` asks."""
     cfg = cal.cfg
     ref = cal.reference
-    torch.manual_seed(cfg.seed + DRAW_TORCH_SEED_OFFSET + k)
+    torch.manual_seed(torch_seed)
     renderer = cal.make_renderer()
     opt = cal.field_optimizer([renderer])
     grid = VisibilityGrid(cfg.visibility_resolution, cal.device)
-    gen = torch.Generator().manual_seed(cfg.seed + DRAW_PATCH_SEED_OFFSET + k)
+    gen = torch.Generator().manual_seed(patch_seed)
     total = cfg.total_steps
     rebuild = cfg.steps_per_epoch * cfg.visibility_rebuild_epochs
     for step in range(total):

@@ -12,6 +12,10 @@ had settled in a second minimum (4.6°, 56 cm) to 0.12° and 8.9 cm: it starts a
 run's first learning rate. Weighing DSSIM at 0.5 rather than the run's 0.1
 (``polish_w_dssim``) took that median on to 5.08 cm, the front-right camera's from 3.32 to
 3.05 cm.
+
+What the polish is left with is then mostly the draw of the reference NeRF, the one NeRF
+the cameras register against in the ``cpu`` preset: ``polish_reference_draws`` repeats it
+against fresh ones and combines the ends (:mod:`soac.calib.draws`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,14 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from soac.calib.draws import DrawSpread, End, combine_ends, end_of, train_reference_draw
+from soac.calib.draws import (
+    DrawSpread,
+    End,
+    combine_ends,
+    draw_seeds,
+    end_of,
+    train_reference_draw,
+)
 from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen, registered_cameras
 from soac.calib.progress import StopCallback
 
@@ -67,7 +78,7 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                 for k in range(cfg.polish_reference_draws if redrawn else 1):
                     if k > 0:
                         cal.renderers[ref], cal.grids[ref] = train_reference_draw(
-                            cal, k, should_stop
+                            cal, *draw_seeds(cfg.seed, k), should_stop
                         )
                         cal.calib.load_state_dict(calib_state)
                     _polish_once(cal, cameras if k == 0 else redrawn, usable, should_stop)

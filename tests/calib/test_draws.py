@@ -1,0 +1,183 @@
+"""Reference NeRF draws in the polish: each end is the one-NeRF polish against that draw,
+the estimate their robust mean, the run's NeRFs untouched, a stop honoured."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from soac.calib.config import ConfigError, make_config
+from soac.calib.draws import End, combine_ends, draw_seeds, end_of, train_reference_draw
+from soac.calib.hop import registered_cameras
+from soac.calib.polish import polish
+from soac.calib.soac_method import SoacCalibrator
+from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
+from soac.log import DriveLog
+from tests.calib.conftest import tiny_config
+
+LIDAR = "lidar_top"
+
+
+def _end(deg: tuple[float, float, float], t: tuple[float, float, float], dt: float) -> End:
+    R = euler_xyz_to_rotmat(torch.tensor(deg, dtype=torch.float64))
+    return End(R, torch.tensor(t, dtype=torch.float64), dt)
+
+
+def test_ends_are_averaged_and_one_in_another_minimum_is_left_out() -> None:
+    ends = [
+        _end((0.0, 0.0, 0.0), (1.00, 0.0, 0.0), 0.010),
+        _end((0.1, 0.0, 0.0), (1.02, 0.0, 0.0), 0.012),
+        _end((0.0, 4.9, 0.0), (1.44, 0.0, 0.0), 0.050),  # another minimum
+        _end((0.2, 0.0, 0.0), (1.04, 0.0, 0.0), 0.014),
+    ]
+    mean, spread = combine_ends(ends, outlier_deg=1.0, outlier_cm=20.0)
+    assert spread.draws == 4 and spread.left_out == [2]
+    assert spread.farthest_deg == pytest.approx(4.9, abs=0.2)
+    assert torch.allclose(mean.translation, torch.tensor([1.02, 0.0, 0.0], dtype=torch.float64))
+    assert mean.time_offset_s == pytest.approx(0.012)
+    assert float(rotation_angle_deg(mean.rotation, ends[1].rotation)) < 0.01
+    assert torch.allclose(mean.rotation @ mean.rotation.T, torch.eye(3, dtype=torch.float64))
+    # Three ends 2 cm apart along a line: sample deviation 2 cm, its mean's 2/√3 cm.
+    assert spread.translation_cm == pytest.approx(2 / 3**0.5, rel=1e-6)
+    assert spread.time_ms == pytest.approx(2 / 3**0.5, rel=1e-6)
+    assert "1 left out" in spread.describe()
+
+
+def test_a_translation_far_from_the_others_is_left_out_and_one_end_has_no_spread() -> None:
+    near = _end((0.0, 0.0, 0.0), (0.5, 0.1, 0.0), 0.0)
+    far = _end((0.0, 0.0, 0.0), (0.5, 0.1, 0.3), 0.0)
+    _, spread = combine_ends([near, copy.deepcopy(near), far], 1.0, 20.0)
+    assert spread.left_out == [2] and spread.farthest_cm == pytest.approx(30.0)
+    assert spread.translation_cm == spread.rotation_deg == spread.time_ms == 0.0
+    _, alone = combine_ends([near], 1.0, 20.0)
+    assert alone.draws == 1 and alone.left_out == [] and alone.translation_cm == 0.0
+    with pytest.raises(ValueError):
+        combine_ends([], 1.0, 20.0)
+
+
+def test_a_camera_can_be_set_to_a_pose_and_time_offset(small_log: DriveLog) -> None:
+    cal = SoacCalibrator(small_log, tiny_config(quality=False))
+    cid = "cam_front_left"
+    target = _end((1.0, -2.0, 0.5), (0.3, -0.2, 0.1), 0.02)
+    cal.calib.set_rotation(cid, target.rotation)
+    cal.calib.set_translation(cid, target.translation)
+    cal.calib.set_time_offset(cid, target.time_offset_s)
+    now = end_of(cal, cid)
+    assert float(rotation_angle_deg(now.rotation, target.rotation)) < 1e-3
+    assert torch.allclose(now.translation, target.translation, atol=1e-5)
+    assert now.time_offset_s == pytest.approx(0.02, abs=1e-6)
+
+
+def _polish_config(**overrides: object) -> dict[str, object]:
+    return {"quality": False, "polish_steps": 3, **overrides}
+
+
+def _weights(cal: SoacCalibrator) -> dict[str, dict[str, torch.Tensor]]:
+    return {k: {n: t.clone() for n, t in r.state_dict().items()} for k, r in cal.renderers.items()}
+
+
+@pytest.fixture(scope="module")
+def trained(small_log: DriveLog) -> dict[str, object]:
+    """A tiny run stopped before its polish: the state the polishes below start from."""
+    cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_steps=0)))
+    cal.run()
+    return cal.state()
+
+
+def _at(log: DriveLog, state: dict[str, object], **overrides: object) -> SoacCalibrator:
+    cal = SoacCalibrator(log, tiny_config(**_polish_config(**overrides)))
+    cal.load_state(copy.deepcopy(state))
+    return cal
+
+
+def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    cal = _at(small_log, trained, polish_reference_draws=3)
+    ref = cal.reference
+    before = _weights(cal)
+    run_nerf, lidar = cal.renderers[ref], cal.calib.extrinsic(LIDAR).detach().clone()
+    assert polish(cal)
+    assert cal.renderers[ref] is run_nerf
+    after = _weights(cal)
+    assert all(torch.equal(before[k][n], after[k][n]) for k in before for n in before[k])
+    assert all(p.requires_grad for r in cal.renderers.values() for p in r.parameters())
+    assert torch.equal(cal.calib.extrinsic(LIDAR).detach(), lidar)
+    cameras = [c for c in cal.cameras if c != ref and ref in cal.camera_nerfs[c]]
+    assert cameras and set(cal.draws) == set(cameras)
+
+    # The same ends one by one: the run's NeRF, then each draw in its place.
+    ends: dict[str, list[End]] = {c: [] for c in cameras}
+    for k in range(3):
+        one = _at(small_log, trained, polish_reference_draws=1)
+        if k > 0:
+            # As in the polish, its descent goes on from the torch state the training left.
+            drawn = train_reference_draw(one, *draw_seeds(one.cfg.seed, k))
+            one.renderers[ref], one.grids[ref] = drawn
+        assert polish(one)
+        for c in cameras:
+            ends[c].append(end_of(one, c))
+    assert len({float(ends[cameras[0]][k].translation[0]) for k in range(3)}) == 3
+    for c in cameras:
+        mean, spread = combine_ends(ends[c], cal.cfg.polish_outlier_deg, cal.cfg.polish_outlier_cm)
+        got = end_of(cal, c)
+        assert spread == cal.draws[c]
+        assert float(rotation_angle_deg(got.rotation, mean.rotation)) < 1e-3
+        assert torch.allclose(got.translation, mean.translation, atol=1e-5)
+        assert got.time_offset_s == pytest.approx(mean.time_offset_s, abs=1e-6)
+
+
+def test_one_draw_is_the_plain_polish(small_log: DriveLog, trained: dict[str, object]) -> None:
+    cal = _at(small_log, trained, polish_reference_draws=1)
+    assert polish(cal) and cal.draws == {}
+
+
+def test_the_draws_are_kept_in_the_checkpoint(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    cal = _at(small_log, trained, polish_reference_draws=2)
+    assert polish(cal)
+    again = _at(small_log, cal.state(), polish_reference_draws=2)
+    assert again.draws == cal.draws and again.draws
+
+
+def test_a_stop_while_a_draw_trains_leaves_the_run_as_it_was(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    cal = _at(small_log, trained, polish_reference_draws=3)
+    ref = cal.reference
+    calib = {k: v.clone() for k, v in cal.calib.state_dict().items()}
+    run_nerf = cal.renderers[ref]
+    steps = cal.cfg.polish_steps * len(registered_cameras(cal, cal.usable_nerfs(1)))
+    asked: list[int] = []
+
+    def stop_in_the_first_draw() -> bool:
+        asked.append(1)
+        return len(asked) > steps + 2  # past the run's NeRF's polish, inside the training
+
+    assert not polish(cal, stop_in_the_first_draw)
+    assert cal.renderers[ref] is run_nerf and cal.draws == {}
+    assert all(torch.equal(calib[k], v) for k, v in cal.calib.state_dict().items())
+    assert all(p.requires_grad for r in cal.renderers.values() for p in r.parameters())
+
+
+def test_draw_settings_are_refused_by_name_and_the_cpu_preset_draws_three() -> None:
+    for field, bad in (
+        ("polish_reference_draws", 0),
+        ("polish_outlier_deg", 0.0),
+        ("polish_outlier_cm", -1.0),
+    ):
+        with pytest.raises(ConfigError, match=field):
+            make_config("cpu", {field: bad})
+    assert make_config("cpu").polish_reference_draws == 3
+    assert make_config("paper").polish_reference_draws == 1
+
+
+def test_the_run_says_when_its_polish_trains_draws(small_log: DriveLog) -> None:
+    cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_reference_draws=2)))
+    messages: list[str] = []
+    cal.run(lambda ev: messages.append(ev.message))
+    assert any("2 draws of the reference NeRF (1 trained now)" in m for m in messages)
+    assert set(cal.draws)
