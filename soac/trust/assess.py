@@ -26,7 +26,7 @@ from soac.trust.evidence import (
 )
 from soac.trust.observability import TimeObservability, scene_structure
 from soac.trust.restarts import Restarts, restart_spread
-from soac.trust.schema import Residual, SensorQuality, Spread, worst
+from soac.trust.schema import ReferenceDraws, Residual, SensorQuality, Spread, worst
 from soac.trust.verdict import Tolerance, against_unreliable, combine, judge, probe_spread
 
 if TYPE_CHECKING:
@@ -80,6 +80,18 @@ def _prior_bound(change: Spread, cfg: CalibConfig, with_time: bool) -> Spread:
         translation_cm=(change.translation_cm or 0.0) + cfg.translation_prior_sigma_cm,
         time_ms=time_ms,
     )
+
+
+def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDraws | None:
+    d = cal.draws.get(sid)
+    if d is None:
+        return None
+    error = Spread(
+        rotation_deg=d.rotation_deg,
+        translation_cm=d.translation_cm,
+        time_ms=d.time_ms if learn_time else None,
+    )
+    return ReferenceDraws(draws=d.draws, left_out=d.left_out, standard_error=error)
 
 
 def _not_localised(restarts: Restarts | None, bound: Spread | None) -> str | None:
@@ -223,7 +235,9 @@ def assess(
         localised = restarts is None or restarts.localised
         bound = None if localised else _prior_bound(change, cfg, learn_time)
         rivals = restarts.spread if restarts is not None else None
-        extra = [t for t in (hidden, rivals, bound) if t is not None]
+        draws = _reference_draws(cal, sid, learn_time)
+        drawn = draws.standard_error if draws is not None else None
+        extra = [t for t in (hidden, rivals, bound, drawn) if t is not None]
         terms = (probe_spread(statistical, offset), moved, *extra)
         uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
@@ -257,6 +271,8 @@ def assess(
             reasons = [*reasons, restarts.describe()]
         if sid in hops:
             reasons = [*reasons, hops[sid].describe()]
+        if sid in cal.draws:
+            reasons = [*reasons, cal.draws[sid].describe()]
         q = SensorQuality(
             verdict=verdict,  # type: ignore[arg-type]
             reasons=reasons,
@@ -272,6 +288,7 @@ def assess(
             time_compensation=hidden,
             restart_spread=rivals,
             prior_bound=bound,
+            reference_draws=draws,
             uncertainty=uncertainty,
             time_offset=_time_state(cal, sid),  # type: ignore[arg-type]
             time_signature_mps=obs.signature_mps if obs else None,

@@ -41,6 +41,18 @@ class Spread(_Model):
     time_ms: float | None
 
 
+class ReferenceDraws(_Model):
+    """Where the polish ended against each draw of the reference camera's NeRF (the run's
+    first), and what their mean, the estimate, is left with."""
+
+    draws: int
+    left_out: list[int]
+    """Draws whose end lay in another minimum, far from the central one, and were not
+    averaged."""
+    standard_error: Spread
+    """Of the kept ends' mean: the part of the error that the draw of the NeRF leaves."""
+
+
 class SensorQuality(_Model):
     verdict: Verdict
     reasons: list[str]
@@ -78,6 +90,9 @@ class SensorQuality(_Model):
     """Cameras whose estimate the restarts found not localised: its change from the prior
     plus the prior's own σ (``rotation_prior_sigma_deg`` and the like), all that is known
     of its error."""
+    reference_draws: ReferenceDraws | None = None
+    """Cameras (SOAC) polished against several draws of the reference NeRF
+    (``polish_reference_draws``): how their ends spread."""
     uncertainty: Spread
     """One standard deviation per parameter group."""
     time_offset: Literal["estimated", "kept-prior"]

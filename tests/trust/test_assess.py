@@ -152,3 +152,25 @@ def test_a_camera_that_hopped_says_so_among_its_reasons(curve_log: DriveLog) -> 
         "clearly better registration minimum" in r for r in quality["cam_front_left"]["reasons"]
     )
     assert not any("registration minimum" in r for r in quality["cam_front_right"]["reasons"])
+
+
+def test_the_spread_of_the_reference_draws_enters_the_uncertainty(curve_log: DriveLog) -> None:
+    result = run(curve_log, polish_steps=2, polish_reference_draws=2)
+    drawn = 0
+    for sid, r in result.sensors.items():
+        if sid == curve_log.reference:
+            continue
+        q = SensorQuality.model_validate(r.quality)
+        if q.reference_draws is None:
+            assert not any("draws of the reference NeRF" in x for x in q.reasons)
+            continue
+        drawn += 1
+        assert q.reference_draws.draws == 2
+        assert any("2 draws of the reference NeRF" in x for x in q.reasons)
+        # Root-sum-square with the other sources, at uncertainty_scale 1.
+        error, sigma = q.reference_draws.standard_error, q.uncertainty
+        assert error.translation_cm is not None and sigma.translation_cm is not None
+        assert sigma.translation_cm >= error.translation_cm
+        assert error.rotation_deg is not None and sigma.rotation_deg is not None
+        assert sigma.rotation_deg >= error.rotation_deg
+    assert drawn >= 1
