@@ -190,11 +190,12 @@ class CalibConfig(BaseModel):
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
     polish_reference_draws: int = Field(1, ge=1)
-    """SOAC: reference NeRFs each camera registered against the reference's is polished
-    against, from the same start: the run's, and fresh ones trained on the reference images
-    alone. Their ends are combined (``soac/calib/draws.py``), and their spread enters the
-    uncertainty: where the reference's NeRF is the only one a camera registers against, the
-    draw of that NeRF sets where the polish ends. Each draw costs one NeRF's training."""
+    """SOAC: how many reference NeRFs the polish registers each camera against, one after
+    another from the same start (the cameras registered against the reference camera's
+    NeRF): the run's, and fresh ones trained on the reference images alone. Their ends are
+    combined (``soac/calib/draws.py``) and their spread enters the uncertainty: where the
+    reference's NeRF is the only one a camera registers against, the draw of that NeRF
+    sets where the polish ends. Each draw costs one NeRF's training and one polish."""
     polish_outlier_deg: float = Field(1.0, gt=0)
     """An end whose rotation lies this far from the central one of the draws' ends is left
     out of their mean: it settled in another minimum (bench seed 3's, 4.9° off)."""
