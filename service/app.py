@@ -45,7 +45,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             keys=KeyRing(storage.keys_file),
             jobs=Jobs(settings, storage, conn),
         )
-        app.state.aconn = jobqueue.aconnect(url)
+        app.state.aconn = jobqueue.aconnect(url, settings.sse_heartbeat_s)
         stop = asyncio.Event()
         delivery = asyncio.create_task(Deliverer(settings, conn, storage).run(stop))
         reaper = asyncio.create_task(Reaper(settings, conn, storage).run(stop))

@@ -46,10 +46,18 @@ def connect(url: str) -> Redis:
     )
 
 
-def aconnect(url: str) -> aredis.Redis:
-    """The asyncio twin of :func:`connect`, for the event streams."""
+READ_MARGIN_S = 10.0
+"""How far above the longest blocking read the socket timeout sits."""
+
+
+def aconnect(url: str, block_s: float) -> aredis.Redis:
+    """The asyncio twin of :func:`connect`, for the event streams, whose ``XREAD`` blocks
+    up to ``block_s`` seconds. redis-py (8.2) times a socket read out after 5 s by default:
+    a job quiet for longer (its polish, its assessment) cut the stream off with a
+    ``TimeoutError`` where it should have sent a keep-alive (seen in ``make demo``)."""
     return aredis.Redis.from_url(
         url,
+        socket_timeout=block_s + READ_MARGIN_S,
         retry=AsyncRetry(ExponentialBackoff(cap=4.0, base=0.1), 12),
     )
 
