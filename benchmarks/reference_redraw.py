@@ -28,7 +28,7 @@ import torch
 
 from soac.bench.protocol import BenchSpec
 from soac.calib import make_config
-from soac.calib.draws import train_reference_draw
+from soac.calib.draws import DRAW_PATCH_SEED_OFFSET, train_reference_draw
 from soac.calib.polish import polish
 from soac.calib.progress import ProgressEvent
 from soac.calib.soac_method import SoacCalibrator
@@ -40,9 +40,6 @@ from soac.synth import generate
 
 BENCH = BenchSpec()
 """The protocol bench's log and perturbation, so a seed here is that bench's seed."""
-PATCH_SEED_OFFSET = 4242
-"""The redrawn NeRF's patches come from ``seed + PATCH_SEED_OFFSET``: only the torch seed
-(its initial weights and the samples' jitter) differs between draws."""
 
 
 def seed_log(out: Path, seed: int) -> tuple[DriveLog, DriveLog]:
@@ -85,7 +82,10 @@ def redraw_reference(cal: SoacCalibrator, draw: int) -> None:
     seed ``draw``, in place of the run's."""
     ref = cal.reference
     cal.renderers[ref], cal.grids[ref] = train_reference_draw(
-        cal, draw, cal.cfg.seed + PATCH_SEED_OFFSET
+        # The patches of the polish's draw 0: only the torch seed differs between draws.
+        cal,
+        draw,
+        cal.cfg.seed + DRAW_PATCH_SEED_OFFSET,
     )
 
 

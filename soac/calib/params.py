@@ -7,8 +7,6 @@ zero at initialisation. The reference sensor has no parameters.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 
@@ -21,6 +19,13 @@ from soac.geometry.se3 import (
 )
 from soac.geometry.trajectory import Trajectory
 from soac.log.schema import SensorPose
+
+
+def _unbounded(offset: torch.Tensor, bound: float) -> torch.Tensor:
+    """The parameter ``u`` whose ``bound · (2σ(u) - 1)`` is ``offset``, the offset kept
+    within 98% of the bound (the inverse of the scaled sigmoid)."""
+    share = (offset / bound).clamp(-0.98, 0.98)
+    return torch.log((1 + share) / (1 - share))
 
 
 class SensorCorrection(nn.Module):
@@ -86,10 +91,9 @@ class CalibrationModel(nn.Module):
         """Set the bounded translation correction of ``sid`` so that its translation is
         ``target`` ``(3,)`` (kept within 98% of the bound)."""
         _, t0, _ = self._prior(sid)
-        share = ((target.to(t0) - t0) / self.translation_bound_m).clamp(-0.98, 0.98)
         u = self.corrections[sid].u_translation
         with torch.no_grad():
-            u.copy_(torch.log((1 + share) / (1 - share)).to(u))
+            u.copy_(_unbounded(target.to(t0) - t0, self.translation_bound_m).to(u))
 
     def set_rotation(self, sid: str, target: torch.Tensor) -> None:
         """Set the rotation correction of ``sid`` so that its ``R_ref_s`` is ``target``
@@ -105,10 +109,9 @@ class CalibrationModel(nn.Module):
         if not self.learns_time(sid):
             return
         _, _, d0 = self._prior(sid)
-        share = min(max((target_s - float(d0)) / self.time_bound_s, -0.98), 0.98)
         v = self.corrections[sid].v_time
         with torch.no_grad():
-            v.fill_(math.log((1 + share) / (1 - share)))
+            v.copy_(_unbounded(torch.tensor([target_s]).to(d0) - d0, self.time_bound_s).to(v))
 
     def learns_time(self, sid: str) -> bool:
         return sid in self.corrections and sid not in self.fixed_time

@@ -133,9 +133,9 @@ class Calibrator(ABC):
         self.step = 0
         self.losses: dict[str, float] = {}
         self.hops: list[Hop] = []
+        """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.draws: dict[str, DrawSpread] = {}
         """Per camera, what SOAC's polish against several reference NeRFs left uncertain."""
-        """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.pending_epoch_end: int | None = None
         """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
