@@ -33,6 +33,16 @@ def coarse_to_fine_weights(levels: int, alpha: float) -> torch.Tensor:
     return torch.tensor(out)
 
 
+def _cpu_chunks(x: torch.Tensor) -> int:
+    """Into how many batch entries ``grid_sample`` should split ``x``'s points: on a CPU its
+    kernels, forward and backward, run one thread per batch entry, so a single plane lookup
+    uses one core however many torch has (2 cores, 256 x 512 x 8 plane, 67k points: 77 ms
+    forward and backward as one entry, 42 ms as two). A GPU parallelises within an entry."""
+    if x.device.type != "cpu":
+        return 1
+    return max(1, min(torch.get_num_threads(), x.shape[0] // 1024))
+
+
 class _LevelWeighted(nn.Module):
     """An encoding whose levels are scaled by ``level_weights`` (all 1 unless a
     coarse-to-fine schedule sets them)."""
@@ -42,6 +52,8 @@ class _LevelWeighted(nn.Module):
 
     def _init_level_weights(self, levels: int) -> None:
         self.levels = levels
+        self.all_levels_on = True
+        """Every weight is 1: the encodings then skip the product (and its backward)."""
         # Not persistent: the schedule sets it from the step, also after a resume.
         self.register_buffer("level_weights", torch.ones(levels), persistent=False)
 
@@ -49,6 +61,7 @@ class _LevelWeighted(nn.Module):
         """Turn levels on up to ``alpha`` (see :func:`coarse_to_fine_weights`)."""
         w = coarse_to_fine_weights(self.levels, alpha)
         self.level_weights.copy_(w.to(self.level_weights.device))
+        self.all_levels_on = bool((w == 1).all())
 
 
 class TriPlaneEncoding(_LevelWeighted):
@@ -97,22 +110,38 @@ class TriPlaneEncoding(_LevelWeighted):
         if x.shape[-1] != 3:
             raise ValueError(f"TriPlaneEncoding: expected (N, 3) points, got {tuple(x.shape)}")
         n = x.shape[0]
+        chunks = _cpu_chunks(x)
+        if n % chunks:
+            # Equal chunks; the padding's features are cut off below.
+            x = torch.cat([x, x.new_zeros(chunks - n % chunks, 3)])
+        m = x.shape[0]
+        # Every level looks the same points up in the same three planes' axes.
+        grids = [
+            torch.stack([x[:, a], x[:, b]], dim=-1).view(chunks, m // chunks, 1, 2)
+            for a, b in _PAIRS
+        ]
         outs = []
         for level in range(len(self.resolutions)):
             feat = None
-            for k, (a, b) in enumerate(_PAIRS):
+            for k, grid in enumerate(grids):
                 plane = self.planes[level * 3 + k]
-                grid = torch.stack([x[:, a], x[:, b]], dim=-1).view(1, n, 1, 2)
                 f = F.grid_sample(
-                    plane, grid, mode="bilinear", padding_mode="border", align_corners=True
-                ).view(self.features, n)
+                    plane if chunks == 1 else plane.expand(chunks, -1, -1, -1),
+                    grid,
+                    mode="bilinear",
+                    padding_mode="border",
+                    align_corners=True,
+                )  # (chunks, F, m / chunks, 1)
                 if feat is None:
                     feat = f
                 else:
                     feat = feat * f if self.combine == "product" else feat + f
             assert feat is not None
-            outs.append(feat * self.level_weights[level].to(feat.dtype))
-        return torch.cat(outs, dim=0).t()
+            if not self.all_levels_on:
+                feat = feat * self.level_weights[level].to(feat.dtype)
+            outs.append(feat)
+        out = torch.cat(outs, dim=1).view(chunks, self.out_dim, m // chunks)
+        return out.permute(0, 2, 1).reshape(m, self.out_dim)[:n]
 
 
 class HashGridEncoding(_LevelWeighted):
@@ -171,5 +200,6 @@ class HashGridEncoding(_LevelWeighted):
         c = self.corners[None, None].to(x.dtype)
         w = (c * frac[:, :, None, :] + (1 - c) * (1 - frac[:, :, None, :])).prod(-1)
         out = (feats * w[..., None]).sum(2)  # (L, N, F)
-        out = out * self.level_weights.to(out.dtype)[:, None, None]
+        if not self.all_levels_on:
+            out = out * self.level_weights.to(out.dtype)[:, None, None]
         return out.permute(1, 0, 2).reshape(x.shape[0], -1)

@@ -6,7 +6,12 @@ import pytest
 import torch
 
 from soac.nerf import losses
-from soac.nerf.encoding import HashGridEncoding, TriPlaneEncoding, coarse_to_fine_weights
+from soac.nerf.encoding import (
+    HashGridEncoding,
+    TriPlaneEncoding,
+    _cpu_chunks,
+    coarse_to_fine_weights,
+)
 from soac.nerf.field import DensityField, RadianceField
 from soac.nerf.renderer import VolumeRenderer
 from soac.nerf.sampler import Spacing, interlevel_loss, sample_pdf, uniform_bins
@@ -70,6 +75,34 @@ def test_levels_that_are_off_change_nothing_and_learn_nothing(enc) -> None:
         assert grads[0][0].abs().sum() > 0 and grads[0][1:].abs().sum() == 0
     enc.set_coarse_to_fine(float("inf"))
     assert enc(x)[:, f:].abs().max() > 0
+
+
+def test_triplane_split_across_threads_matches_one_lookup() -> None:
+    """On a CPU the lookups are split into one batch entry per thread; the features and
+    every gradient must be those of a single entry, also for a count that does not split
+    evenly."""
+    torch.manual_seed(0)
+    enc = TriPlaneEncoding((16, 32, 64), 4, (2.0, 1.0, 0.5))
+    x = torch.rand(3001, 3) * 1.8 - 0.9
+    results = []
+    threads = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            assert _cpu_chunks(x) == n
+            enc.zero_grad()
+            xs = x.clone().requires_grad_(True)
+            f = enc(xs)
+            (f * torch.linspace(-1, 1, f.numel()).view_as(f)).sum().backward()
+            results.append((f.detach(), xs.grad, [p.grad.clone() for p in enc.parameters()]))
+    finally:
+        torch.set_num_threads(threads)
+    (f1, gx1, gp1), (f2, gx2, gp2) = results
+    assert f1.shape == f2.shape == (3001, enc.out_dim)
+    torch.testing.assert_close(f2, f1)
+    torch.testing.assert_close(gx2, gx1)
+    for a, b in zip(gp1, gp2, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
 
 
 def test_encoding_checks_shape() -> None:
