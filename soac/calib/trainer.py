@@ -188,7 +188,7 @@ class Calibrator(ABC):
 
     def field_optimizer(self, renderers: list[VolumeRenderer]) -> torch.optim.Optimizer:
         params = [p for r in renderers for p in r.parameters()]
-        return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15)
+        return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15, fused=True)
 
     def epoch_of(self, step: int) -> int:
         return step // self.cfg.steps_per_epoch
