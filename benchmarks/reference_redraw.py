@@ -28,7 +28,7 @@ import torch
 
 from soac.bench.protocol import BenchSpec
 from soac.calib import make_config
-from soac.calib.draws import DRAW_PATCH_SEED_OFFSET, train_reference_draw
+from soac.calib.draws import DRAW_PATCH_SEED_OFFSET, DrawInputs, train_reference_draw
 from soac.calib.polish import polish
 from soac.calib.progress import ProgressEvent
 from soac.calib.soac_method import SoacCalibrator
@@ -83,7 +83,7 @@ def redraw_reference(cal: SoacCalibrator, draw: int) -> None:
     ref = cal.reference
     cal.renderers[ref], cal.grids[ref] = train_reference_draw(
         # The patches of the polish's draw 0: only the torch seed differs between draws.
-        cal,
+        DrawInputs.of(cal),
         draw,
         cal.cfg.seed + DRAW_PATCH_SEED_OFFSET,
     )

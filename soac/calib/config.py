@@ -201,6 +201,11 @@ class CalibConfig(BaseModel):
     out of their mean: it settled in another minimum (bench seed 3's, 4.9° off)."""
     polish_outlier_cm: float = Field(20.0, gt=0)
     """An end whose translation lies this far from the central end is left out likewise."""
+    polish_draws_beside: bool = True
+    """Train the polish's fresh reference NeRF draws from the run's start, in a process of
+    their own beside it, where the run is on a CPU with two threads or more (it lends that
+    process one: ``soac/calib/background.py``). Off, the polish trains them in turn. The
+    draws are the same either way but for how one thread's float sums differ from two's."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts

@@ -23,14 +23,16 @@ from typing import TYPE_CHECKING, Any
 import roma
 import torch
 
-from soac.calib.dataset import sample_patches
+from soac.calib.dataset import CameraData, camera_rays, sample_patches
 from soac.calib.hop import HopStopped
 from soac.calib.progress import StopCallback
+from soac.calib.recipe import FieldRecipe
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import rotation_angle_deg
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
+    from soac.calib.trainer import Calibrator
     from soac.nerf.renderer import VolumeRenderer
 
 DRAW_TORCH_SEED_OFFSET = 6151
@@ -90,8 +92,28 @@ def draw_seeds(seed: int, k: int) -> tuple[int, int]:
     return seed + DRAW_TORCH_SEED_OFFSET + k, seed + DRAW_PATCH_SEED_OFFSET + k
 
 
+@dataclass(frozen=True)
+class DrawInputs:
+    """What training a reference NeRF draw reads from the run; picklable, so that a process
+    of its own can train the draws while the run trains (:mod:`soac.calib.background`)."""
+
+    recipe: FieldRecipe
+    camera: CameraData
+    """The reference camera's images, masks and ray directions."""
+    poses: torch.Tensor
+    """``(N, 4, 4)`` ``T_world_ref`` at the reference camera's frames: the reference never
+    moves, so they are those every step of the run renders it from."""
+
+    @classmethod
+    def of(cls, cal: Calibrator) -> DrawInputs:
+        camera = cal.cameras[cal.reference]
+        with torch.no_grad():
+            poses = cal.calib.poses(cal.reference, camera.t_rel, detach=True).detach().clone()
+        return cls(cal.recipe, camera, poses)
+
+
 def train_reference_draw(
-    cal: SoacCalibrator,
+    inputs: DrawInputs,
     torch_seed: int,
     patch_seed: int,
     should_stop: StopCallback | None = None,
@@ -102,12 +124,12 @@ def train_reference_draw(
     sampling jitter from ``torch_seed``, its patches from ``patch_seed``. Changes torch's
     global generator: call it where that is restored afterwards. Raises
     :class:`HopStopped` when ``should_stop`` asks."""
-    cfg = cal.cfg
-    ref = cal.reference
+    recipe, camera = inputs.recipe, inputs.camera
+    cfg = recipe.cfg
     torch.manual_seed(torch_seed)
-    renderer = cal.make_renderer()
-    opt = cal.field_optimizer([renderer])
-    grid = VisibilityGrid(cfg.visibility_resolution, cal.device)
+    renderer = recipe.make_renderer()
+    opt = recipe.optimizer([renderer])
+    grid = VisibilityGrid(cfg.visibility_resolution, recipe.device)
     gen = torch.Generator().manual_seed(patch_seed)
     total = cfg.total_steps
     rebuild = cfg.steps_per_epoch * cfg.visibility_rebuild_epochs
@@ -115,19 +137,20 @@ def train_reference_draw(
         if should_stop is not None and should_stop():
             raise HopStopped
         for group in opt.param_groups:
-            group["lr"] = cal.field_lr(step)
-        cal.set_coarse_to_fine(step, [renderer])
+            group["lr"] = recipe.lr(step)
+        recipe.set_coarse_to_fine(step, [renderer])
         renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         if step > 0 and step % rebuild == 0:
             grid.reset()
-        patches = sample_patches(cal.cameras[ref], cfg.patches_per_camera, cfg.patch_size, gen)
+        patches = sample_patches(camera, cfg.patches_per_camera, cfg.patch_size, gen)
         opt.zero_grad(set_to_none=True)
-        out = cal.render_patches(renderer, ref, patches, detach_pose=True)
-        loss, _ = cal.patch_loss(out, patches)
-        (loss + cal.field_regularizer(out)).backward()
+        o, d = camera_rays(inputs.poses, camera, patches)
+        out = renderer(o, d, train=True, interlevel=True)
+        loss, _ = recipe.patch_loss(out, patches)
+        (loss + recipe.regularizer(out)).backward()
         opt.step()
         grid.mark(out.points, out.transmittance)
-    cal.set_coarse_to_fine(None, [renderer])
+    recipe.set_coarse_to_fine(None, [renderer])
     renderer.requires_grad_(False)
     return renderer, grid
 

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from soac.calib.draws import (
+    DrawInputs,
     DrawSpread,
     End,
     combine_ends,
@@ -39,6 +40,8 @@ from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
+    from soac.calib.visibility import VisibilityGrid
+    from soac.nerf.renderer import VolumeRenderer
 
 POLISH_SEED_OFFSET = 104729
 
@@ -55,6 +58,33 @@ def _polish_once(
     )
     for cid in cameras:
         descend(cal, cid, how)
+
+
+def reference_draw(
+    cal: SoacCalibrator, k: int, should_stop: StopCallback | None
+) -> tuple[VolumeRenderer, VisibilityGrid]:
+    """Draw ``k`` of the reference NeRF: from the process that trained it beside the run
+    (:mod:`soac.calib.background`) where there is one and it succeeded, else trained now."""
+    if cal.background is not None:
+        drawn = cal.background.get(k, should_stop)
+        if drawn is not None:
+            return drawn
+    return train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, k), should_stop)
+
+
+def polish_draws(cal: SoacCalibrator) -> int:
+    """How many reference NeRFs the polish will train (draws 1 and on; 0: none): only
+    where it polishes and some camera it polishes registers against the reference's."""
+    cfg = cal.cfg
+    if cfg.polish_steps == 0 or cfg.polish_reference_draws < 2:
+        return 0
+    usable = cal.usable_nerfs(cfg.epochs - 1)
+    if cal.reference not in usable:
+        return 0
+    cameras = registered_cameras(cal, usable)
+    if not any(cal.reference in cal.camera_nerfs[c] for c in cameras):
+        return 0
+    return cfg.polish_reference_draws - 1
 
 
 def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
@@ -77,9 +107,7 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
             try:
                 for k in range(cfg.polish_reference_draws if redrawn else 1):
                     if k > 0:
-                        cal.renderers[ref], cal.grids[ref] = train_reference_draw(
-                            cal, *draw_seeds(cfg.seed, k), should_stop
-                        )
+                        cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
                         cal.calib.load_state_dict(calib_state)
                     _polish_once(cal, cameras if k == 0 else redrawn, usable, should_stop)
                     for cid in redrawn:

@@ -23,9 +23,11 @@ from typing import Any
 
 import torch
 
+from soac.calib.background import BackgroundDraws
 from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
+from soac.calib.draws import DrawInputs, draw_seeds
 from soac.calib.hop import basin_hop
-from soac.calib.polish import polish
+from soac.calib.polish import polish, polish_draws
 from soac.calib.progress import StopCallback
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
@@ -191,6 +193,17 @@ class SoacCalibrator(Calibrator):
             return None
         return Registration(total, per_nerf, rays)
 
+    def make_background(self) -> BackgroundDraws | None:
+        cfg = self.cfg
+        count = polish_draws(self)
+        polish_ahead = self.step < cfg.total_steps or self.pending_epoch_end == cfg.epochs - 1
+        if not (count and polish_ahead and cfg.polish_draws_beside):
+            return None
+        if not BackgroundDraws.wanted(self.device):
+            return None
+        seeds = [draw_seeds(cfg.seed, k) for k in range(1, count + 1)]
+        return BackgroundDraws(DrawInputs.of(self), seeds)
+
     def epoch_end_work(self, epoch: int) -> str:
         work = []
         if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
@@ -199,7 +212,8 @@ class SoacCalibrator(Calibrator):
             draws = self.cfg.polish_reference_draws
             polish = "polish: each camera registered against the frozen NeRFs"
             if draws > 1:
-                polish += f", {draws} draws of the reference NeRF ({draws - 1} trained now)"
+                where = "beside the run" if self.background is not None else "now"
+                polish += f", {draws} draws of the reference NeRF ({draws - 1} trained {where})"
             work.append(polish)
         return "; ".join(work)
 

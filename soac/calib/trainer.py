@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -26,6 +27,7 @@ from soac.calib.hop import Hop
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
 from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
+from soac.calib.recipe import FieldRecipe, decayed_lr
 from soac.calib.scan_match import (
     NEIGHBOURS,
     ScanTargets,
@@ -36,13 +38,14 @@ from soac.calib.scan_match import (
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import DriveLog
 from soac.log.schema import SensorPose
-from soac.nerf import losses
-from soac.nerf.field import DensityField, RadianceField, make_encoding
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 from soac.nerf.sampler import Spacing
 from soac.nerf.scenebox import SceneBox
 from soac.trust.evidence import Target
 from soac.trust.observability import time_observability
+
+if TYPE_CHECKING:
+    from soac.calib.background import BackgroundDraws
 
 PROGRESS_EVERY_S = 1.0
 
@@ -54,10 +57,6 @@ def resolve_device(name: str) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise RuntimeError(f"device {name!r} asked for, but CUDA is not available")
     return dev
-
-
-def _lr(start: float, end: float, step: int, total: int) -> float:
-    return start * (end / start) ** (step / max(total - 1, 1))
 
 
 class Calibrator(ABC):
@@ -107,6 +106,7 @@ class Calibrator(ABC):
         }
         self.box = SceneBox.around(torch.from_numpy(s.translations), config.box_margin_m)
         self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
+        self.recipe = FieldRecipe(config, self.box, self.spacing, self.device)
         scales = {
             "rotation": 1.0,
             "translation": config.lr_translation_scale,
@@ -136,6 +136,8 @@ class Calibrator(ABC):
         """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.draws: dict[str, DrawSpread] = {}
         """Per camera, what SOAC's polish against several reference NeRFs left uncertain."""
+        self.background: BackgroundDraws | None = None
+        """SOAC's reference NeRF draws, training in a process beside the run."""
         self.pending_epoch_end: int | None = None
         """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
@@ -173,22 +175,10 @@ class Calibrator(ABC):
         return out
 
     def make_renderer(self) -> VolumeRenderer:
-        cfg = self.cfg
-        aspect = self.box.half_extent
-        field = RadianceField(
-            make_encoding(cfg.encoding, cfg.resolutions, cfg.features, aspect), hidden=cfg.hidden
-        )
-        proposals = [
-            DensityField(make_encoding("triplane", res, 4, aspect))
-            for res in cfg.proposal_resolutions
-        ]
-        return VolumeRenderer(
-            field, proposals, self.box, self.spacing, cfg.proposal_samples, cfg.fine_samples
-        ).to(self.device)
+        return self.recipe.make_renderer()
 
     def field_optimizer(self, renderers: list[VolumeRenderer]) -> torch.optim.Optimizer:
-        params = [p for r in renderers for p in r.parameters()]
-        return torch.optim.Adam(params, lr=self.cfg.lr_field, eps=1e-15, fused=True)
+        return self.recipe.optimizer(renderers)
 
     def epoch_of(self, step: int) -> int:
         return step // self.cfg.steps_per_epoch
@@ -207,13 +197,8 @@ class Calibrator(ABC):
         return renderer(o, d, train=True, interlevel=interlevel)
 
     def field_regularizer(self, out: RenderOutput) -> torch.Tensor:
-        """What a camera batch adds to the NeRFs' own loss while they train: the proposal
-        loss, and the distortion loss where it is on. Never in registration."""
-        cfg = self.cfg
-        reg = cfg.w_interlevel * out.interlevel
-        if cfg.w_distortion > 0:
-            reg = reg + cfg.w_distortion * losses.distortion(out.edges, out.weights)
-        return reg
+        """What a camera batch adds to the NeRFs' own loss (:meth:`FieldRecipe.regularizer`)."""
+        return self.recipe.regularizer(out)
 
     def patch_loss(
         self,
@@ -222,19 +207,8 @@ class Calibrator(ABC):
         valid: torch.Tensor | None = None,
         w_dssim: float | None = None,
     ) -> tuple[torch.Tensor, float]:
-        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2).
-        ``w_dssim`` replaces the config's DSSIM weight (the polish weighs it more)."""
-        cfg = self.cfg
-        w_dssim = cfg.w_dssim if w_dssim is None else w_dssim
-        b, p = batch.v.shape[:2]
-        valid = batch.valid if valid is None else valid
-        l2 = losses.photometric(out.rgb, batch.rgb.reshape(-1, 3), valid.reshape(-1))
-        ds = losses.dssim(out.rgb.view(b, p, p, 3), batch.rgb, valid)
-        # On disparity in scene units: metric depth jumps by hundreds of metres at the
-        # sky line and would swamp every other loss.
-        disparity = cfg.unit_m / out.depth.clamp_min(cfg.near_m)
-        sm = losses.depth_smoothness(disparity.view(b, p, p))
-        return cfg.w_photo * l2 + w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
+        """Photometric + DSSIM + depth smoothness (:meth:`FieldRecipe.patch_loss`)."""
+        return self.recipe.patch_loss(out, batch, valid, w_dssim)
 
     def lidar_scan_term(self, lid: str, batch: LidarBatch) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
@@ -271,7 +245,7 @@ class Calibrator(ABC):
 
     def set_lr(self, step: int) -> None:
         cfg = self.cfg
-        lr_c = _lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
+        lr_c = decayed_lr(cfg.lr_calib_start, cfg.lr_calib_end, step, cfg.total_steps)
         for g in self.calib_opt.param_groups:
             g["lr"] = lr_c * g["lr_scale"]
         lr_f = self.field_lr(step)
@@ -281,8 +255,7 @@ class Calibrator(ABC):
 
     def field_lr(self, step: int) -> float:
         """The fields' learning rate at ``step``: ``lr_field`` falling to a tenth."""
-        cfg = self.cfg
-        return _lr(cfg.lr_field, cfg.lr_field * 0.1, step, cfg.total_steps)
+        return self.recipe.lr(step)
 
     @abstractmethod
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
@@ -294,15 +267,7 @@ class Calibrator(ABC):
 
     def coarse_to_fine_alpha(self, step: int | None) -> float:
         """How many encoding levels are on at ``step`` (``None``: after training, all)."""
-        levels = float(len(self.cfg.resolutions))
-        schedule = self.cfg.coarse_to_fine_epochs
-        if schedule is None or step is None:
-            return float("inf")
-        start, end = schedule
-        epoch = step / self.cfg.steps_per_epoch
-        share = min(max((epoch - start) / (end - start), 0.0), 1.0)
-        first = float(min(self.cfg.coarse_to_fine_levels, len(self.cfg.resolutions)))
-        return first + share * (levels - first)
+        return self.recipe.coarse_to_fine_alpha(step)
 
     def prepare_step(self, step: int) -> None:
         """What each step's schedule sets: learning rates, encoding levels, and how far
@@ -316,16 +281,9 @@ class Calibrator(ABC):
         self, step: int | None, renderers: list[VolumeRenderer] | None = None
     ) -> None:
         """The encoding levels on at ``step`` in ``renderers`` (``None``: the method's)."""
-        if self.cfg.coarse_to_fine_epochs is None:
-            return  # every level stays as the encodings start: on
-        alpha = self.coarse_to_fine_alpha(step)
-        for r in self.all_renderers() if renderers is None else renderers:
-            encoding = r.field.encoding
-            # A hash grid has its own level count: the share of levels on is what counts.
-            scaled = 1.0 + (alpha - 1.0) * (encoding.levels - 1) / max(
-                len(self.cfg.resolutions) - 1, 1
-            )
-            encoding.set_coarse_to_fine(scaled)
+        self.recipe.set_coarse_to_fine(
+            step, self.all_renderers() if renderers is None else renderers
+        )
 
     @abstractmethod
     def registration_targets(self, sensor_id: str) -> list[Target]:
@@ -336,6 +294,17 @@ class Calibrator(ABC):
         ``False`` when ``should_stop`` interrupted it (it then left everything as it found
         it, and runs again on resume)."""
         return True
+
+    def make_background(self) -> BackgroundDraws | None:
+        """Work started to run beside the training (SOAC: the polish's draws); the run
+        asks once, after any resume. ``None``: none."""
+        return None
+
+    def stop_background(self) -> None:
+        """End what :meth:`make_background` started, whether the run finished or not."""
+        if self.background is not None:
+            self.background.close()
+            self.background = None
 
     def epoch_end_work(self, epoch: int) -> str:
         """Words for what :meth:`after_epoch` is about to do at ``epoch``'s end, where it
@@ -418,8 +387,6 @@ class Calibrator(ABC):
         checkpoint_dir: Path | None = None,
         resume: bool = False,
     ) -> dict[str, SensorPose]:
-        cfg = self.cfg
-        total = cfg.total_steps
         start = time.perf_counter()
         if resume and checkpoint_dir is not None:
             state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
@@ -431,6 +398,24 @@ class Calibrator(ABC):
                 progress(self.progress_event(phase, time.perf_counter() - start, message))
 
         emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
+        self.background = self.make_background()
+        try:
+            self._loop(emit, should_stop, checkpoint_dir)
+        finally:
+            self.stop_background()
+        # The evidence and previews that follow render with every level.
+        self.set_coarse_to_fine(None)
+        emit("trained")
+        return self.calib.estimate()
+
+    def _loop(
+        self,
+        emit: Callable[..., None],
+        should_stop: StopCallback | None,
+        checkpoint_dir: Path | None,
+    ) -> None:
+        cfg = self.cfg
+        total = cfg.total_steps
         last = time.perf_counter()
         while True:
             if should_stop is not None and should_stop():
@@ -451,6 +436,8 @@ class Calibrator(ABC):
                     ckpt.save_checkpoint(checkpoint_dir, self.state())
             if self.step >= total:
                 break
+            if self.background is not None:
+                self.background.tick()
             self.prepare_step(self.step)
             self.losses = self.train_step(self.step)
             self.step += 1
@@ -464,7 +451,3 @@ class Calibrator(ABC):
             elif time.perf_counter() - last >= PROGRESS_EVERY_S:
                 emit("train")
                 last = time.perf_counter()
-        # The evidence and previews that follow render with every level.
-        self.set_coarse_to_fine(None)
-        emit("trained")
-        return self.calib.estimate()

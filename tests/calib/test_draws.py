@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from soac.calib.config import ConfigError, make_config
-from soac.calib.draws import End, combine_ends, draw_seeds, end_of, train_reference_draw
+from soac.calib.draws import (
+    DrawInputs,
+    End,
+    combine_ends,
+    draw_seeds,
+    end_of,
+    train_reference_draw,
+)
 from soac.calib.hop import registered_cameras
 from soac.calib.polish import polish
 from soac.calib.soac_method import SoacCalibrator
@@ -114,7 +121,7 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
         one = _at(small_log, trained, polish_reference_draws=1)
         if k > 0:
             # As in the polish, its descent goes on from the torch state the training left.
-            drawn = train_reference_draw(one, *draw_seeds(one.cfg.seed, k))
+            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
             one.renderers[ref], one.grids[ref] = drawn
         assert polish(one)
         for c in cameras:
@@ -176,7 +183,9 @@ def test_draw_settings_are_refused_by_name_and_the_cpu_preset_draws_three() -> N
 
 
 def test_the_run_says_when_its_polish_trains_draws(small_log: DriveLog) -> None:
-    cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_reference_draws=2)))
+    # In place: tests/calib/test_background.py has the draws trained beside the run.
+    overrides = _polish_config(polish_reference_draws=2, polish_draws_beside=False)
+    cal = SoacCalibrator(small_log, tiny_config(**overrides))
     messages: list[str] = []
     cal.run(lambda ev: messages.append(ev.message))
     assert any("2 draws of the reference NeRF (1 trained now)" in m for m in messages)
