@@ -3,6 +3,9 @@ place, the run's threads lent and given back, a stop and a failure handled."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
+import pytest
 import torch
 
 from soac.calib.background import BackgroundDraws
@@ -11,6 +14,15 @@ from soac.calib.hop import HopStopped
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from tests.calib.conftest import tiny_config
+
+
+@pytest.fixture(autouse=True)
+def two_threads() -> Iterator[None]:
+    """Two torch threads, as on the 2-core machines the preset is sized for; restored."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _cal(log: DriveLog, **overrides: object) -> SoacCalibrator:
@@ -30,7 +42,6 @@ def _one_thread_draw(inputs: DrawInputs, k: int, seed: int) -> dict[str, torch.T
 
 
 def test_the_process_trains_the_draws_the_run_would_train(small_log: DriveLog) -> None:
-    torch.set_num_threads(2)
     cal = _cal(small_log)
     inputs = DrawInputs.of(cal)
     seeds = [draw_seeds(cal.cfg.seed, k) for k in (1, 2)]
@@ -56,7 +67,6 @@ def test_the_process_trains_the_draws_the_run_would_train(small_log: DriveLog) -
 
 
 def test_a_stop_while_waiting_is_raised_and_close_ends_the_process(small_log: DriveLog) -> None:
-    torch.set_num_threads(2)
     cal = _cal(small_log, epochs=200)  # long enough to be still training when asked
     draws = BackgroundDraws(DrawInputs.of(cal), [draw_seeds(0, 1)])
     process = draws.process
@@ -73,7 +83,6 @@ def test_a_stop_while_waiting_is_raised_and_close_ends_the_process(small_log: Dr
 
 
 def test_a_failed_process_leaves_the_draw_to_the_caller(small_log: DriveLog) -> None:
-    torch.set_num_threads(2)
     # Patches larger than the images: sampling fails in the process.
     cal = _cal(small_log, patch_size=64)
     draws = BackgroundDraws(DrawInputs.of(cal), [draw_seeds(0, 1)])
@@ -87,7 +96,6 @@ def test_a_failed_process_leaves_the_draw_to_the_caller(small_log: DriveLog) -> 
 def test_the_run_trains_its_draws_beside_it_on_a_cpu_with_two_threads(
     small_log: DriveLog,
 ) -> None:
-    torch.set_num_threads(2)
     cal = _cal(small_log)
     messages: list[str] = []
     seen: list[int] = []
@@ -106,7 +114,4 @@ def test_the_run_trains_its_draws_beside_it_on_a_cpu_with_two_threads(
     # Off, or with one thread, the polish trains them itself.
     assert _cal(small_log, polish_draws_beside=False).make_background() is None
     torch.set_num_threads(1)
-    try:
-        assert _cal(small_log).make_background() is None
-    finally:
-        torch.set_num_threads(2)
+    assert _cal(small_log).make_background() is None
