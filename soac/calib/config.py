@@ -165,6 +165,13 @@ class CalibConfig(BaseModel):
     has seen (its visibility grid): elsewhere the density is what the initialisation left,
     and a LiDAR ray from behind and above the cameras crosses metres of it before the
     surface it measured."""
+    train_idle_nerfs: bool = True
+    """SOAC: train every camera's NeRF (the paper), also one no sensor is registered
+    against. Off, such an idle NeRF is not trained: it would decide nothing but its own
+    camera's ``own_fit_rmse`` evidence (then absent). With three cameras and the LiDAR
+    registered through the reference's NeRF alone (``lidar_nerfs``), the two front
+    diagonals' NeRFs are idle (they share no view with each other): two thirds of each
+    step's scene training. With side cameras, which overlap the diagonals, none is."""
     w_lidar_scan: float = Field(0.0, ge=0)
     """Weight of the LiDAR scan-to-scan consistency (:mod:`soac.calib.scan_match`) in each
     LiDAR's registration: its scans, placed by its calibration along the reference
@@ -403,6 +410,9 @@ _CPU_PRESET: dict[str, Any] = {
     # the scans' noise, was still 34 cm off on seed 0 (all measured with 12 epochs and
     # every camera's NeRF).
     "w_lidar_scan": 10.0,
+    # The front diagonals' NeRFs are registered against by no camera (they share no view)
+    # and by no LiDAR (the reference's alone, above): not trained.
+    "train_idle_nerfs": False,
     "visibility_resolution": 32,
     # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),
     # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m

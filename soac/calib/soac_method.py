@@ -52,7 +52,6 @@ class SoacCalibrator(Calibrator):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.renderers = {cid: self.make_renderer() for cid in self.cameras}
-        self.field_opt = self.field_optimizer(list(self.renderers.values()))
         self.grids = {
             cid: VisibilityGrid(self.cfg.visibility_resolution, self.device) for cid in self.cameras
         }
@@ -67,6 +66,9 @@ class SoacCalibrator(Calibrator):
         }
         """Per camera, the NeRFs it is registered against."""
         self.lidar_nerfs = self._lidar_nerfs()
+        self.trained_nerfs = self._trained_nerfs()
+        """The NeRFs the scene step trains (``cfg.train_idle_nerfs``)."""
+        self.field_opt = self.field_optimizer([self.renderers[n] for n in self.trained_nerfs])
 
     def _lidar_nerfs(self) -> list[str]:
         """The NeRFs the LiDARs train and are registered against (``cfg.lidar_nerfs``)."""
@@ -78,6 +80,17 @@ class SoacCalibrator(Calibrator):
             n for cid, nerfs in self.camera_nerfs.items() if cid != self.reference for n in nerfs
         }
         return [n for n in self.cameras if n not in shared] or list(self.cameras)
+
+    def _trained_nerfs(self) -> list[str]:
+        """Every NeRF, or (``train_idle_nerfs`` off) those some sensor is registered
+        against: the reference's, any other camera's, and the LiDARs'."""
+        if self.cfg.train_idle_nerfs:
+            return list(self.cameras)
+        used = {self.reference, *self.lidar_nerfs}
+        for cid, nerfs in self.camera_nerfs.items():
+            if cid != self.reference:
+                used.update(nerfs)
+        return [n for n in self.cameras if n in used]
 
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.field_opt]
@@ -113,6 +126,8 @@ class SoacCalibrator(Calibrator):
         return self.cfg.lidar_registration_loss, self.cfg.lidar_seen_only
 
     def own_target(self, camera_id: str) -> Target | None:
+        if camera_id not in self.trained_nerfs:
+            return None  # never trained: no floor to compare with
         return Target(camera_id, self.renderers[camera_id], self.grids[camera_id])
 
     def _set_fields_trainable(self, on: bool) -> None:
@@ -258,7 +273,8 @@ class SoacCalibrator(Calibrator):
         self.field_opt.zero_grad(set_to_none=True)
         self.calib_opt.zero_grad(set_to_none=True)
         total = torch.zeros((), device=self.device)
-        for cid, renderer in self.renderers.items():
+        for cid in self.trained_nerfs:
+            renderer = self.renderers[cid]
             out = self.render_patches(renderer, cid, patches[cid], detach_pose=True)
             loss, l2 = self.patch_loss(out, patches[cid])
             total = total + loss + self.field_regularizer(out)

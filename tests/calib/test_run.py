@@ -394,3 +394,24 @@ def test_a_lidar_kept_to_the_reference_nerf_is_registered_through_it_alone(
     cal.run()
     assert cal.through == {"teach": set(), "register": {cal.reference}}
     assert [t.name for t in cal.registration_targets("lidar_top")] == [cal.reference]
+
+
+def test_idle_nerfs_are_left_untrained_where_asked(small_log: DriveLog) -> None:
+    cfg = tiny_config(lidar_nerfs="reference", lidar_teaches=False, train_idle_nerfs=False)
+    cal = SoacCalibrator(small_log, cfg)
+    used = {cal.reference} | {
+        n for cid, nerfs in cal.camera_nerfs.items() if cid != cal.reference for n in nerfs
+    }
+    idle = set(cal.cameras) - used
+    # The front diagonals share no view: only the reference's NeRF is registered against.
+    assert idle and cal.trained_nerfs == [cal.reference]
+    before = {k: [p.detach().clone() for p in r.parameters()] for k, r in cal.renderers.items()}
+    cal.run()
+    for k, r in cal.renderers.items():
+        same = all(torch.equal(a, b) for a, b in zip(before[k], r.parameters(), strict=True))
+        assert same == (k in idle), k
+    assert all(cal.own_target(c) is None for c in idle)
+    assert cal.own_target(cal.reference) is not None
+    # The paper trains every camera's NeRF.
+    assert SoacCalibrator(small_log, tiny_config()).trained_nerfs == list(cal.cameras)
+    assert make_config("cpu").train_idle_nerfs is False
