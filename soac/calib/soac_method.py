@@ -200,7 +200,7 @@ class SoacCalibrator(Calibrator):
             n = int(valid.sum())
             if n == 0:
                 continue
-            loss, l2 = self.patch_loss(out, patches, valid, w_dssim)
+            loss, l2 = self.recipe.patch_loss(out, patches, valid, w_dssim)
             total = loss if total is None else total + loss
             per_nerf[f"reg/{cid}@{nid}"] = l2
             rays += n
@@ -276,8 +276,8 @@ class SoacCalibrator(Calibrator):
         for cid in self.trained_nerfs:
             renderer = self.renderers[cid]
             out = self.render_patches(renderer, cid, patches[cid], detach_pose=True)
-            loss, l2 = self.patch_loss(out, patches[cid])
-            total = total + loss + self.field_regularizer(out)
+            loss, l2 = self.recipe.patch_loss(out, patches[cid])
+            total = total + loss + self.recipe.regularizer(out)
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
             for lid in depth_teachers if cid in self.lidar_nerfs else ():

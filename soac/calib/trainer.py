@@ -196,20 +196,6 @@ class Calibrator(ABC):
         o, d = camera_rays(poses, cam, batch)
         return renderer(o, d, train=True, interlevel=interlevel)
 
-    def field_regularizer(self, out: RenderOutput) -> torch.Tensor:
-        """What a camera batch adds to the NeRFs' own loss (:meth:`FieldRecipe.regularizer`)."""
-        return self.recipe.regularizer(out)
-
-    def patch_loss(
-        self,
-        out: RenderOutput,
-        batch: PatchBatch,
-        valid: torch.Tensor | None = None,
-        w_dssim: float | None = None,
-    ) -> tuple[torch.Tensor, float]:
-        """Photometric + DSSIM + depth smoothness (:meth:`FieldRecipe.patch_loss`)."""
-        return self.recipe.patch_loss(out, batch, valid, w_dssim)
-
     def lidar_scan_term(self, lid: str, batch: LidarBatch) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
         calibration); ``None`` when the term is off or no point found a partner target."""
