@@ -344,7 +344,8 @@ _CPU_PRESET: dict[str, Any] = {
     # Bench seeds 0 and 1 (one thread each): after 12 epochs the cameras' translation was
     # still falling along the reference camera's z by 2-4 cm an epoch (front-left 10.1 and
     # 14.0 cm, front-right 5.3 and 3.6 cm at the end); after 18, 1.2 / 4.9 and 4.5 / 3.0 cm.
-    # A run stays well inside 15 minutes on two cores.
+    # A run, its assessment included, took 547-667 s alone on two AMD EPYC cores (the
+    # draws trained beside it, the idle NeRFs untrained; bench, 2026-12-17).
     "epochs": 18,
     # 80 steps an epoch brought every bench median under 3.3 cm, but the front-left camera
     # settled a metre off in a second minimum in 3 of 7 runs (README, "Tried and not kept").
