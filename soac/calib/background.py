@@ -101,11 +101,14 @@ class BackgroundDraws:
 
     def tick(self) -> None:
         """Give the lent thread back once the process has ended (cheap; call every step)."""
-        p = self.process
-        if p is not None and not p.is_alive():
-            p.join()
-            self.process = None
-            torch.set_num_threads(self._threads)
+        if self.process is not None and not self.process.is_alive():
+            self._reap()
+
+    def _reap(self) -> None:
+        assert self.process is not None
+        self.process.join()
+        self.process = None
+        torch.set_num_threads(self._threads)
 
     def get(
         self, k: int, should_stop: StopCallback | None = None
@@ -135,11 +138,8 @@ class BackgroundDraws:
 
     def close(self) -> None:
         """Stop the process if it still runs, give its thread back, remove its files."""
-        p = self.process
-        if p is not None:
-            if p.is_alive():
-                p.terminate()
-            p.join()
-            self.process = None
-            torch.set_num_threads(self._threads)
+        if self.process is not None:
+            if self.process.is_alive():
+                self.process.terminate()
+            self._reap()
         shutil.rmtree(self.folder, ignore_errors=True)

@@ -72,6 +72,13 @@ def reference_draw(
     return train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, k), should_stop)
 
 
+def _redrawn(cal: SoacCalibrator, cameras: list[str], usable: list[str]) -> list[str]:
+    """The polished cameras registered against the reference's NeRF: those its draws move."""
+    if cal.reference not in usable:
+        return []
+    return [c for c in cameras if cal.reference in cal.camera_nerfs[c]]
+
+
 def polish_draws(cal: SoacCalibrator) -> int:
     """How many reference NeRFs the polish will train (draws 1 and on; 0: none): only
     where it polishes and some camera it polishes registers against the reference's."""
@@ -79,10 +86,7 @@ def polish_draws(cal: SoacCalibrator) -> int:
     if cfg.polish_steps == 0 or cfg.polish_reference_draws < 2:
         return 0
     usable = cal.usable_nerfs(cfg.epochs - 1)
-    if cal.reference not in usable:
-        return 0
-    cameras = registered_cameras(cal, usable)
-    if not any(cal.reference in cal.camera_nerfs[c] for c in cameras):
+    if not _redrawn(cal, registered_cameras(cal, usable), usable):
         return 0
     return cfg.polish_reference_draws - 1
 
@@ -100,7 +104,7 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     calib_state = copy.deepcopy(cal.calib.state_dict())
     run_nerf = cal.renderers[ref], cal.grids[ref]
     cameras = registered_cameras(cal, usable)
-    redrawn = [c for c in cameras if ref in cal.camera_nerfs[c]] if ref in usable else []
+    redrawn = _redrawn(cal, cameras, usable)
     ends: dict[str, list[End]] = {c: [] for c in redrawn}
     try:
         with frozen_and_unseen(cal):
