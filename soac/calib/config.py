@@ -193,6 +193,15 @@ class CalibConfig(BaseModel):
     """SOAC: after the last epoch, each non-reference camera is registered this many steps
     more against the final NeRFs, frozen (``soac/calib/polish.py``): during training it
     trails NeRFs that every step changes. 0 ends with the last training step."""
+    polish_lidar_height_m: float = Field(0.0, ge=0, le=1.5)
+    """SOAC: after the cameras' polish, each LiDAR is moved along the axis the drive turns
+    about (its height, which its scans cannot see) to where its registration loss through
+    its final NeRFs, frozen, is lowest within this many metres (``soac/calib/
+    lidar_height.py``): the surfaces' basin is narrow, and a LiDAR outside it stays there.
+    Against each reference NeRF draw where it registers against the reference's
+    (``polish_reference_draws``). 0: none (the paper)."""
+    polish_lidar_rays: int = Field(2048, ge=8)
+    """LiDAR rays on which the height search compares its offsets, the same for all."""
     polish_w_dssim: float | None = Field(None, ge=0)
     """DSSIM weight of the polish's registration loss; ``None``: ``w_dssim``. Structure,
     not the NeRFs' blurred or view-dependent colour, is what places a camera."""
@@ -297,6 +306,11 @@ class CalibConfig(BaseModel):
                     f"got ({start}, {end})"
                 )
         return self
+
+    @property
+    def polishes(self) -> bool:
+        """Whether SOAC polishes some sensor after its last epoch."""
+        return self.polish_steps > 0 or self.polish_lidar_height_m > 0
 
     @property
     def hop_epoch(self) -> int | None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
@@ -36,6 +37,7 @@ from soac.calib.draws import (
     train_reference_draw,
 )
 from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen, registered_cameras
+from soac.calib.lidar_height import search_height
 from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
@@ -47,17 +49,54 @@ POLISH_SEED_OFFSET = 104729
 
 
 def _polish_once(
-    cal: SoacCalibrator, cameras: list[str], usable: list[str], should_stop: StopCallback | None
+    cal: SoacCalibrator, sensors: Polished, usable: list[str], should_stop: StopCallback | None
 ) -> None:
     cfg = cal.cfg
-    # Every draw sees the same patches: only the NeRF differs between ends.
+    # Every draw sees the same patches and LiDAR rays: only the NeRF differs between ends.
     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET)
     how = dataclasses.replace(
         Descent.over_the_run(cfg, usable, gen, should_stop, cfg.polish_steps),
         w_dssim=cfg.polish_w_dssim,
     )
-    for cid in cameras:
+    for cid in sensors.cameras:
         descend(cal, cid, how)
+    lidar_gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1)
+    for lid in sensors.lidars:
+        if should_stop is not None and should_stop():
+            raise HopStopped
+        search_height(cal, lid, usable, lidar_gen)
+
+
+@dataclass(frozen=True)
+class Polished:
+    """The sensors a polish registers."""
+
+    cameras: list[str]
+    lidars: list[str]
+
+    @classmethod
+    def of(cls, cal: SoacCalibrator, usable: list[str]) -> Polished:
+        """Every non-reference camera with a NeRF among ``usable`` (where
+        ``polish_steps``) and every LiDAR with one (where ``polish_lidar_height_m``)."""
+        cfg = cal.cfg
+        lidars = [lid for lid in cal.lidars if any(n in usable for n in cal.lidar_nerfs)]
+        return cls(
+            registered_cameras(cal, usable) if cfg.polish_steps else [],
+            lidars if cfg.polish_lidar_height_m else [],
+        )
+
+    def redrawn(self, cal: SoacCalibrator, usable: list[str]) -> Polished:
+        """Those registered against the reference's NeRF: those its draws move."""
+        if cal.reference not in usable:
+            return Polished([], [])
+        return Polished(
+            [c for c in self.cameras if cal.reference in cal.camera_nerfs[c]],
+            self.lidars if cal.reference in cal.lidar_nerfs else [],
+        )
+
+    @property
+    def ids(self) -> list[str]:
+        return [*self.cameras, *self.lidars]
 
 
 def reference_draw(
@@ -72,30 +111,25 @@ def reference_draw(
     return train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, k), should_stop)
 
 
-def _redrawn(cal: SoacCalibrator, cameras: list[str], usable: list[str]) -> list[str]:
-    """The polished cameras registered against the reference's NeRF: those its draws move."""
-    if cal.reference not in usable:
-        return []
-    return [c for c in cameras if cal.reference in cal.camera_nerfs[c]]
-
-
 def polish_draws(cal: SoacCalibrator) -> int:
     """How many reference NeRFs the polish will train (draws 1 and on; 0: none): only
-    where it polishes and some camera it polishes registers against the reference's."""
+    where it polishes and some sensor it polishes registers against the reference's."""
     cfg = cal.cfg
-    if cfg.polish_steps == 0 or cfg.polish_reference_draws < 2:
+    if not cfg.polishes or cfg.polish_reference_draws < 2:
         return 0
     usable = cal.usable_nerfs(cfg.epochs - 1)
-    if not _redrawn(cal, registered_cameras(cal, usable), usable):
+    if not Polished.of(cal, usable).redrawn(cal, usable).ids:
         return 0
     return cfg.polish_reference_draws - 1
 
 
 def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
     """``cfg.polish_steps`` registration steps of every non-reference camera alone, the
-    fields frozen, the learning rate falling from the run's first to its last; with
+    learning rate falling from the run's first to its last, then every LiDAR's height
+    searched (:mod:`soac.calib.lidar_height`), the fields frozen; with
     ``cfg.polish_reference_draws`` above 1, repeated from the same start against that many
-    reference NeRFs less one drawn afresh, and the ends combined (:mod:`soac.calib.draws`).
+    reference NeRFs less one drawn afresh, and the ends of the sensors registered against
+    it combined (:mod:`soac.calib.draws`).
     Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
     NeRFs as they were before (a resume polishes again, the same way)."""
     cfg = cal.cfg
@@ -103,19 +137,19 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     ref = cal.reference
     calib_state = copy.deepcopy(cal.calib.state_dict())
     run_nerf = cal.renderers[ref], cal.grids[ref]
-    cameras = registered_cameras(cal, usable)
-    redrawn = _redrawn(cal, cameras, usable)
-    ends: dict[str, list[End]] = {c: [] for c in redrawn}
+    sensors = Polished.of(cal, usable)
+    redrawn = sensors.redrawn(cal, usable)
+    ends: dict[str, list[End]] = {s: [] for s in redrawn.ids}
     try:
         with frozen_and_unseen(cal):
             try:
-                for k in range(cfg.polish_reference_draws if redrawn else 1):
+                for k in range(cfg.polish_reference_draws if redrawn.ids else 1):
                     if k > 0:
                         cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
                         cal.calib.load_state_dict(calib_state)
-                    _polish_once(cal, cameras if k == 0 else redrawn, usable, should_stop)
-                    for cid in redrawn:
-                        ends[cid].append(end_of(cal, cid))
+                    _polish_once(cal, sensors if k == 0 else redrawn, usable, should_stop)
+                    for sid in redrawn.ids:
+                        ends[sid].append(end_of(cal, sid))
             finally:
                 # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
                 cal.renderers[ref], cal.grids[ref] = run_nerf

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from soac.calib.background import BackgroundDraws
-from soac.calib.dataset import PatchBatch, lidar_rays, sample_lidar, sample_patches
+from soac.calib.dataset import LidarBatch, PatchBatch, lidar_rays, sample_lidar, sample_patches
 from soac.calib.draws import DrawInputs, draw_seeds
 from soac.calib.hop import basin_hop
 from soac.calib.polish import polish, polish_draws
@@ -174,6 +174,41 @@ class SoacCalibrator(Calibrator):
             loss = loss + los_weight * los
         return loss
 
+    def lidar_registration(
+        self,
+        lid: str,
+        batch: LidarBatch,
+        usable: list[str],
+        gen: torch.Generator,
+        with_scans: bool = True,
+    ) -> tuple[torch.Tensor, dict[str, float]] | None:
+        """LiDAR ``lid``'s registration loss (Eq. 7) on ``batch`` through each of its NeRFs
+        among ``usable``, plus (``with_scans``) its scans' consistency (partners drawn from
+        ``gen``), and each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``);
+        the gradient reaches only its calibration while the fields are frozen."""
+        total: torch.Tensor | None = None
+        per_nerf: dict[str, float] = {}
+        for nid in self.lidar_nerfs:
+            if nid not in usable:
+                continue
+            ld = self._lidar_through(
+                self.renderers[nid],
+                self.grids[nid],
+                lid,
+                batch,
+                detach_pose=False,
+                depth_weight=self.cfg.w_depth,
+                register=True,
+            )
+            if ld is not None:
+                total = ld if total is None else total + ld
+                per_nerf[f"reg/{lid}@{nid}"] = float(ld.detach())
+        scan = self.lidar_scan_term(lid, batch, gen) if with_scans else None
+        if scan is not None:
+            total = scan if total is None else total + scan
+            per_nerf[f"scan/{lid}"] = float(scan.detach())
+        return None if total is None else (total, per_nerf)
+
     def usable_nerfs(self, epoch: int) -> list[str]:
         """The NeRFs past their delay at ``epoch``: those registration may use."""
         return [cid for cid in self.renderers if epoch >= self.delays[cid]]
@@ -223,9 +258,17 @@ class SoacCalibrator(Calibrator):
         work = []
         if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
             work.append("basin hop: each camera registered again from starts around it")
-        if epoch == self.cfg.epochs - 1 and self.cfg.polish_steps > 0:
+        if epoch == self.cfg.epochs - 1 and self.cfg.polishes:
             draws = self.cfg.polish_reference_draws
-            polish = "polish: each camera registered against the frozen NeRFs"
+            who = [
+                *(["each camera"] if self.cfg.polish_steps else []),
+                *(
+                    ["each LiDAR's height"]
+                    if self.cfg.polish_lidar_height_m and self.lidars
+                    else []
+                ),
+            ]
+            polish = f"polish: {' and '.join(who)} registered against the frozen NeRFs"
             if draws > 1:
                 where = "beside the run" if self.background is not None else "now"
                 polish += f", {draws} draws of the reference NeRF ({draws - 1} trained {where})"
@@ -238,7 +281,7 @@ class SoacCalibrator(Calibrator):
             if hops is None:
                 return False
             self.hops.extend(hops)
-        if epoch == self.cfg.epochs - 1 and self.cfg.polish_steps > 0:
+        if epoch == self.cfg.epochs - 1 and self.cfg.polishes:
             return polish(self, should_stop)
         return True
 
@@ -316,27 +359,11 @@ class SoacCalibrator(Calibrator):
         for lid, batch in lidar_batches.items():
             if lid not in moving_lidars:
                 continue
-            for nid in self.lidar_nerfs:
-                if nid not in usable:
-                    continue
-                ld = self._lidar_through(
-                    self.renderers[nid],
-                    self.grids[nid],
-                    lid,
-                    batch,
-                    detach_pose=False,
-                    depth_weight=cfg.w_depth,
-                    register=True,
-                )
-                if ld is not None:
-                    total = total + ld
-                    any_term = True
-                    log[f"reg/{lid}@{nid}"] = float(ld.detach())
-            scan = self.lidar_scan_term(lid, batch)
-            if scan is not None:
-                total = total + scan
+            lidar_reg = self.lidar_registration(lid, batch, usable, self.gen)
+            if lidar_reg is not None:
+                total = total + lidar_reg[0]
                 any_term = True
-                log[f"scan/{lid}"] = float(scan.detach())
+                log.update(lidar_reg[1])
         if any_term:
             total.backward()
             self.calib_opt.step()

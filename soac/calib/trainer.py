@@ -196,14 +196,19 @@ class Calibrator(ABC):
         o, d = camera_rays(poses, cam, batch)
         return renderer(o, d, train=True, interlevel=interlevel)
 
-    def lidar_scan_term(self, lid: str, batch: LidarBatch) -> torch.Tensor | None:
+    def lidar_scan_term(
+        self, lid: str, batch: LidarBatch, gen: torch.Generator | None = None
+    ) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
-        calibration); ``None`` when the term is off or no point found a partner target."""
+        calibration), its partner scans drawn from ``gen`` (the run's by default); ``None``
+        when the term is off or no point found a partner target."""
         cfg = self.cfg
         if lid not in self.scan_targets:
             return None
         lidar = self.lidars[lid]
-        partner = partner_frames(batch.frame, len(lidar.t_rel), cfg.lidar_scan_gap_frames, self.gen)
+        partner = partner_frames(
+            batch.frame, len(lidar.t_rel), cfg.lidar_scan_gap_frames, gen or self.gen
+        )
         poses = self.calib.poses(lid, lidar.t_rel)
         loss, used = scan_consistency(
             poses,

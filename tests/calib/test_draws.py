@@ -136,6 +136,29 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
         assert got.time_offset_s == pytest.approx(mean.time_offset_s, abs=1e-6)
 
 
+def test_a_polished_lidar_is_combined_over_the_draws_as_the_cameras_are(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    search = {"polish_steps": 0, "polish_lidar_height_m": 0.3, "lidar_nerfs": "reference"}
+    cal = _at(small_log, trained, **search, polish_reference_draws=2)
+    assert polish(cal)
+    assert set(cal.draws) == {LIDAR}
+    ref = cal.reference
+    ends = []
+    for k in range(2):
+        one = _at(small_log, trained, **search)
+        if k > 0:
+            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
+            one.renderers[ref], one.grids[ref] = drawn
+        assert polish(one)
+        ends.append(end_of(one, LIDAR))
+    mean, spread = combine_ends(ends, cal.cfg.polish_outlier_deg, cal.cfg.polish_outlier_cm)
+    got = end_of(cal, LIDAR)
+    assert spread == cal.draws[LIDAR]
+    assert torch.allclose(got.translation, mean.translation, atol=1e-5)
+    assert float(rotation_angle_deg(got.rotation, mean.rotation)) < 1e-3
+
+
 def test_one_draw_is_the_plain_polish(small_log: DriveLog, trained: dict[str, object]) -> None:
     cal = _at(small_log, trained, polish_reference_draws=1)
     assert polish(cal) and cal.draws == {}

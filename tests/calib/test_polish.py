@@ -6,6 +6,7 @@ truth is a matter for the bench: the test logs' NeRFs are too coarse to have a m
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 
 import pytest
@@ -13,9 +14,14 @@ import torch
 
 from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
+from soac.calib.config import ConfigError, make_config
+from soac.calib.dataset import sample_lidar
+from soac.calib.hop import frozen_and_unseen
+from soac.calib.lidar_height import PROBE_SEED, grid_minimum, search_height, turn_axis
 from soac.calib.polish import polish
 from soac.calib.soac_method import SoacCalibrator
-from soac.log import DriveLog
+from soac.log import DriveLog, read_log
+from soac.synth import SynthConfig, generate
 from tests.calib.conftest import tiny_config
 
 LIDAR = "lidar_top"
@@ -91,3 +97,75 @@ def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
     again = SoacCalibrator(small_log, cfg)
     again.run(checkpoint_dir=tmp_path, resume=True)
     assert again.calib.estimate() == whole.calib.estimate()
+
+
+def test_the_height_search_moves_the_lidar_along_the_turn_axis_alone(small_log: DriveLog) -> None:
+    cfg = tiny_config(quality=False, polish_steps=0)
+    cal = SoacCalibrator(small_log, cfg)
+    cal.run()
+    fields = _fields(cal)
+    axis = turn_axis(cal).double()
+    assert abs(float(axis[1])) > 0.95  # a level drive turns about the camera's y
+    estimate = cal.calib.estimate()
+    before = estimate[LIDAR]
+    t0 = torch.tensor(before.translation, dtype=torch.float64)
+    usable = cal.usable_nerfs(cfg.epochs - 1)
+
+    def loss() -> float:
+        torch.manual_seed(PROBE_SEED)
+        gen = torch.Generator().manual_seed(3)
+        batch = sample_lidar(cal.lidars[LIDAR], cal.cfg.polish_lidar_rays, gen)
+        with torch.no_grad():
+            reg = cal.lidar_registration(LIDAR, batch, usable, gen, with_scans=False)
+        assert reg is not None
+        return float(reg[0])
+
+    start_loss = loss()
+    cal.cfg = cfg.model_copy(update={"polish_lidar_height_m": 0.3})
+    with frozen_and_unseen(cal):
+        moved = search_height(cal, LIDAR, usable, torch.Generator().manual_seed(3))
+    after = cal.calib.estimate()[LIDAR]
+    step = torch.tensor(after.translation, dtype=torch.float64) - t0
+    assert abs(moved) <= 0.3 + 1e-9
+    assert torch.allclose(step, moved * axis, atol=1e-4), (step, moved)
+    assert after.rotation == before.rotation and after.time_offset_s == before.time_offset_s
+    assert loss() <= start_loss + 1e-6
+    assert all(cal.calib.estimate()[c] == estimate[c] for c in cal.cameras)
+    after_fields = _fields(cal)
+    assert all(torch.equal(fields[k][n], after_fields[k][n]) for k in fields for n in fields[k])
+
+
+def test_the_grid_finds_the_deeper_minimum_past_a_barrier_and_keeps_to_its_span() -> None:
+    # Seed 0's profile (module docstring): a shallow minimum where the LiDAR sits, and the
+    # deeper one 47 cm below, past a rise.
+    def profile(x: float) -> float:
+        return 0.855 - 0.016 * math.exp(-(((x + 0.473) / 0.06) ** 2)) + 0.02 * (x + 0.2) ** 2
+
+    assert grid_minimum(profile, 0.75) == pytest.approx(-0.47, abs=0.011)
+    assert abs(grid_minimum(profile, 0.3)) <= 0.3 + 1e-9
+    assert grid_minimum(lambda x: (x - 0.123) ** 2, 0.5) == pytest.approx(0.12, abs=1e-9)
+    assert grid_minimum(lambda x: -x, 0.3) == pytest.approx(0.3)
+
+
+def test_a_straight_drive_has_no_turn_axis_and_the_cameras_y_stands_in(
+    tmp_path: Path,
+) -> None:
+    cfg = SynthConfig(cameras=1, lidar=True, frames=6, width=32, height=20, supersample=1,
+                      motion="straight", seed=3)  # fmt: skip
+    log = read_log(generate(tmp_path / "straight", cfg).root)
+    cal = SoacCalibrator(log, tiny_config(quality=False))
+    assert torch.equal(turn_axis(cal), torch.tensor([0.0, 1.0, 0.0]))
+
+
+def test_a_run_searches_its_lidars_height_where_asked_and_says_so(small_log: DriveLog) -> None:
+    cal = SoacCalibrator(small_log, tiny_config(quality=False, polish_lidar_height_m=0.3))
+    messages: list[str] = []
+    cal.run(lambda ev: messages.append(ev.message))
+    assert any("polish: each LiDAR's height registered" in m for m in messages)
+    plain = SoacCalibrator(small_log, tiny_config(quality=False))
+    plain.run()
+    a, b = plain.calib.estimate(), cal.calib.estimate()
+    assert all(a[c] == b[c] for c in cal.cameras)
+    assert a[LIDAR].rotation == b[LIDAR].rotation
+    with pytest.raises(ConfigError, match="polish_lidar_height_m"):
+        make_config("cpu", {"polish_lidar_height_m": 2.0})
