@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 
 from redis import Redis
+from redis.backoff import NoBackoff
+from redis.retry import Retry
 
 
 def free_port() -> int:
@@ -74,8 +76,12 @@ class RedisServer:
         if self.proc is None or self.proc.poll() is not None:
             return
         # SHUTDOWN flushes the AOF; it closes the connection under us, hence the suppress.
+        # No retries: redis-py would take the closed connection for a fault and retry with
+        # backoff against the stopped server, 4.8 s before the wait below could begin.
         with contextlib.suppress(Exception):
-            Redis(host="127.0.0.1", port=self.port).shutdown(nosave=False)
+            Redis(host="127.0.0.1", port=self.port, retry=Retry(NoBackoff(), 0)).shutdown(
+                nosave=False
+            )
         try:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
