@@ -425,6 +425,11 @@ _CPU_PRESET: dict[str, Any] = {
     # the scans' noise, was still 34 cm off on seed 0 (all measured with 12 epochs and
     # every camera's NeRF).
     "w_lidar_scan": 10.0,
+    # The scans cannot see the LiDAR's height and the NeRF surfaces' basin in it is narrow:
+    # on a 2-core Intel Xeon, bench seed 0's LiDAR ended the training 47 cm above the
+    # truth, seed 1's 9 cm below. Searched along the turn axis against the final reference
+    # NeRF and its two draws, combined: 47.15 to 3.80 cm and 9.08 to 2.52 cm in all.
+    "polish_lidar_height_m": 0.75,
     # The front diagonals' NeRFs are registered against by no camera (they share no view)
     # and by no LiDAR (the reference's alone, above): not trained.
     "train_idle_nerfs": False,
@@ -473,9 +478,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # What the cpu preset measured about the LiDAR is about the scene, not the batch:
         # depth from a wrong extrinsic bends the NeRFs the cameras register against, their
         # expected depth has no minimum at the truth, and a street looks the same shifted
-        # along itself. Not yet measured on a GPU.
+        # along itself, and the scans cannot see its height. Not yet measured on a GPU.
         **{k: v for k, v in _CPU_PRESET.items() if k.startswith("lidar_") and k != "lidar_rays"},
         "w_lidar_scan": _CPU_PRESET["w_lidar_scan"],
+        "polish_lidar_height_m": _CPU_PRESET["polish_lidar_height_m"],
     },
 }
 

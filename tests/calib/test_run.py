@@ -190,6 +190,7 @@ def test_the_gpu_preset_handles_the_lidar_as_the_cpu_preset_measured() -> None:
         "lidar_registration_loss",
         "lidar_seen_only",
         "w_lidar_scan",
+        "polish_lidar_height_m",
     ):
         assert getattr(gpu, name) == getattr(cpu, name) != getattr(paper, name), name
     # Its own batch sizes and schedule stay its own.
