@@ -18,7 +18,8 @@ from tests.service.conftest import TINY, upload
 
 pytestmark = pytest.mark.slow
 
-LONG = {**TINY, "epochs": 30, "steps_per_epoch": 4}
+# Long enough that a kill at step 8 or a Redis or API restart lands mid-job.
+LONG = {**TINY, "epochs": 16, "steps_per_epoch": 4}
 FAST_FAULTS = {
     "SOAC_WORKER_HEARTBEAT_S": "2",
     "SOAC_REAPER_INTERVAL_S": "0.5",

@@ -25,7 +25,7 @@ def _horse_pids() -> list[int]:
 def test_killed_horse_is_retried_from_its_checkpoint(
     service: Service, drive_log: dict[str, Any]
 ) -> None:
-    config = {**TINY, "epochs": 40, "steps_per_epoch": 4}
+    config = {**TINY, "epochs": 16, "steps_per_epoch": 4}
     with service.client() as c:
         job = start_job(c, drive_log["id"], config=config)
         deadline = time.monotonic() + 90
