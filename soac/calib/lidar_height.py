@@ -76,9 +76,13 @@ def search_height(cal: SoacCalibrator, lid: str, usable: list[str], gen: torch.G
 
 def grid_minimum(loss: Callable[[float], float], span_m: float) -> float:
     """The offset within ``±span_m`` where ``loss`` is lowest: every
-    :data:`COARSE_STEP_M`, then every :data:`FINE_STEP_M` between the best's neighbours."""
+    :data:`COARSE_STEP_M`, then every :data:`FINE_STEP_M` between the best's neighbours;
+    0 where no offset has a finite loss (no ray crossed seen space)."""
     n = math.floor(span_m / COARSE_STEP_M + 1e-9)
-    best = min((k * COARSE_STEP_M for k in range(-n, n + 1)), key=loss)
+    coarse = {k * COARSE_STEP_M: loss(k * COARSE_STEP_M) for k in range(-n, n + 1)}
+    best = min(coarse, key=coarse.__getitem__)
+    if not math.isfinite(coarse[best]):
+        return 0.0
     m = round(COARSE_STEP_M / FINE_STEP_M)
     fine = (best + k * FINE_STEP_M for k in range(-m + 1, m))
     return min((x for x in fine if abs(x) <= span_m + 1e-9), key=loss)

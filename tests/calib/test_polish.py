@@ -145,6 +145,7 @@ def test_the_grid_finds_the_deeper_minimum_past_a_barrier_and_keeps_to_its_span(
     assert abs(grid_minimum(profile, 0.3)) <= 0.3 + 1e-9
     assert grid_minimum(lambda x: (x - 0.123) ** 2, 0.5) == pytest.approx(0.12, abs=1e-9)
     assert grid_minimum(lambda x: -x, 0.3) == pytest.approx(0.3)
+    assert grid_minimum(lambda x: math.inf, 0.3) == 0.0  # nothing seen: stays
 
 
 def test_a_straight_drive_has_no_turn_axis_and_the_cameras_y_stands_in(
