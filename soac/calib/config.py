@@ -427,8 +427,9 @@ _CPU_PRESET: dict[str, Any] = {
     "w_lidar_scan": 10.0,
     # The scans cannot see the LiDAR's height and the NeRF surfaces' basin in it is narrow:
     # on a 2-core Intel Xeon, bench seed 0's LiDAR ended the training 47 cm above the
-    # truth, seed 1's 9 cm below. Searched along the turn axis against the final reference
-    # NeRF and its two draws, combined: 47.15 to 3.80 cm and 9.08 to 2.52 cm in all.
+    # truth. Searched along the turn axis against the final reference NeRF and its two
+    # draws, combined, seeds 0-4 went from 47.15 / 9.08 / 3.05 / 4.83 / 4.24 cm to 3.80 /
+    # 2.52 / 2.54 / 2.67 / 3.30 cm.
     "polish_lidar_height_m": 0.75,
     # The front diagonals' NeRFs are registered against by no camera (they share no view)
     # and by no LiDAR (the reference's alone, above): not trained.
