@@ -15,7 +15,9 @@ run's first learning rate. Weighing DSSIM at 0.5 rather than the run's 0.1
 
 What the polish is left with is then mostly the draw of the reference NeRF, the one NeRF
 the cameras register against in the ``cpu`` preset: ``polish_reference_draws`` repeats it
-against fresh ones and combines the ends (:mod:`soac.calib.draws`).
+against fresh ones and combines the ends (:mod:`soac.calib.draws`). Each LiDAR's height,
+which its scans cannot see, is then searched against the same NeRFs
+(:mod:`soac.calib.lidar_height`) and combined over the draws likewise.
 """
 
 from __future__ import annotations
