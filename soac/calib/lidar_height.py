@@ -44,10 +44,9 @@ def turn_axis(cal: SoacCalibrator) -> torch.Tensor:
     q = torch.as_tensor(s.quats_wxyz, dtype=torch.float64)
     R = roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(q))  # (N, 3, 3) T_world_ref
     steps = roma.rotmat_to_rotvec(R[:-1].transpose(1, 2) @ R[1:])  # (N-1, 3) in ref frame
-    scatter = steps.T @ steps
-    if float(steps.norm(dim=1).sum()) < torch.deg2rad(torch.tensor(MIN_TURN_DEG)):
+    if float(steps.norm(dim=1).sum()) < math.radians(MIN_TURN_DEG):
         return torch.tensor([0.0, 1.0, 0.0])
-    _, vectors = torch.linalg.eigh(scatter)
+    _, vectors = torch.linalg.eigh(steps.T @ steps)
     return vectors[:, -1].float()
 
 

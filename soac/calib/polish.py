@@ -81,10 +81,10 @@ class Polished:
         """Every non-reference camera with a NeRF among ``usable`` (where
         ``polish_steps``) and every LiDAR with one (where ``polish_lidar_height_m``)."""
         cfg = cal.cfg
-        lidars = [lid for lid in cal.lidars if any(n in usable for n in cal.lidar_nerfs)]
+        searched = cfg.polish_lidar_height_m > 0 and any(n in usable for n in cal.lidar_nerfs)
         return cls(
             registered_cameras(cal, usable) if cfg.polish_steps else [],
-            lidars if cfg.polish_lidar_height_m else [],
+            list(cal.lidars) if searched else [],
         )
 
     def redrawn(self, cal: SoacCalibrator, usable: list[str]) -> Polished:

@@ -187,7 +187,7 @@ class SoacCalibrator(Calibrator):
         ``gen``), and each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``);
         the gradient reaches only its calibration while the fields are frozen."""
         total: torch.Tensor | None = None
-        per_nerf: dict[str, float] = {}
+        terms: dict[str, float] = {}
         for nid in self.lidar_nerfs:
             if nid not in usable:
                 continue
@@ -202,12 +202,12 @@ class SoacCalibrator(Calibrator):
             )
             if ld is not None:
                 total = ld if total is None else total + ld
-                per_nerf[f"reg/{lid}@{nid}"] = float(ld.detach())
+                terms[f"reg/{lid}@{nid}"] = float(ld.detach())
         scan = self.lidar_scan_term(lid, batch, gen) if with_scans else None
         if scan is not None:
             total = scan if total is None else total + scan
-            per_nerf[f"scan/{lid}"] = float(scan.detach())
-        return None if total is None else (total, per_nerf)
+            terms[f"scan/{lid}"] = float(scan.detach())
+        return None if total is None else (total, terms)
 
     def usable_nerfs(self, epoch: int) -> list[str]:
         """The NeRFs past their delay at ``epoch``: those registration may use."""
@@ -260,14 +260,11 @@ class SoacCalibrator(Calibrator):
             work.append("basin hop: each camera registered again from starts around it")
         if epoch == self.cfg.epochs - 1 and self.cfg.polishes:
             draws = self.cfg.polish_reference_draws
-            who = [
-                *(["each camera"] if self.cfg.polish_steps else []),
-                *(
-                    ["each LiDAR's height"]
-                    if self.cfg.polish_lidar_height_m and self.lidars
-                    else []
-                ),
-            ]
+            who = []
+            if self.cfg.polish_steps:
+                who.append("each camera")
+            if self.cfg.polish_lidar_height_m and self.lidars:
+                who.append("each LiDAR's height")
             polish = f"polish: {' and '.join(who)} registered against the frozen NeRFs"
             if draws > 1:
                 where = "beside the run" if self.background is not None else "now"
