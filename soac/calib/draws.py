@@ -68,6 +68,11 @@ class DrawSpread:
     farthest_deg: float
     farthest_cm: float
     """How far the farthest end left out lay from the central end (0 with none)."""
+    run_end_delta: list[float] | None = None
+    """The ``Δ`` (rotation vector rad, translation m, time s, applied as
+    :func:`soac.trust.evidence.delta_to` has it) from the mean to the end against the run's
+    own NeRF, draw 0: the NeRF the assessment's probes render through. ``None`` where that
+    end was left out, or in a checkpoint from before this was kept."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -213,5 +218,16 @@ def combine_ends(ends: list[End], outlier_deg: float, outlier_cm: float) -> tupl
         time_ms=standard_error([1e3 * (e.time_offset_s - dt) for e in kept]),
         farthest_deg=far_deg,
         farthest_cm=far_cm,
+        run_end_delta=None if 0 in left_out else _delta(End(R, t, dt), ends[0]),
     )
     return End(R, t, dt), spread
+
+
+def _delta(start: End, end: End) -> list[float]:
+    """``Δ`` from ``start`` to ``end``: the rotation left-multiplied, as the probes apply it."""
+    rot = roma.rotmat_to_rotvec(end.rotation @ start.rotation.T)
+    return [
+        *rot.tolist(),
+        *(end.translation - start.translation).tolist(),
+        end.time_offset_s - start.time_offset_s,
+    ]

@@ -91,7 +91,35 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         translation_cm=d.translation_cm,
         time_ms=d.time_ms if learn_time else None,
     )
-    return ReferenceDraws(draws=d.draws, left_out=d.left_out, standard_error=error)
+    run_end = (
+        None
+        if d.run_end_delta is None
+        else Spread(
+            **spread_of(
+                torch.tensor(d.run_end_delta, dtype=torch.float64), learn_time, covariance=False
+            )
+        )
+    )
+    return ReferenceDraws(
+        draws=d.draws, left_out=d.left_out, standard_error=error, run_end_offset=run_end
+    )
+
+
+def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -> Spread:
+    """How far the probe's optimum lies from where the sensor's registration ended against
+    the NeRFs the probe renders through.
+
+    Where the estimate is the mean of the polish's ends over reference NeRF draws, the
+    probes see the run's own NeRF, draw 0, whose end differs from the mean by that draw's
+    share of the draws' scatter. The distance from the mean would count that scatter again
+    beside the draws' standard error, and at its full size rather than the mean's: with
+    three draws about 0.8 of one draw's deviation where the mean is off by 0.6. So the
+    distance is taken from draw 0's end, where one was kept."""
+    step = ev.step
+    d = cal.draws.get(sid)
+    if step is not None and d is not None and d.run_end_delta is not None:
+        step = step - torch.tensor(d.run_end_delta[: step.numel()], dtype=step.dtype)
+    return Spread(**spread_of(step, learn_time, covariance=False))
 
 
 def _not_localised(restarts: Restarts | None, bound: Spread | None) -> str | None:
@@ -226,7 +254,7 @@ def assess(
             else None
         )
         statistical = Spread(**spread_of(ev.covariance, learn_time, covariance=True))
-        offset = Spread(**spread_of(ev.step, learn_time, covariance=False))
+        offset = _optimum_offset(cal, sid, ev, learn_time)
         moved = _last_epoch_change(cal, sid, learn_time)
         obs = cal.time_observability.get(sid)
         hidden = _hidden_by_time(obs, cfg.time_prior_sigma_ms) if not learn_time else None

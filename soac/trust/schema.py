@@ -51,6 +51,10 @@ class ReferenceDraws(_Model):
     averaged."""
     standard_error: Spread
     """Of the kept ends' mean: the part of the error that the draw of the NeRF leaves."""
+    run_end_offset: Spread | None = None
+    """How far the end against the run's own NeRF (draw 0), which the probes render
+    through, lay from the mean; ``None`` where it was left out. ``optimum_offset`` is
+    measured from that end."""
 
 
 class SensorQuality(_Model):
@@ -77,7 +81,9 @@ class SensorQuality(_Model):
     statistical: Spread
     """Cluster-robust (per patch or scan) standard deviation of the probe's estimate."""
     optimum_offset: Spread
-    """Distance from the estimate to the local optimum of the probe residual (Gauss-Newton)."""
+    """Distance to the local optimum of the probe residual (Gauss-Newton) from the
+    estimate or, where the estimate is the mean over reference NeRF draws, from the end
+    against the run's own NeRF, which the probes render through."""
     time_compensation: Spread | None = None
     """Time offset kept at the prior: the rotation and translation that the prior's
     assumed time error (``time_prior_sigma_ms``) hides in the space-only estimate."""

@@ -4,8 +4,10 @@ the estimate their robust mean, the run's NeRFs untouched, a stop honoured."""
 from __future__ import annotations
 
 import copy
+import math
 
 import pytest
+import roma
 import torch
 
 from soac.calib.config import ConfigError, make_config
@@ -50,6 +52,27 @@ def test_ends_are_averaged_and_one_in_another_minimum_is_left_out() -> None:
     assert spread.translation_cm == pytest.approx(2 / 3**0.5, rel=1e-6)
     assert spread.time_ms == pytest.approx(2 / 3**0.5, rel=1e-6)
     assert "1 left out" in spread.describe()
+
+
+def test_the_run_nerfs_end_is_kept_relative_to_the_mean_unless_left_out() -> None:
+    ends = [
+        _end((0.0, 0.0, 0.0), (1.00, 0.0, 0.0), 0.010),
+        _end((0.2, 0.0, 0.0), (1.04, 0.0, 0.0), 0.014),
+        _end((0.1, 0.0, 0.0), (1.03, 0.06, 0.0), 0.018),
+    ]
+    mean, spread = combine_ends(ends, outlier_deg=1.0, outlier_cm=20.0)
+    assert spread.run_end_delta is not None
+    delta = torch.tensor(spread.run_end_delta, dtype=torch.float64)
+    # Applied to the mean as the probes apply a Δ, it leads to draw 0's end.
+    R = roma.rotvec_to_rotmat(delta[:3]) @ mean.rotation
+    assert float(rotation_angle_deg(R, ends[0].rotation)) < 1e-6
+    assert torch.allclose(mean.translation + delta[3:6], ends[0].translation)
+    assert mean.time_offset_s + float(delta[6]) == pytest.approx(ends[0].time_offset_s)
+    # The mean lies at (3.07 / 3, 0.02, 0) m.
+    assert 100 * float(delta[3:6].norm()) == pytest.approx(100 * math.hypot(1.0 - 3.07 / 3, 0.02))
+    far = _end((0.0, 4.9, 0.0), (1.44, 0.0, 0.0), 0.050)
+    _, without = combine_ends([far, *ends], outlier_deg=1.0, outlier_cm=20.0)
+    assert without.left_out == [0] and without.run_end_delta is None
 
 
 def test_a_translation_far_from_the_others_is_left_out_and_one_end_has_no_spread() -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import pytest
 
@@ -174,3 +176,35 @@ def test_the_spread_of_the_reference_draws_enters_the_uncertainty(curve_log: Dri
         assert error.rotation_deg is not None and sigma.rotation_deg is not None
         assert sigma.rotation_deg >= error.rotation_deg
     assert drawn >= 1
+
+
+def test_the_optimum_offset_of_a_drawn_sensor_is_taken_from_the_run_nerfs_end(
+    curve_log: DriveLog,
+) -> None:
+    # The probes render through the run's own NeRF: from the mean of the draws' ends, the
+    # probe's optimum lies off by draw 0's own deviation, which the draws' standard error
+    # already counts. Shifting where draw 0 ended by ±v moves the offset as a vector:
+    # |s - v|² + |s + v|² = 2|s|² + 2|v|², s the step from the mean.
+    cal = SoacCalibrator(curve_log, tiny_config(polish_steps=2, polish_reference_draws=2))
+    cal.run()
+    sid = next(iter(cal.draws))
+    drawn = cal.draws[sid]
+    assert drawn.run_end_delta is not None
+    v = [0.01, -0.02, 0.005, 0.06, 0.0, -0.08, 0.003]
+
+    def offset(delta: list[float] | None) -> tuple[float, float, float]:
+        cal.draws[sid] = dataclasses.replace(drawn, run_end_delta=delta)
+        q = SensorQuality.model_validate(assess(cal)[0][sid])
+        o = q.optimum_offset
+        assert o.rotation_deg is not None and o.translation_cm is not None
+        assert o.time_ms is not None
+        return o.rotation_deg, o.translation_cm, o.time_ms
+
+    raw = offset(None)
+    plus, minus = offset([-x for x in v]), offset(v)
+    sizes = (math.degrees(math.hypot(*v[:3])), 100 * math.hypot(*v[3:6]), 1e3 * abs(v[6]))
+    for s, p, m, size in zip(raw, plus, minus, sizes, strict=True):
+        assert p**2 + m**2 == pytest.approx(2 * s**2 + 2 * size**2, rel=1e-6)
+    kept = SensorQuality.model_validate(assess(cal)[0][sid]).reference_draws
+    assert kept is not None and kept.run_end_offset is not None
+    assert kept.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
