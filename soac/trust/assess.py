@@ -91,18 +91,24 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         translation_cm=d.translation_cm,
         time_ms=d.time_ms if learn_time else None,
     )
-    run_end = (
-        None
-        if d.run_end_delta is None
-        else Spread(
-            **spread_of(
-                torch.tensor(d.run_end_delta, dtype=torch.float64), learn_time, covariance=False
-            )
-        )
-    )
+    run_end = _run_end(cal, sid)
     return ReferenceDraws(
-        draws=d.draws, left_out=d.left_out, standard_error=error, run_end_offset=run_end
+        draws=d.draws,
+        left_out=d.left_out,
+        standard_error=error,
+        run_end_offset=None
+        if run_end is None
+        else Spread(**spread_of(run_end, learn_time, covariance=False)),
     )
+
+
+def _run_end(cal: Calibrator, sid: str) -> torch.Tensor | None:
+    """``(7,)`` draw 0's end relative to the drawn estimate
+    (:attr:`soac.calib.draws.DrawSpread.run_end_delta`), where one was kept."""
+    d = cal.draws.get(sid)
+    if d is None or d.run_end_delta is None:
+        return None
+    return torch.tensor(d.run_end_delta, dtype=torch.float64)
 
 
 def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -> Spread:
@@ -115,10 +121,9 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
     beside the draws' standard error, and at its full size rather than the mean's: with
     three draws about 0.8 of one draw's deviation where the mean is off by 0.6. So the
     distance is taken from draw 0's end, where one was kept."""
-    step = ev.step
-    d = cal.draws.get(sid)
-    if step is not None and d is not None and d.run_end_delta is not None:
-        step = step - torch.tensor(d.run_end_delta[: step.numel()], dtype=step.dtype)
+    step, run_end = ev.step, _run_end(cal, sid)
+    if step is not None and run_end is not None:
+        step = step - run_end[: step.numel()].to(step.dtype)
     return Spread(**spread_of(step, learn_time, covariance=False))
 
 
