@@ -70,10 +70,16 @@ def _restarts(cal: Calibrator, sid: str, should_stop: StopCallback | None) -> Re
     return restart_spread(cal, sid, should_stop)
 
 
+_BOUND_REASON = (
+    "its uncertainty is the prior's bound (its change from the prior plus the prior's own "
+    "σ): an estimate judged unreliable tells nothing more of its error"
+)
+
+
 def _prior_bound(change: Spread, cfg: CalibConfig, with_time: bool) -> Spread:
-    """What is known of an estimate's error when the loss does not localise it: its change
-    from the prior plus how far the prior may be off (triangle inequality); no time where
-    the offset was kept."""
+    """What is known of an estimate's error when the loss does not localise it, or the
+    evidence speaks against it: its change from the prior plus how far the prior may be
+    off (triangle inequality); no time where the offset was kept."""
     time_ms = (change.time_ms or 0.0) + cfg.time_prior_sigma_ms if with_time else None
     return Spread(
         rotation_deg=(change.rotation_deg or 0.0) + cfg.rotation_prior_sigma_deg,
@@ -300,6 +306,14 @@ def assess(
             self_trained=cal.self_trained(sid),
             better_minimum=_better_minimum(restarts, cfg.hop_min_gain),
         )
+        if verdict == "unreliable" and bound is None:
+            # The evidence speaks against the estimate, so the curvature and the probes
+            # around it say nothing of its error either: what is known is where it went
+            # from the prior, and how far the prior may be off. (Before this, the
+            # straight drive's LiDAR of the trust bench, 8.2° off, said 3σ 4.8°.)
+            bound = _prior_bound(change, cfg, learn_time)
+            uncertainty = combine(*terms, bound, scale=cfg.uncertainty_scale)
+            reasons = [*reasons, _BOUND_REASON]
         if restarts is not None and restarts.rivals and restarts.localised:
             reasons = [*reasons, restarts.describe()]
         if sid in hops:

@@ -93,9 +93,10 @@ class SensorQuality(_Model):
     sigmas, a lower bound on one standard deviation (:mod:`soac.trust.restarts`); zero
     where none did."""
     prior_bound: Spread | None = None
-    """Cameras whose estimate the restarts found not localised: its change from the prior
-    plus the prior's own σ (``rotation_prior_sigma_deg`` and the like), all that is known
-    of its error."""
+    """Sensors whose estimate the restarts found not localised, or that are judged
+    ``unreliable`` for any other reason: its change from the prior plus the prior's own σ
+    (``rotation_prior_sigma_deg`` and the like), all that is then known of its error. It
+    joins the uncertainty."""
     reference_draws: ReferenceDraws | None = None
     """Cameras (SOAC) polished against several draws of the reference NeRF
     (``polish_reference_draws``): how their ends spread."""

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
+
 import pytest
 import torch
 
@@ -17,10 +20,18 @@ RESTARTS = {"quality_restart_distances_m": (0.25, 0.5), "quality_restart_steps":
 
 
 @pytest.fixture(scope="module")
-def trained(curve_log: DriveLog) -> SoacCalibrator:
+def run_once(curve_log: DriveLog) -> SoacCalibrator:
     cal = SoacCalibrator(curve_log, tiny_config(epochs=3, **RESTARTS))
     cal.run()
     return cal
+
+
+@pytest.fixture
+def trained(run_once: SoacCalibrator) -> Iterator[SoacCalibrator]:
+    """The module's run, its configuration as trained whatever a test set (``_with``)."""
+    cfg = run_once.cfg
+    yield run_once
+    run_once.cfg = cfg
 
 
 def _with(cal: SoacCalibrator, **update: object) -> SoacCalibrator:
@@ -82,15 +93,49 @@ def test_an_estimate_not_localised_is_unreliable_with_the_priors_bound(
         assert q.prior_bound.rotation_deg >= cfg.rotation_prior_sigma_deg
         assert q.uncertainty.translation_cm is not None
         assert q.uncertainty.translation_cm >= cfg.translation_prior_sigma_cm
-    assert SensorQuality.model_validate(quality["lidar_top"]).prior_bound is None
+    # The LiDAR has no restarts: a bound there comes from its own verdict alone.
+    lidar = SensorQuality.model_validate(quality["lidar_top"])
+    assert not any(r.startswith("not localised") for r in lidar.reasons)
+    assert (lidar.prior_bound is None) == (lidar.verdict != "unreliable"), lidar.reasons
     # A localised estimate has no such bound.
     quality, _ = assess(_with(trained, quality_restart_sigmas=1e-3))
     q = SensorQuality.model_validate(quality["cam_front_left"])
     assert q.restart_spread is not None
     if restart_spread(trained, "cam_front_left").localised:  # type: ignore[union-attr]
-        assert q.prior_bound is None
+        assert (q.prior_bound is None) == (q.verdict != "unreliable"), q.reasons
         assert not any(r.startswith("not localised") for r in q.reasons)
-    trained.cfg = cfg
+
+
+def test_every_unreliable_sensor_reports_the_priors_bound_in_its_uncertainty(
+    trained: SoacCalibrator,
+) -> None:
+    # Without restarts no estimate is found not localised: any bound is the verdict's.
+    cfg = _with(trained, quality_restart_distances_m=()).cfg
+    # The tolerance is read only by the verdict, so the same evidence is judged twice: a
+    # huge one holds even a tiny run's σ (kilometres), a tiny one makes it "poorly
+    # constrained".
+    before, _ = assess(_with(trained, ok_tolerance=(1e9, 1e9, 1e9)))
+    after, _ = assess(_with(trained, ok_tolerance=(1e-4, 1e-4, 1e-4)))
+    scale = cfg.uncertainty_scale
+    widened = 0
+    for sid in ("cam_front_left", "cam_front_right", "lidar_top"):
+        was = SensorQuality.model_validate(before[sid])
+        now = SensorQuality.model_validate(after[sid])
+        assert now.verdict == "unreliable", (sid, now.reasons)
+        assert now.prior_bound is not None and now.prior_bound.translation_cm is not None
+        assert any("prior's bound" in r for r in now.reasons), now.reasons
+        if was.verdict == "unreliable":
+            assert now.prior_bound == was.prior_bound
+            continue
+        assert was.prior_bound is None
+        for group in ("rotation_deg", "translation_cm", "time_ms"):
+            old, new = getattr(was.uncertainty, group), getattr(now.uncertainty, group)
+            bound = getattr(now.prior_bound, group)
+            assert new == pytest.approx(math.hypot(old, scale * bound), rel=1e-9), (sid, group)
+        # Its σ now holds at least the prior's own.
+        assert now.uncertainty.rotation_deg >= scale * cfg.rotation_prior_sigma_deg
+        widened += 1
+    assert widened, "no sensor was judged other than unreliable with the huge tolerance"
 
 
 def test_a_restart_that_fits_clearly_better_makes_the_camera_unreliable() -> None:
