@@ -14,6 +14,10 @@ end a little differently.
 
     .venv/bin/python benchmarks/reference_redraw.py OUT --seed 0 --draws 1000,2024
 
+``--from-truth`` starts the run at the ground truth instead of the seed's perturbed priors
+(the seed still seeds the run): where training and the polish take a camera that starts
+where it should end. Every epoch's errors are printed as the run goes.
+
 Run it alone on the machine (see this folder's README). A seed's training takes 8 minutes
 on 2 cores, each draw about 2 more.
 """
@@ -42,18 +46,26 @@ BENCH = BenchSpec()
 """The protocol bench's log and perturbation, so a seed here is that bench's seed."""
 
 
-def seed_log(out: Path, seed: int) -> tuple[DriveLog, DriveLog]:
-    """The bench's synthetic log and its seed's perturbed copy (made once)."""
+def seed_log(out: Path, seed: int, from_truth: bool = False) -> tuple[DriveLog, DriveLog]:
+    """The bench's synthetic log and the log the run starts from (made once)."""
     if not (out / "log" / "manifest.json").is_file():
         generate(out / "log", BENCH.synth)
     clean = read_log(out / "log")
+    return clean, start_log(clean, out, seed, from_truth)
+
+
+def start_log(clean: DriveLog, out: Path, seed: int, from_truth: bool) -> DriveLog:
+    """``clean`` with seed ``seed``'s perturbed priors (copied under ``out`` once), or with
+    ``from_truth``, ``clean`` itself: a synthetic log's priors are its ground truth."""
+    if from_truth:
+        return clean
     seeded = out / f"seed{seed}"
     if not (seeded / "manifest.json").is_file():
         perturbed = perturb_manifest(
             clean.manifest, BENCH.rotation_deg, BENCH.translation_m, BENCH.time_ms, seed
         )
         copy_log(clean, seeded, perturbed)
-    return clean, read_log(seeded)
+    return read_log(seeded)
 
 
 def calibrator(log: DriveLog, seed: int) -> SoacCalibrator:
@@ -63,14 +75,20 @@ def calibrator(log: DriveLog, seed: int) -> SoacCalibrator:
     return SoacCalibrator(log, cfg)
 
 
-def train_keeping_prepolish(log: DriveLog, seed: int, out: Path) -> SoacCalibrator:
-    """The whole run, with its last epoch's checkpoint (taken before the polish) copied."""
+def train_keeping_prepolish(
+    log: DriveLog, seed: int, out: Path, truth: Calibration, tag: str
+) -> SoacCalibrator:
+    """The whole run, with its last epoch's checkpoint (taken before the polish) copied to
+    ``out / f"prepolish_{tag}.pt"``; every epoch's errors printed."""
     cal = calibrator(log, seed)
-    ckpt_dir = out / f"checkpoints_seed{seed}"
+    ckpt_dir = out / f"checkpoints_{tag}"
 
     def keep(ev: ProgressEvent) -> None:
-        if ev.phase == "checkpoint" and ev.step == cal.cfg.total_steps:
-            shutil.copy(ckpt_dir / "checkpoint.pt", out / f"prepolish_seed{seed}.pt")
+        if ev.phase != "checkpoint":
+            return
+        report(f"{tag}, after epoch {ev.epoch} (step {ev.step})", cal, truth)
+        if ev.step == cal.cfg.total_steps:
+            shutil.copy(ckpt_dir / "checkpoint.pt", out / f"prepolish_{tag}.pt")
 
     cal.run(keep, None, ckpt_dir)
     return cal
@@ -111,23 +129,26 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--draws", default="1000", help="comma-separated torch seeds")
+    ap.add_argument(
+        "--from-truth", action="store_true", help="start at the ground truth, not the priors"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)  # as soac bench --jobs 2 runs each seed
     args.out.mkdir(parents=True, exist_ok=True)
-    clean, log = seed_log(args.out, args.seed)
+    clean, log = seed_log(args.out, args.seed, args.from_truth)
     _, truth = calibration_from("ground-truth", clean)
-    prepolish = args.out / f"prepolish_seed{args.seed}.pt"
+    tag = f"seed{args.seed}" + ("-truth" if args.from_truth else "")
+    prepolish = args.out / f"prepolish_{tag}.pt"
     if not prepolish.is_file():
-        report(
-            f"seed {args.seed}, the run", train_keeping_prepolish(log, args.seed, args.out), truth
-        )
+        run = train_keeping_prepolish(log, args.seed, args.out, truth, tag)
+        report(f"{tag}, the run (polished against its own NeRF)", run, truth)
     state = torch.load(prepolish, map_location="cpu", weights_only=True)
     for draw in (int(d) for d in args.draws.split(",")):
         cal = calibrator(log, args.seed)
         cal.load_state(state)
         redraw_reference(cal, draw)
         polish(cal)
-        report(f"seed {args.seed}, reference NeRF drawn from {draw}", cal, truth)
+        report(f"{tag}, reference NeRF drawn from {draw}", cal, truth)
 
 
 if __name__ == "__main__":
