@@ -46,7 +46,7 @@ BENCH = BenchSpec()
 """The protocol bench's log and perturbation, so a seed here is that bench's seed."""
 
 
-def seed_log(out: Path, seed: int, from_truth: bool = False) -> tuple[DriveLog, DriveLog]:
+def seed_log(out: Path, seed: int, from_truth: bool) -> tuple[DriveLog, DriveLog]:
     """The bench's synthetic log and the log the run starts from (made once)."""
     if not (out / "log" / "manifest.json").is_file():
         generate(out / "log", BENCH.synth)
