@@ -51,6 +51,55 @@ def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
 
 
 @pytest.fixture(scope="module")
+def known_time_street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    root = tmp_path_factory.mktemp("acc-translation")
+    cfg = SynthConfig(cameras=3, lidar=False, frames=20, width=128, height=80, seed=1)
+    return perturbed_synthetic_log(root, cfg, (1.0, 0.3, 0.0))
+
+
+@pytest.mark.slow
+def test_soac_cuts_camera_translation_error_where_the_time_offsets_are_known(
+    known_time_street: DriveLog,
+) -> None:
+    # On the rotation test's 12 frames of 96x64 the cameras' translation hardly moved
+    # (87 to 78 cm with the protocol's prior; 52 to 43 cm with 0.3 m and time known):
+    # the parallax that separates translation from rotation is a pixel or two there.
+    # With a time error as well, 20 frames of 128x80 still left 42-66 cm: time and
+    # translation trade on so short a drive (the bench's 40 frames tell them apart).
+    cfg = tiny_config(
+        epochs=10,
+        steps_per_epoch=50,
+        patches_per_camera=32,
+        resolutions=(32, 64, 128, 256),
+        features=8,
+        hidden=32,
+        proposal_resolutions=((32, 64), (64, 128)),
+        proposal_samples=(48, 24),
+        fine_samples=16,
+        visibility_resolution=32,
+        box_margin_m=(15.0, 15.0, 8.0),
+        lr_field=3e-2,
+        lr_calib_start=8e-3,
+        lr_calib_end=8e-4,
+        lr_translation_scale=3.0,
+        learn_time=False,
+        warmup_epochs=2,
+        proposal_warmup_steps=50,
+    )
+    result = calibrate(known_time_street, cfg)
+    _, gt = calibration_from("ground-truth", known_time_street)
+    _, prior = calibration_from("prior", known_time_street)
+    before = calibration_errors(prior, gt, known_time_street.reference)
+    after = calibration_errors(
+        {k: r.pose() for k, r in result.sensors.items()}, gt, known_time_street.reference
+    )
+    for sid in ("cam_front_left", "cam_front_right"):
+        assert after[sid].translation_cm < before[sid].translation_cm / 3, (sid, after[sid])
+        assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
+        assert after[sid].time_ms < 1e-6, (sid, after[sid])
+
+
+@pytest.fixture(scope="module")
 def lidar_street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     root = tmp_path_factory.mktemp("acc-lidar")
     cfg = SynthConfig(cameras=1, lidar=True, frames=20, width=64, height=40, supersample=1, seed=1)
