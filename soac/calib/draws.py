@@ -12,13 +12,20 @@ camera that registers against the reference is polished against it from the same
 an end far from the others (in rotation or translation) is left out, and the rest are
 averaged: rotation by the projection of the mean rotation matrix onto SO(3), translation and
 time offset arithmetically. Their spread is what the draw of the NeRF leaves uncertain.
+
+Far from the others means nearest the medoid only while most draws find the right minimum.
+Where the training ends in a second minimum, most polishes can stay in it and one leave it
+(bench seed 3, Intel Xeon, 2026-12-20: 8.5 cm against the run's NeRF, 74.5 and 69.1 cm
+against the fresh draws). So where the medoid leaves an end out, the polish takes as the
+centre the end whose registration loss, averaged over every draw's NeRF, is lowest
+(:func:`soac.calib.polish.centre_by_loss`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import roma
 import torch
@@ -73,6 +80,12 @@ class DrawSpread:
     :func:`soac.trust.evidence.delta_to` has it) from the mean to the end against the run's
     own NeRF, draw 0: the NeRF the assessment's probes render through. ``None`` where that
     end was left out, or in a checkpoint from before this was kept."""
+    centre: int | None = None
+    """The draw whose end the others were measured from; ``None`` in a checkpoint from
+    before this was kept."""
+    centred_by: Literal["medoid", "loss"] = "medoid"
+    """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
+    is the end whose registration loss, averaged over every draw's NeRF, was lowest."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -88,6 +101,11 @@ class DrawSpread:
             text += (
                 f"; {len(self.left_out)} left out, up to {self.farthest_deg:.2g}° / "
                 f"{self.farthest_cm:.0f} cm from the others (another minimum)"
+            )
+        if self.centred_by == "loss":
+            text += (
+                f"; the ends disagreed, and draw {self.centre}'s, with the lowest registration "
+                "loss over every draw's NeRF, was taken as the centre"
             )
         return text
 
@@ -181,12 +199,19 @@ def _central(ends: list[End]) -> int:
     return min(range(len(ends)), key=cost)
 
 
-def combine_ends(ends: list[End], outlier_deg: float, outlier_cm: float) -> tuple[End, DrawSpread]:
+def combine_ends(
+    ends: list[End], outlier_deg: float, outlier_cm: float, centre_by_loss: int | None = None
+) -> tuple[End, DrawSpread]:
     """The kept ends' mean and their spread. An end more than ``outlier_deg`` in rotation
-    or ``outlier_cm`` in translation from the central end is left out."""
+    or ``outlier_cm`` in translation from the central end is left out. The central end is
+    the medoid, or ``centre_by_loss`` where the caller chose it by registration loss
+    (:func:`soac.calib.polish.polish`, where the ends disagree)."""
     if not ends:
         raise ValueError("no ends to combine")
-    centre = ends[_central(ends)]
+    if centre_by_loss is not None and not 0 <= centre_by_loss < len(ends):
+        raise ValueError(f"centre_by_loss {centre_by_loss}: not one of {len(ends)} ends")
+    index = _central(ends) if centre_by_loss is None else centre_by_loss
+    centre = ends[index]
     kept: list[End] = []
     left_out: list[int] = []
     far_deg = far_cm = 0.0
@@ -219,6 +244,8 @@ def combine_ends(ends: list[End], outlier_deg: float, outlier_cm: float) -> tupl
         farthest_deg=far_deg,
         farthest_cm=far_cm,
         run_end_delta=None if 0 in left_out else _delta(End(R, t, dt), ends[0]),
+        centre=index,
+        centred_by="medoid" if centre_by_loss is None else "loss",
     )
     return End(R, t, dt), spread
 

@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
 
+from soac.calib.dataset import sample_patches
 from soac.calib.draws import (
     DrawInputs,
     DrawSpread,
@@ -38,7 +40,14 @@ from soac.calib.draws import (
     end_of,
     train_reference_draw,
 )
-from soac.calib.hop import Descent, HopStopped, descend, frozen_and_unseen, registered_cameras
+from soac.calib.hop import (
+    MIN_RAY_SHARE,
+    Descent,
+    HopStopped,
+    descend,
+    frozen_and_unseen,
+    registered_cameras,
+)
 from soac.calib.lidar_height import search_height
 from soac.calib.progress import StopCallback
 
@@ -142,6 +151,11 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     sensors = Polished.of(cal, usable)
     redrawn = sensors.redrawn(cal, usable)
     ends: dict[str, list[End]] = {s: [] for s in redrawn.ids}
+    # The sensors no draw moves, where the polish against the run's NeRF left them: each
+    # draw's polish starts again from the state before the polish.
+    first: dict[str, End] = {}
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]] = []
+    centres: dict[str, int] = {}
     try:
         with frozen_and_unseen(cal):
             try:
@@ -149,9 +163,15 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                     if k > 0:
                         cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
                         cal.calib.load_state_dict(calib_state)
+                    nerfs.append((cal.renderers[ref], cal.grids[ref]))
                     _polish_once(cal, sensors if k == 0 else redrawn, usable, should_stop)
+                    if k == 0:
+                        first = {s: end_of(cal, s) for s in sensors.ids if s not in ends}
                     for sid in redrawn.ids:
                         ends[sid].append(end_of(cal, sid))
+                for cid in redrawn.cameras:
+                    if len(ends[cid]) > 1 and _disagree(cal, ends[cid]):
+                        centres[cid] = centre_by_loss(cal, cid, ends[cid], nerfs, usable)
             finally:
                 # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
                 cal.renderers[ref], cal.grids[ref] = run_nerf
@@ -159,12 +179,65 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
         cal.calib.load_state_dict(calib_state)
         return False
     draws: dict[str, DrawSpread] = {}
-    for cid, its_ends in ends.items():
+    for sid, end in first.items():
+        _set(cal, sid, end)
+    for sid, its_ends in ends.items():
         if len(its_ends) < 2:
             continue
-        end, draws[cid] = combine_ends(its_ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm)
-        cal.calib.set_rotation(cid, end.rotation)
-        cal.calib.set_translation(cid, end.translation)
-        cal.calib.set_time_offset(cid, end.time_offset_s)
+        end, draws[sid] = combine_ends(
+            its_ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm, centres.get(sid)
+        )
+        _set(cal, sid, end)
     cal.draws = draws
     return True
+
+
+def _set(cal: SoacCalibrator, sid: str, end: End) -> None:
+    cal.calib.set_rotation(sid, end.rotation)
+    cal.calib.set_translation(sid, end.translation)
+    cal.calib.set_time_offset(sid, end.time_offset_s)
+
+
+def _disagree(cal: SoacCalibrator, ends: list[End]) -> bool:
+    """Whether the medoid of ``ends`` leaves one out: some draw ended in another minimum."""
+    cfg = cal.cfg
+    return bool(combine_ends(ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm)[1].left_out)
+
+
+def centre_by_loss(
+    cal: SoacCalibrator,
+    cid: str,
+    ends: list[End],
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
+    usable: list[str],
+) -> int:
+    """The end of camera ``cid`` whose registration loss (the polish's, on fixed probe
+    patches, the same jitter for every end) averaged over ``nerfs``, the reference NeRF's
+    draws in turn, is lowest; among ends that keep at least :data:`MIN_RAY_SHARE` of the
+    most probe rays in seen space, as a hop's. Leaves the camera at the last end and the
+    reference NeRF at the last draw: the caller restores both.
+
+    Why not the medoid alone: at the end of bench seed 3's training (Intel Xeon,
+    2026-12-20) the front-left camera sat 5.1° / 71 cm off in a second minimum; polished
+    against the run's NeRF it left it (0.26° / 8.5 cm), against both fresh draws it stayed
+    (74.5 and 69.1 cm, 12 cm apart), so the medoid was a draw's end and the one that had
+    left the minimum was the end left out."""
+    cfg = cal.cfg
+    ref = cal.reference
+    gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 2)
+    probe = sample_patches(cal.cameras[cid], cfg.hop_probe_patches, cfg.patch_size, gen)
+    scores: list[tuple[float, int]] = []
+    for end in ends:
+        _set(cal, cid, end)
+        total, rays = 0.0, 0
+        for renderer, grid in nerfs:
+            cal.renderers[ref], cal.grids[ref] = renderer, grid
+            torch.manual_seed(cfg.seed + POLISH_SEED_OFFSET + 3)
+            with torch.no_grad():
+                reg = cal.camera_registration(cid, probe, usable, cfg.polish_w_dssim)
+            if reg is not None:
+                total, rays = total + float(reg.loss), rays + reg.rays
+        scores.append((total / len(nerfs) if rays else math.inf, rays))
+    most = max(rays for _, rays in scores)
+    seen = [i for i, (_, rays) in enumerate(scores) if rays and rays >= MIN_RAY_SHARE * most]
+    return min(seen, key=lambda i: scores[i][0]) if seen else 0

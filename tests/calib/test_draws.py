@@ -20,7 +20,7 @@ from soac.calib.draws import (
     train_reference_draw,
 )
 from soac.calib.hop import registered_cameras
-from soac.calib.polish import polish
+from soac.calib.polish import centre_by_loss, polish
 from soac.calib.soac_method import SoacCalibrator
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
@@ -85,6 +85,24 @@ def test_a_translation_far_from_the_others_is_left_out_and_one_end_has_no_spread
     assert alone.draws == 1 and alone.left_out == [] and alone.translation_cm == 0.0
     with pytest.raises(ValueError):
         combine_ends([], 1.0, 20.0)
+
+
+def test_a_centre_chosen_by_loss_keeps_the_minority_that_left_a_second_minimum() -> None:
+    left = _end((0.1, 0.0, 0.0), (1.00, 0.0, 0.0), 0.010)  # left the second minimum
+    stayed = [
+        _end((0.0, 5.0, 0.0), (1.60, 0.0, 0.40), 0.030),
+        _end((0.0, 4.0, 0.0), (1.55, 0.0, 0.35), 0.028),
+    ]
+    ends = [left, *stayed]
+    _, medoid = combine_ends(ends, 1.0, 20.0)
+    assert medoid.left_out and 0 in medoid.left_out and medoid.centred_by == "medoid"
+    assert medoid.centre in (1, 2) and medoid.run_end_delta is None
+    mean, spread = combine_ends(ends, 1.0, 20.0, centre_by_loss=0)
+    assert spread.centre == 0 and spread.centred_by == "loss" and spread.left_out == [1, 2]
+    assert torch.allclose(mean.translation, left.translation)
+    assert "draw 0's, with the lowest registration loss" in spread.describe()
+    with pytest.raises(ValueError, match="centre_by_loss 3"):
+        combine_ends(ends, 1.0, 20.0, centre_by_loss=3)
 
 
 def test_a_camera_can_be_set_to_a_pose_and_time_offset(small_log: DriveLog) -> None:
@@ -157,6 +175,82 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
         assert float(rotation_angle_deg(got.rotation, mean.rotation)) < 1e-3
         assert torch.allclose(got.translation, mean.translation, atol=1e-5)
         assert got.time_offset_s == pytest.approx(mean.time_offset_s, abs=1e-6)
+
+
+def _ends_and_nerfs(
+    log: DriveLog, state: dict[str, object], draws: int, **overrides: object
+) -> tuple[dict[str, list[End]], list[tuple[object, object]]]:
+    """Each camera's end polished against the run's NeRF and each draw in its place, one
+    by one, and those NeRFs."""
+    ends: dict[str, list[End]] = {}
+    nerfs = []
+    for k in range(draws):
+        one = _at(log, state, **overrides)
+        ref = one.reference
+        if k > 0:
+            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
+            one.renderers[ref], one.grids[ref] = drawn
+        nerfs.append((one.renderers[ref], one.grids[ref]))
+        assert polish(one)
+        for c in registered_cameras(one, one.usable_nerfs(one.cfg.epochs - 1)):
+            ends.setdefault(c, []).append(end_of(one, c))
+    return ends, nerfs
+
+
+def test_where_the_ends_disagree_the_centre_is_the_end_of_lowest_loss(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    # Thresholds no two ends meet: every camera's ends disagree.
+    tight = {"polish_outlier_deg": 1e-6, "polish_outlier_cm": 1e-6}
+    cal = _at(small_log, trained, polish_reference_draws=3, **tight)
+    assert polish(cal)
+    ends, nerfs = _ends_and_nerfs(small_log, trained, 3, polish_reference_draws=1, **tight)
+    probe = _at(small_log, trained, **tight)
+    usable = probe.usable_nerfs(probe.cfg.epochs - 1)
+    assert set(cal.draws) == set(ends)
+    for c, its_ends in ends.items():
+        centre = centre_by_loss(probe, c, its_ends, nerfs, usable)  # type: ignore[arg-type]
+        spread = cal.draws[c]
+        assert spread.centred_by == "loss" and spread.centre == centre
+        assert spread.left_out == [k for k in range(3) if k != centre]
+        got = end_of(cal, c)
+        assert torch.allclose(got.translation, its_ends[centre].translation, atol=1e-5)
+
+
+def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    cal = _at(small_log, trained, polish_reference_draws=1, polish_steps=60)
+    assert polish(cal)
+    usable = cal.usable_nerfs(cal.cfg.epochs - 1)
+    ref = cal.reference
+    nerfs = [(cal.renderers[ref], cal.grids[ref])]
+    for c in registered_cameras(cal, usable):
+        here = end_of(cal, c)
+        off = End(here.rotation, here.translation + torch.tensor([1.0, 0.0, 0.0]).double(), 0.0)
+        off = End(off.rotation, off.translation, here.time_offset_s)
+        assert centre_by_loss(cal, c, [off, here], nerfs, usable) == 1
+        assert centre_by_loss(cal, c, [here, off], nerfs, usable) == 0
+
+
+def test_sensors_no_draw_moves_keep_their_polish_against_the_run_nerf(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    # The LiDAR's height searched against the front-left camera's NeRF alone: redrawing
+    # the reference's does not move it, and each draw's polish starts again from the
+    # state before the polish.
+    search = {"polish_lidar_height_m": 0.3, "lidar_nerfs": "reference"}
+    states = []
+    for draws in (1, 2):
+        cal = _at(small_log, trained, polish_reference_draws=draws, **search)
+        cal.lidar_nerfs = ["cam_front_left"]
+        before = end_of(cal, LIDAR)
+        assert polish(cal)
+        assert LIDAR not in cal.draws and (draws == 1 or cal.draws)
+        states.append(end_of(cal, LIDAR))
+    assert not torch.equal(states[0].translation, before.translation)
+    assert torch.equal(states[1].translation, states[0].translation)
+    assert torch.equal(states[1].rotation, states[0].rotation)
 
 
 def test_a_polished_lidar_is_combined_over_the_draws_as_the_cameras_are(
