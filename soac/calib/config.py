@@ -461,8 +461,12 @@ _CPU_PRESET: dict[str, Any] = {
     # it, nor a refinement on 4x the patches after it helped (README, "Tried and not kept").
     "polish_w_dssim": 0.5,
     # Polished against one reference NeRF, the front-left camera's end was mostly the draw
-    # of that NeRF (1.1-10.5 cm over redraws of the same five trained runs; README).
-    "polish_reference_draws": 3,
+    # of that NeRF (1.1-10.5 cm over redraws of the same five trained runs; README). Five
+    # rather than three (2026-12-20, Intel Xeon, the five bench seeds each polished against
+    # its run's NeRF and four draws, the ends combined as the polish combines them): the
+    # front-left camera's median 5.13 to 4.36 cm, the front-right's 2.97 to 1.77 cm, the
+    # LiDAR's 2.45 to 2.16 cm; its ends lay -4.0 to +7.4 cm along the reference camera's z.
+    "polish_reference_draws": 5,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -310,7 +310,7 @@ def test_a_stop_while_a_draw_trains_leaves_the_run_as_it_was(
     assert all(p.requires_grad for r in cal.renderers.values() for p in r.parameters())
 
 
-def test_draw_settings_are_refused_by_name_and_the_cpu_preset_draws_three() -> None:
+def test_draw_settings_are_refused_by_name_and_the_cpu_preset_draws_five() -> None:
     for field, bad in (
         ("polish_reference_draws", 0),
         ("polish_outlier_deg", 0.0),
@@ -318,7 +318,7 @@ def test_draw_settings_are_refused_by_name_and_the_cpu_preset_draws_three() -> N
     ):
         with pytest.raises(ConfigError, match=field):
             make_config("cpu", {field: bad})
-    assert make_config("cpu").polish_reference_draws == 3
+    assert make_config("cpu").polish_reference_draws == 5
     assert make_config("paper").polish_reference_draws == 1
 
 
