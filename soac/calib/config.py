@@ -214,7 +214,9 @@ class CalibConfig(BaseModel):
     sets where the polish ends. Each draw costs one NeRF's training and one polish."""
     polish_outlier_deg: float = Field(1.0, gt=0)
     """An end whose rotation lies this far from the central one of the draws' ends is left
-    out of their mean: it settled in another minimum (bench seed 3's, 4.9° off)."""
+    out of their mean: it settled in another minimum (bench seed 3's, 4.9° off). The
+    central end is their medoid, or, where the medoid leaves one out, the end of lowest
+    registration loss over every draw's NeRF (``soac.calib.polish.centre_by_loss``)."""
     polish_outlier_cm: float = Field(20.0, gt=0)
     """An end whose translation lies this far from the central end is left out likewise."""
     polish_draws_beside: bool = True
@@ -465,7 +467,8 @@ _CPU_PRESET: dict[str, Any] = {
     # rather than three (2026-12-20, Intel Xeon, the five bench seeds each polished against
     # its run's NeRF and four draws, the ends combined as the polish combines them): the
     # front-left camera's median 5.13 to 4.36 cm, the front-right's 2.97 to 1.77 cm, the
-    # LiDAR's 2.45 to 2.16 cm; its ends lay -4.0 to +7.4 cm along the reference camera's z.
+    # LiDAR's 2.45 to 2.16 cm; the front-left ends lay -7.4 to +7.4 cm along the reference
+    # camera's z (seed 3's in a second minimum aside), and their mean cancels part of it.
     "polish_reference_draws": 5,
 }
 

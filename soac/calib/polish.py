@@ -140,7 +140,8 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     searched (:mod:`soac.calib.lidar_height`), the fields frozen; with
     ``cfg.polish_reference_draws`` above 1, repeated from the same start against that many
     reference NeRFs less one drawn afresh, and the ends of the sensors registered against
-    it combined (:mod:`soac.calib.draws`).
+    it combined (:mod:`soac.calib.draws`; centred by :func:`centre_by_loss` where their
+    medoid leaves one out); the other sensors keep their end against the run's NeRFs.
     Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
     NeRFs as they were before (a resume polishes again, the same way)."""
     cfg = cal.cfg
@@ -159,13 +160,14 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     try:
         with frozen_and_unseen(cal):
             try:
-                for k in range(cfg.polish_reference_draws if redrawn.ids else 1):
+                rounds = cfg.polish_reference_draws if redrawn.ids else 1
+                for k in range(rounds):
                     if k > 0:
                         cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
                         cal.calib.load_state_dict(calib_state)
                     nerfs.append((cal.renderers[ref], cal.grids[ref]))
                     _polish_once(cal, sensors if k == 0 else redrawn, usable, should_stop)
-                    if k == 0:
+                    if k == 0 and rounds > 1:
                         first = {s: end_of(cal, s) for s in sensors.ids if s not in ends}
                     for sid in redrawn.ids:
                         ends[sid].append(end_of(cal, sid))

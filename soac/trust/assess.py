@@ -105,6 +105,8 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         run_end_offset=None
         if run_end is None
         else Spread(**spread_of(run_end, learn_time, covariance=False)),
+        centre=d.centre,
+        centred_by=d.centred_by,
     )
 
 

@@ -55,6 +55,12 @@ class ReferenceDraws(_Model):
     """How far the end against the run's own NeRF (draw 0), which the probes render
     through, lay from the mean; ``None`` where it was left out. ``optimum_offset`` is
     measured from that end."""
+    centre: int | None = None
+    """The draw whose end the others were measured from (``None``: not recorded, in a
+    result from a checkpoint written before it was kept)."""
+    centred_by: Literal["medoid", "loss"] = "medoid"
+    """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
+    is the end of lowest registration loss averaged over every draw's NeRF."""
 
 
 class SensorQuality(_Model):

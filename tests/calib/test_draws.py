@@ -249,8 +249,9 @@ def test_sensors_no_draw_moves_keep_their_polish_against_the_run_nerf(
         assert LIDAR not in cal.draws and (draws == 1 or cal.draws)
         states.append(end_of(cal, LIDAR))
     assert not torch.equal(states[0].translation, before.translation)
-    assert torch.equal(states[1].translation, states[0].translation)
-    assert torch.equal(states[1].rotation, states[0].rotation)
+    # Set again through the bounded corrections: equal to float precision.
+    assert torch.allclose(states[1].translation, states[0].translation, atol=1e-6)
+    assert torch.allclose(states[1].rotation, states[0].rotation, atol=1e-6)
 
 
 def test_a_polished_lidar_is_combined_over_the_draws_as_the_cameras_are(

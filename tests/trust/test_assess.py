@@ -169,6 +169,10 @@ def test_the_spread_of_the_reference_draws_enters_the_uncertainty(curve_log: Dri
         drawn += 1
         assert q.reference_draws.draws == 2
         assert any("2 draws of the reference NeRF" in x for x in q.reasons)
+        centre = q.reference_draws.centre
+        assert centre is not None and 0 <= centre < 2
+        by_loss = any("with the lowest registration loss" in x for x in q.reasons)
+        assert by_loss == (q.reference_draws.centred_by == "loss")
         # Root-sum-square with the other sources, at uncertainty_scale 1.
         error, sigma = q.reference_draws.standard_error, q.uncertainty
         assert error.translation_cm is not None and sigma.translation_cm is not None
