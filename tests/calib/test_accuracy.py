@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from soac.calib import calibrate
+from soac.calib.config import CalibConfig
 from soac.calibration import calibration_from
-from soac.evaluate import calibration_errors
+from soac.evaluate import SensorError, calibration_errors
 from soac.log import DriveLog
 from soac.synth import SynthConfig
 from tests.calib.conftest import tiny_config
@@ -20,32 +21,44 @@ def street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     return perturbed_synthetic_log(root, cfg)
 
 
+#: Fields and schedule that let the cameras register on these small logs.
+CAMERA_RUN: dict[str, object] = {
+    "steps_per_epoch": 50,
+    "patches_per_camera": 32,
+    "features": 8,
+    "hidden": 32,
+    "proposal_resolutions": ((32, 64), (64, 128)),
+    "proposal_samples": (48, 24),
+    "fine_samples": 16,
+    "visibility_resolution": 32,
+    "lr_field": 3e-2,
+    "proposal_warmup_steps": 50,
+}
+
+
+def errors_before_and_after(
+    log: DriveLog, cfg: CalibConfig
+) -> tuple[dict[str, SensorError], dict[str, SensorError]]:
+    """Each sensor's error at the log's prior and after calibrating it with ``cfg``."""
+    result = calibrate(log, cfg)
+    _, gt = calibration_from("ground-truth", log)
+    _, prior = calibration_from("prior", log)
+    before = calibration_errors(prior, gt, log.reference)
+    after = calibration_errors({k: r.pose() for k, r in result.sensors.items()}, gt, log.reference)
+    return before, after
+
+
 @pytest.mark.slow
 def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
     cfg = tiny_config(
+        **CAMERA_RUN,
         epochs=8,
-        steps_per_epoch=50,
-        patches_per_camera=32,
         resolutions=(32, 64, 128),
-        features=8,
-        hidden=32,
-        proposal_resolutions=((32, 64), (64, 128)),
-        proposal_samples=(48, 24),
-        fine_samples=16,
-        visibility_resolution=32,
-        lr_field=3e-2,
         lr_calib_start=4e-3,
         lr_calib_end=1e-3,
         warmup_epochs=1,
-        proposal_warmup_steps=50,
     )
-    result = calibrate(street, cfg)
-    _, gt = calibration_from("ground-truth", street)
-    _, prior = calibration_from("prior", street)
-    before = calibration_errors(prior, gt, street.reference)
-    after = calibration_errors(
-        {k: r.pose() for k, r in result.sensors.items()}, gt, street.reference
-    )
+    before, after = errors_before_and_after(street, cfg)
     for sid in ("cam_front_left", "cam_front_right"):
         assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
 
@@ -67,32 +80,17 @@ def test_soac_cuts_camera_translation_error_where_the_time_offsets_are_known(
     # With a time error as well, 20 frames of 128x80 still left 42-66 cm: time and
     # translation trade on so short a drive (the bench's 40 frames tell them apart).
     cfg = tiny_config(
+        **CAMERA_RUN,
         epochs=10,
-        steps_per_epoch=50,
-        patches_per_camera=32,
         resolutions=(32, 64, 128, 256),
-        features=8,
-        hidden=32,
-        proposal_resolutions=((32, 64), (64, 128)),
-        proposal_samples=(48, 24),
-        fine_samples=16,
-        visibility_resolution=32,
         box_margin_m=(15.0, 15.0, 8.0),
-        lr_field=3e-2,
         lr_calib_start=8e-3,
         lr_calib_end=8e-4,
         lr_translation_scale=3.0,
         learn_time=False,
         warmup_epochs=2,
-        proposal_warmup_steps=50,
     )
-    result = calibrate(known_time_street, cfg)
-    _, gt = calibration_from("ground-truth", known_time_street)
-    _, prior = calibration_from("prior", known_time_street)
-    before = calibration_errors(prior, gt, known_time_street.reference)
-    after = calibration_errors(
-        {k: r.pose() for k, r in result.sensors.items()}, gt, known_time_street.reference
-    )
+    before, after = errors_before_and_after(known_time_street, cfg)
     for sid in ("cam_front_left", "cam_front_right"):
         assert after[sid].translation_cm < before[sid].translation_cm / 3, (sid, after[sid])
         assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
