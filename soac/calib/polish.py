@@ -156,7 +156,7 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     # draw's polish starts again from the state before the polish.
     first: dict[str, End] = {}
     nerfs: list[tuple[VolumeRenderer, VisibilityGrid]] = []
-    centres: dict[str, int] = {}
+    combined: dict[str, tuple[End, DrawSpread]] = {}
     try:
         with frozen_and_unseen(cal):
             try:
@@ -171,26 +171,20 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                         first = {s: end_of(cal, s) for s in sensors.ids if s not in ends}
                     for sid in redrawn.ids:
                         ends[sid].append(end_of(cal, sid))
-                for cid in redrawn.cameras:
-                    if len(ends[cid]) > 1 and _disagree(cal, ends[cid]):
-                        centres[cid] = centre_by_loss(cal, cid, ends[cid], nerfs, usable)
+                if rounds > 1:
+                    # Inside the frozen block: a disagreement is settled through the draws.
+                    combined = {s: _combine(cal, s, ends[s], nerfs, usable) for s in ends}
             finally:
                 # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
                 cal.renderers[ref], cal.grids[ref] = run_nerf
     except HopStopped:
         cal.calib.load_state_dict(calib_state)
         return False
-    draws: dict[str, DrawSpread] = {}
     for sid, end in first.items():
         _set(cal, sid, end)
-    for sid, its_ends in ends.items():
-        if len(its_ends) < 2:
-            continue
-        end, draws[sid] = combine_ends(
-            its_ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm, centres.get(sid)
-        )
+    for sid, (end, _) in combined.items():
         _set(cal, sid, end)
-    cal.draws = draws
+    cal.draws = {sid: spread for sid, (_, spread) in combined.items()}
     return True
 
 
@@ -200,10 +194,21 @@ def _set(cal: SoacCalibrator, sid: str, end: End) -> None:
     cal.calib.set_time_offset(sid, end.time_offset_s)
 
 
-def _disagree(cal: SoacCalibrator, ends: list[End]) -> bool:
-    """Whether the medoid of ``ends`` leaves one out: some draw ended in another minimum."""
+def _combine(
+    cal: SoacCalibrator,
+    sid: str,
+    ends: list[End],
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
+    usable: list[str],
+) -> tuple[End, DrawSpread]:
+    """``ends`` combined around their medoid or, where that leaves one out (some draw
+    ended in another minimum) and ``sid`` is a camera, around :func:`centre_by_loss`."""
     cfg = cal.cfg
-    return bool(combine_ends(ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm)[1].left_out)
+    end, spread = combine_ends(ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm)
+    if not spread.left_out or sid not in cal.cameras:
+        return end, spread
+    centre = centre_by_loss(cal, sid, ends, nerfs, usable)
+    return combine_ends(ends, cfg.polish_outlier_deg, cfg.polish_outlier_cm, centre)
 
 
 def centre_by_loss(

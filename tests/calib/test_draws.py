@@ -227,8 +227,8 @@ def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
     nerfs = [(cal.renderers[ref], cal.grids[ref])]
     for c in registered_cameras(cal, usable):
         here = end_of(cal, c)
-        off = End(here.rotation, here.translation + torch.tensor([1.0, 0.0, 0.0]).double(), 0.0)
-        off = End(off.rotation, off.translation, here.time_offset_s)
+        metre = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+        off = End(here.rotation, here.translation + metre, here.time_offset_s)
         assert centre_by_loss(cal, c, [off, here], nerfs, usable) == 1
         assert centre_by_loss(cal, c, [here, off], nerfs, usable) == 0
 
