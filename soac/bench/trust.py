@@ -132,9 +132,16 @@ def run_trust(
     overrides: dict[str, Any] | None = None,
     log_line: Callable[[str], None] = print,
     jobs: int = 1,
+    good_seeds: int | None = None,
 ) -> dict[str, Any]:
-    """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1; a run whose result
-    file is there is read, not run again. With ``jobs`` > 1 the runs go side by side in
+    """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1, the ``good``
+    scenario on seeds 0 to ``good_seeds`` - 1 where that is given; a run whose result file
+    is there is read, not run again.
+
+    The rule that runs within :data:`GOOD` should be ``ok`` needs such runs to count: on
+    one seed of each scenario none was (2026-12-20, AMD EPYC), while the protocol's
+    seeds 1 and 2, the ``good`` scenario's own, were. ``good_seeds`` adds them without
+    repeating every failure mode on every seed. With ``jobs`` > 1 the runs go side by side in
     spawned processes (:func:`soac.bench.parallel.side_by_side`): each is the run it would
     be alone with that many threads (the assessment's sums, rounded otherwise with another
     count, can move an ill-conditioned sigma)."""
@@ -150,7 +157,7 @@ def run_trust(
             generate(log_dir, sc.synth)
         clean = read_log(log_dir)
         truths[sc.name] = (calibration_from("ground-truth", clean)[1], clean.reference)
-        for seed in range(seeds):
+        for seed in range(good_seeds if sc.name == "good" and good_seeds else seeds):
             seed_dir = out / sc.name / f"seed{seed}"
             if not (seed_dir / "manifest.json").is_file():
                 copy_log(clean, seed_dir, perturb_manifest(clean.manifest, *sc.perturbation, seed))

@@ -43,6 +43,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scenarios", help="with --trust: comma-separated subset of scenarios")
     p.add_argument(
+        "--good-seeds",
+        type=int,
+        help="with --trust: seeds of the good scenario (default --seeds), so that runs "
+        "within 0.3°/3 cm/3 ms are there to count",
+    )
+    p.add_argument(
         "--reassess",
         action="store_true",
         help="with --trust: recompute quality from the kept final checkpoints, no retraining",
@@ -93,6 +99,7 @@ def cmd_trust(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
         overrides=overrides,
         log_line=console.print,
         jobs=args.jobs,
+        good_seeds=args.good_seeds,
     )
     console.print((args.out / "trust.md").read_text())
     console.print(f"wrote {args.out}/trust.md and trust.json")
@@ -105,9 +112,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     overrides = read_overrides(args)
     if args.seeds < 1 or args.first_seed < 0 or args.jobs < 1:
         raise CommandError("--seeds and --jobs must be at least 1, --first-seed at least 0")
+    if args.good_seeds is not None and not args.trust:
+        raise CommandError("--good-seeds is for the trust bench (--trust)")
     if args.trust:
         if args.first_seed != 0:
             raise CommandError("--first-seed is for the protocol bench, not --trust")
+        if args.good_seeds is not None and args.good_seeds < 1:
+            raise CommandError("--good-seeds must be at least 1")
         args.out.mkdir(parents=True, exist_ok=True)
         return cmd_trust(args, overrides)
     from soac.bench.plots import throughput_plot

@@ -35,16 +35,23 @@ def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
         only=["good", "straight"],
         overrides=TINY_OVERRIDES,
         log_line=lambda _: None,
+        good_seeds=2,
     )
-    assert [r["scenario"] for r in summary["runs"]] == ["good", "straight"]
+    # The good scenario runs its extra seed; the failure mode only the one.
+    assert [(r["scenario"], r["seed"]) for r in summary["runs"]] == [
+        ("good", 0),
+        ("good", 1),
+        ("straight", 0),
+    ]
     # Six steps of training cannot calibrate: every run is bad, and every one is flagged.
-    assert summary["bad_runs"] == 2 and summary["bad_runs_flagged"] == 2
-    assert summary["sensor_runs"] == 6
-    straight = summary["runs"][1]["sensors"]
+    assert summary["bad_runs"] == 3 and summary["bad_runs_flagged"] == 3
+    assert summary["sensor_runs"] == 9
+    straight = summary["runs"][2]["sensors"]
     assert all(s["time_offset"] == "kept-prior" for s in straight.values())
     table = (out / "trust.md").read_text()
-    assert "| straight | 0 |" in table and "flagged review or unreliable: 2" in table
-    assert json.loads((out / "trust.json").read_text())["bad_runs"] == 2
+    assert "| good | 1 |" in table and "| straight | 0 |" in table
+    assert "flagged review or unreliable: 3" in table
+    assert json.loads((out / "trust.json").read_text())["bad_runs"] == 3
     # Re-assessing from the kept checkpoints reproduces the estimates without retraining.
     first = (out / "good" / "result_seed0.json").read_text()
     again = run_trust(
@@ -70,6 +77,15 @@ def test_unknown_scenario_is_named(tmp_path: Path, capsys) -> None:
     code = main(["bench", "--trust", "--scenarios", "good,nope", "--out", str(tmp_path)])
     assert code != 0
     assert "nope" in capsys.readouterr().err
+
+
+def test_good_seeds_needs_the_trust_bench_and_one_seed(tmp_path: Path, capsys) -> None:
+    from soac.cli.main import main
+
+    assert main(["bench", "--trust", "--good-seeds", "0", "--out", str(tmp_path)]) != 0
+    assert "--good-seeds" in capsys.readouterr().err
+    assert main(["bench", "--good-seeds", "3", "--out", str(tmp_path)]) != 0
+    assert "--good-seeds" in capsys.readouterr().err
 
 
 def test_trust_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: Path) -> None:
