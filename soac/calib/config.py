@@ -272,7 +272,9 @@ class CalibConfig(BaseModel):
     quality_restart_sigmas: float = Field(3.0, gt=0)
     """A restart's end is a rival of the estimate when its probe loss lies within this
     many standard deviations of the estimate's (the mean over the probe patches read as a
-    likelihood); its distance divided by this is a lower bound on one standard deviation."""
+    likelihood); its distance divided by this, times ``sqrt(quality_restart_patches /
+    quality_patches)`` to state it for the quality probe's patches, is a lower bound on one
+    standard deviation."""
     rotation_prior_sigma_deg: float = Field(5.0, ge=0)
     """How far (one standard deviation) a prior's rotation may be off: an estimate the
     restarts find not localised is known to no better than its change from the prior plus

@@ -21,6 +21,18 @@ exactly the five cameras that had failed (the 20° / 2 m prior's two, the straig
 two, the side camera), with 7 to 16 rivals each; the eight cameras within 10 cm had 0 to 2
 rivals, none at 1 m, their 1 m ends at 1.28 to 3.2 times the estimate's loss.
 
+The bound ``d / k`` is one standard deviation of the likelihood of the restarts' ``n``
+patches; the rest of the uncertainty (the probe's cluster-robust spread) is that of the
+quality probe's ``quality_patches``. Under the same independence of patches the standard
+deviation shrinks as one over the root of their number, so the rival's bound is stated for
+the quality probe's count: ``d / k`` times ``sqrt(n / quality_patches)``. Left at the
+restarts' count it was 2.3 times the probe's scale (200 against 1,024 patches): on the trust
+bench's good seed 0 (AMD EPYC, 2026-12-20) the front-left camera's one rival, 31 cm away at
+a loss 2.7% above the estimate's (Δχ² 5.5 on 200 patches, 28 on 1,024), made 10.2 cm of its
+1σ 11.2 cm. Whether a rival is one, and so whether the estimate is localised, is still
+decided on the restarts' own patches: a coarser test, the one the failures above were
+caught by.
+
 The calibration and the torch generators are as they were afterwards.
 """
 
@@ -66,9 +78,14 @@ class Restarts:
     far_rivals: int
     """Rivals among the starts at the largest distance."""
     spread: Spread
-    """Per group, the farthest rival's distance from the estimate divided by ``sigmas``:
-    a lower bound on one standard deviation; zero without rivals."""
+    """Per group, the farthest rival's distance from the estimate divided by ``sigmas``
+    and stated for the quality probe's patch count (times ``sqrt(patches /
+    quality_patches)``): a lower bound on one standard deviation; zero without rivals."""
+    farthest: Spread
+    """Per group, the farthest rival's distance from the estimate; zero without rivals."""
     sigmas: float
+    patches: int
+    """Probe patches each end was compared on (``quality_restart_patches``)."""
     loss: float
     """The estimate's loss on the probe patches."""
     best_loss: float
@@ -86,14 +103,16 @@ class Restarts:
                 f"each of {self.starts} restarts {away} ended outside the estimate's "
                 f"{self.sigmas:g}σ loss region or back at it (loss {self.loss:.4g})"
             )
-        cm = self.sigmas * (self.spread.translation_cm or 0.0)
-        deg = self.sigmas * (self.spread.rotation_deg or 0.0)
+        cm = self.farthest.translation_cm or 0.0
+        deg = self.farthest.rotation_deg or 0.0
+        cm1, deg1 = self.spread.translation_cm or 0.0, self.spread.rotation_deg or 0.0
         return (
             f"{self.rivals} of {self.starts} restarts {away} ended inside the estimate's "
-            f"{self.sigmas:g}σ loss region, {self.far_rivals} of them from "
-            f"{self.distances_m[-1]:g} m; the farthest {cm:.0f} cm and {deg:.2g}° from it "
-            f"(best loss {self.best_loss:.4g} {self.best_cm:.0f} cm away, estimate "
-            f"{self.loss:.4g}), which the uncertainty includes"
+            f"{self.sigmas:g}σ loss region on {self.patches} patches, {self.far_rivals} of "
+            f"them from {self.distances_m[-1]:g} m; the farthest {cm:.0f} cm and {deg:.2g}° "
+            f"from it (best loss {self.best_loss:.4g} {self.best_cm:.0f} cm away, estimate "
+            f"{self.loss:.4g}), which the uncertainty includes as "
+            f"{cm1:.2g} cm and {deg1:.2g}° at 1σ on the quality probe's patches"
         )
 
 
@@ -154,17 +173,23 @@ def restart_spread(
         cal.calib.load_state_dict(calib_state)
     if counted == 0:
         return None
+    with_time = cal.calib.learns_time(cid)
+    per_sigma = math.sqrt(n / cfg.quality_patches) / sigmas
     return Restarts(
         distances_m=distances,
         starts=counted,
         rivals=rivals,
         far_rivals=far_rivals,
         spread=Spread(
-            rotation_deg=far[0] / sigmas,
-            translation_cm=far[1] / sigmas,
-            time_ms=far[2] / sigmas if cal.calib.learns_time(cid) else None,
+            rotation_deg=far[0] * per_sigma,
+            translation_cm=far[1] * per_sigma,
+            time_ms=far[2] * per_sigma if with_time else None,
+        ),
+        farthest=Spread(
+            rotation_deg=far[0], translation_cm=far[1], time_ms=far[2] if with_time else None
         ),
         sigmas=sigmas,
+        patches=n,
         loss=base,
         best_loss=best[0],
         best_cm=best[1],

@@ -96,8 +96,9 @@ class SensorQuality(_Model):
     restart_spread: Spread | None = None
     """Cameras (SOAC): the farthest distance from the estimate at which a restart around
     it ended inside its loss's ``quality_restart_sigmas`` region, divided by that many
-    sigmas, a lower bound on one standard deviation (:mod:`soac.trust.restarts`); zero
-    where none did."""
+    sigmas, a lower bound on one standard deviation, stated for the quality probe's
+    ``quality_patches`` as ``statistical`` is (:mod:`soac.trust.restarts`); zero where none
+    did."""
     prior_bound: Spread | None = None
     """Sensors whose estimate the restarts found not localised, or that are judged
     ``unreliable`` for any other reason: its change from the prior plus the prior's own σ

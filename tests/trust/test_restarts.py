@@ -81,6 +81,30 @@ def test_rivals_bound_the_uncertainty_from_below(trained: SoacCalibrator) -> Non
     assert wide.spread.translation_cm < 0.1
 
 
+def test_a_rivals_bound_is_stated_for_the_quality_probes_patches(
+    trained: SoacCalibrator,
+) -> None:
+    # Every end a rival: the farthest of them, 0.5 m starts and all, bounds sigma.
+    cfg = trained.cfg
+    few = restart_spread(
+        _with(trained, quality_restart_sigmas=1e3, quality_patches=4 * cfg.quality_restart_patches),
+        "cam_front_left",
+    )
+    same = restart_spread(
+        _with(trained, quality_restart_sigmas=1e3, quality_patches=cfg.quality_restart_patches),
+        "cam_front_left",
+    )
+    assert few is not None and same is not None and few.rivals == few.starts
+    assert few.farthest == same.farthest and few.patches == cfg.quality_restart_patches
+    for group in ("rotation_deg", "translation_cm"):
+        far = getattr(few.farthest, group)
+        assert far > 0
+        # Four times the restarts' patches in the quality probe: half the sigma.
+        assert getattr(same.spread, group) == pytest.approx(far / 1e3, rel=1e-12)
+        assert getattr(few.spread, group) == pytest.approx(far / 1e3 / 2, rel=1e-12)
+    assert f"on {cfg.quality_restart_patches} patches" in few.describe()
+
+
 def test_an_estimate_not_localised_is_unreliable_with_the_priors_bound(
     trained: SoacCalibrator,
 ) -> None:
@@ -140,9 +164,20 @@ def test_every_unreliable_sensor_reports_the_priors_bound_in_its_uncertainty(
 
 def test_a_restart_that_fits_clearly_better_makes_the_camera_unreliable() -> None:
     spread = Spread(rotation_deg=1.0, translation_cm=20.0, time_ms=5.0)
-    worse = Restarts((0.5, 1.0), 16, 3, 0, spread, 3.0, loss=0.03, best_loss=0.028, best_cm=60.0)
+    common = dict(
+        distances_m=(0.5, 1.0),
+        starts=16,
+        rivals=3,
+        far_rivals=0,
+        spread=spread,
+        farthest=spread,
+        sigmas=3.0,
+        patches=200,
+        loss=0.03,
+    )
+    worse = Restarts(**common, best_loss=0.028, best_cm=60.0)  # type: ignore[arg-type]
     assert _better_minimum(worse, 0.2) is None
-    better = Restarts((0.5, 1.0), 16, 3, 0, spread, 3.0, loss=0.03, best_loss=0.02, best_cm=95.0)
+    better = Restarts(**common, best_loss=0.02, best_cm=95.0)  # type: ignore[arg-type]
     note = _better_minimum(better, 0.2)
     assert note is not None and "95 cm away fits clearly better" in note
 
