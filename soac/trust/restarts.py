@@ -28,10 +28,10 @@ deviation shrinks as one over the root of their number, so the rival's bound is 
 the quality probe's count: ``d / k`` times ``sqrt(n / quality_patches)``. Left at the
 restarts' count it was 2.3 times the probe's scale (200 against 1,024 patches): on the trust
 bench's good seed 0 (AMD EPYC, 2026-12-20) the front-left camera's one rival, 31 cm away at
-a loss 2.7% above the estimate's (Δχ² 5.5 on 200 patches, 28 on 1,024), made 10.2 cm of its
-1σ 11.2 cm. Whether a rival is one, and so whether the estimate is localised, is still
-decided on the restarts' own patches: a coarser test, the one the failures above were
-caught by.
+a loss 2.7% above the estimate's (Δχ² 5.5 on its 200 patches; the same relative rise on
+1,024 would be 28), made 10.2 cm of its 1σ 11.2 cm. Whether a rival is one, and so whether
+the estimate is localised, is still decided on the restarts' own patches: a coarser test,
+the one the failures above were caught by.
 
 The calibration and the torch generators are as they were afterwards.
 """
