@@ -60,6 +60,7 @@ from soac.calib.hop import (
 from soac.calib.progress import CalibrationStopped, StopCallback
 from soac.calibration import pose_difference
 from soac.trust.schema import Spread
+from soac.trust.verdict import per_group
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
@@ -77,20 +78,26 @@ class Restarts:
     """Of those, the ends inside the estimate's ``sigmas`` region (or that fit better)."""
     far_rivals: int
     """Rivals among the starts at the largest distance."""
-    spread: Spread
-    """Per group, the farthest rival's distance from the estimate divided by ``sigmas``
-    and stated for the quality probe's patch count (times ``sqrt(patches /
-    quality_patches)``): a lower bound on one standard deviation; zero without rivals."""
     farthest: Spread
     """Per group, the farthest rival's distance from the estimate; zero without rivals."""
     sigmas: float
     patches: int
     """Probe patches each end was compared on (``quality_restart_patches``)."""
+    quality_patches: int
+    """Patches of the quality probe whose scale :attr:`spread` is stated for."""
     loss: float
     """The estimate's loss on the probe patches."""
     best_loss: float
     best_cm: float
     """The best end's loss, and how far from the estimate it lies."""
+
+    @property
+    def spread(self) -> Spread:
+        """Per group, :attr:`farthest` divided by ``sigmas`` and stated for the quality
+        probe's patch count (times ``sqrt(patches / quality_patches)``): a lower bound on
+        one standard deviation; zero without rivals."""
+        per_sigma = math.sqrt(self.patches / self.quality_patches) / self.sigmas
+        return per_group(lambda v: v * per_sigma, self.farthest)
 
     @property
     def localised(self) -> bool:
@@ -174,22 +181,17 @@ def restart_spread(
     if counted == 0:
         return None
     with_time = cal.calib.learns_time(cid)
-    per_sigma = math.sqrt(n / cfg.quality_patches) / sigmas
     return Restarts(
         distances_m=distances,
         starts=counted,
         rivals=rivals,
         far_rivals=far_rivals,
-        spread=Spread(
-            rotation_deg=far[0] * per_sigma,
-            translation_cm=far[1] * per_sigma,
-            time_ms=far[2] * per_sigma if with_time else None,
-        ),
         farthest=Spread(
             rotation_deg=far[0], translation_cm=far[1], time_ms=far[2] if with_time else None
         ),
         sigmas=sigmas,
         patches=n,
+        quality_patches=cfg.quality_patches,
         loss=base,
         best_loss=best[0],
         best_cm=best[1],

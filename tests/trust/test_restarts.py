@@ -169,10 +169,10 @@ def test_a_restart_that_fits_clearly_better_makes_the_camera_unreliable() -> Non
         starts=16,
         rivals=3,
         far_rivals=0,
-        spread=spread,
         farthest=spread,
         sigmas=3.0,
         patches=200,
+        quality_patches=1024,
         loss=0.03,
     )
     worse = Restarts(**common, best_loss=0.028, best_cm=60.0)  # type: ignore[arg-type]
