@@ -83,15 +83,24 @@ class DrawSpread:
     centre: int | None = None
     """The draw whose end the others were measured from; ``None`` in a checkpoint from
     before this was kept."""
-    centred_by: Literal["medoid", "loss"] = "medoid"
+    centred_by: Literal["medoid", "loss", "summed"] = "medoid"
     """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
-    is the end whose registration loss, averaged over every draw's NeRF, was lowest."""
+    is the end whose registration loss, averaged over every draw's NeRF, was lowest;
+    ``summed``: a LiDAR's height, searched once over the loss summed over the draws
+    (:func:`soac.calib.lidar_height.search_height_over`), its standard error the
+    jackknife's over the draws and no end left out but for a draw without a finite loss."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     def describe(self) -> str:
         kept = self.draws - len(self.left_out)
+        if self.centred_by == "summed":
+            return (
+                f"height searched over its registration loss summed over {kept} of "
+                f"{self.draws} draws of the reference NeRF (leave-one-draw-out standard "
+                f"error {self.translation_cm:.3g} cm)"
+            )
         text = (
             f"polished against {self.draws} draws of the reference NeRF, {kept} ends averaged "
             f"(standard error {self.rotation_deg:.3g}° / {self.translation_cm:.3g} cm / "
@@ -243,14 +252,14 @@ def combine_ends(
         time_ms=standard_error([1e3 * (e.time_offset_s - dt) for e in kept]),
         farthest_deg=far_deg,
         farthest_cm=far_cm,
-        run_end_delta=None if 0 in left_out else _delta(End(R, t, dt), ends[0]),
+        run_end_delta=None if 0 in left_out else delta_between(End(R, t, dt), ends[0]),
         centre=index,
         centred_by="medoid" if centre_by_loss is None else "loss",
     )
     return End(R, t, dt), spread
 
 
-def _delta(start: End, end: End) -> list[float]:
+def delta_between(start: End, end: End) -> list[float]:
     """``Δ`` from ``start`` to ``end``: the rotation left-multiplied, as the probes apply it."""
     rot = roma.rotmat_to_rotvec(end.rotation @ start.rotation.T)
     return [

@@ -17,7 +17,8 @@ What the polish is left with is then mostly the draw of the reference NeRF, the 
 the cameras register against in the ``cpu`` preset: ``polish_reference_draws`` repeats it
 against fresh ones and combines the ends (:mod:`soac.calib.draws`). Each LiDAR's height,
 which its scans cannot see, is then searched against the same NeRFs
-(:mod:`soac.calib.lidar_height`) and combined over the draws likewise.
+(:mod:`soac.calib.lidar_height`): once against the run's, and, where there are draws, once
+over the loss summed over all of them, which places it.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from soac.calib.draws import (
     DrawSpread,
     End,
     combine_ends,
+    delta_between,
     draw_seeds,
     end_of,
     train_reference_draw,
@@ -48,7 +50,7 @@ from soac.calib.hop import (
     frozen_and_unseen,
     registered_cameras,
 )
-from soac.calib.lidar_height import search_height
+from soac.calib.lidar_height import search_height, search_height_over
 from soac.calib.progress import StopCallback
 
 if TYPE_CHECKING:
@@ -139,9 +141,11 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     learning rate falling from the run's first to its last, then every LiDAR's height
     searched (:mod:`soac.calib.lidar_height`), the fields frozen; with
     ``cfg.polish_reference_draws`` above 1, repeated from the same start against that many
-    reference NeRFs less one drawn afresh, and the ends of the sensors registered against
+    reference NeRFs less one drawn afresh, and the ends of the cameras registered against
     it combined (:mod:`soac.calib.draws`; centred by :func:`centre_by_loss` where their
-    medoid leaves one out); the other sensors keep their end against the run's NeRFs.
+    medoid leaves one out), the LiDARs registered against it searched once more over the
+    loss summed over the draws (:func:`_summed_height`); the other sensors keep their end
+    against the run's NeRFs.
     Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
     NeRFs as they were before (a resume polishes again, the same way)."""
     cfg = cal.cfg
@@ -151,7 +155,10 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     run_nerf = cal.renderers[ref], cal.grids[ref]
     sensors = Polished.of(cal, usable)
     redrawn = sensors.redrawn(cal, usable)
-    ends: dict[str, list[End]] = {s: [] for s in redrawn.ids}
+    # The LiDARs are searched over every draw at once, after the draws: not in each.
+    each_draw = Polished(redrawn.cameras, [])
+    starts = {lid: end_of(cal, lid) for lid in redrawn.lidars}
+    ends: dict[str, list[End]] = {s: [] for s in each_draw.ids}
     # The sensors no draw moves, where the polish against the run's NeRF left them: each
     # draw's polish starts again from the state before the polish.
     first: dict[str, End] = {}
@@ -166,14 +173,20 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                         cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
                         cal.calib.load_state_dict(calib_state)
                     nerfs.append((cal.renderers[ref], cal.grids[ref]))
-                    _polish_once(cal, sensors if k == 0 else redrawn, usable, should_stop)
+                    _polish_once(cal, sensors if k == 0 else each_draw, usable, should_stop)
                     if k == 0 and rounds > 1:
                         first = {s: end_of(cal, s) for s in sensors.ids if s not in ends}
-                    for sid in redrawn.ids:
+                    for sid in each_draw.ids:
                         ends[sid].append(end_of(cal, sid))
                 if rounds > 1:
                     # Inside the frozen block: a disagreement is settled through the draws.
                     combined = {s: _combine(cal, s, ends[s], nerfs, usable) for s in ends}
+                    gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1)
+                    for lid in redrawn.lidars:
+                        if should_stop is not None and should_stop():
+                            raise HopStopped
+                        _set(cal, lid, starts[lid])
+                        combined[lid] = _summed_height(cal, lid, usable, nerfs, gen, first[lid])
             finally:
                 # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
                 cal.renderers[ref], cal.grids[ref] = run_nerf
@@ -192,6 +205,37 @@ def _set(cal: SoacCalibrator, sid: str, end: End) -> None:
     cal.calib.set_rotation(sid, end.rotation)
     cal.calib.set_translation(sid, end.translation)
     cal.calib.set_time_offset(sid, end.time_offset_s)
+
+
+def _summed_height(
+    cal: SoacCalibrator,
+    lid: str,
+    usable: list[str],
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
+    gen: torch.Generator,
+    own: End,
+) -> tuple[End, DrawSpread]:
+    """LiDAR ``lid``'s height searched from where it is over the loss summed over
+    ``nerfs``, and what the draws leave of it; ``own`` is its end against the run's NeRF,
+    draw 0, which the assessment's probes render through. ``gen`` draws the rays as draw
+    0's search drew them (the LiDARs in the same order), so that only the NeRFs differ."""
+    found = search_height_over(cal, lid, usable, nerfs, gen)
+    end = end_of(cal, lid)
+    left_out = [i for i in range(len(nerfs)) if i not in found.kept]
+    spread = DrawSpread(
+        draws=len(nerfs),
+        left_out=left_out,
+        # The search moves the translation alone.
+        rotation_deg=0.0,
+        translation_cm=100 * found.standard_error_m,
+        time_ms=0.0,
+        farthest_deg=0.0,
+        farthest_cm=0.0,
+        run_end_delta=None if 0 in left_out else delta_between(end, own),
+        centre=None,
+        centred_by="summed",
+    )
+    return end, spread
 
 
 def _combine(

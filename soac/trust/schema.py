@@ -58,9 +58,11 @@ class ReferenceDraws(_Model):
     centre: int | None = None
     """The draw whose end the others were measured from (``None``: not recorded, in a
     result from a checkpoint written before it was kept)."""
-    centred_by: Literal["medoid", "loss"] = "medoid"
+    centred_by: Literal["medoid", "loss", "summed"] = "medoid"
     """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
-    is the end of lowest registration loss averaged over every draw's NeRF."""
+    is the end of lowest registration loss averaged over every draw's NeRF; ``summed``: a
+    LiDAR's height searched once over the loss summed over the draws, its standard error
+    the leave-one-draw-out jackknife's."""
 
 
 class SensorQuality(_Model):

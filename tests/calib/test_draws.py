@@ -19,8 +19,9 @@ from soac.calib.draws import (
     end_of,
     train_reference_draw,
 )
-from soac.calib.hop import registered_cameras
-from soac.calib.polish import centre_by_loss, polish
+from soac.calib.hop import frozen_and_unseen, registered_cameras
+from soac.calib.lidar_height import _loss_along, turn_axis
+from soac.calib.polish import POLISH_SEED_OFFSET, centre_by_loss, polish
 from soac.calib.soac_method import SoacCalibrator
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
@@ -254,27 +255,55 @@ def test_sensors_no_draw_moves_keep_their_polish_against_the_run_nerf(
     assert torch.allclose(states[1].rotation, states[0].rotation, atol=1e-6)
 
 
-def test_a_polished_lidar_is_combined_over_the_draws_as_the_cameras_are(
+def test_a_polished_lidars_height_is_the_minimum_of_its_loss_summed_over_the_draws(
     small_log: DriveLog, trained: dict[str, object]
 ) -> None:
     search = {"polish_steps": 0, "polish_lidar_height_m": 0.3, "lidar_nerfs": "reference"}
     cal = _at(small_log, trained, **search, polish_reference_draws=2)
+    start = end_of(cal, LIDAR)
     assert polish(cal)
     assert set(cal.draws) == {LIDAR}
-    ref = cal.reference
-    ends = []
-    for k in range(2):
-        one = _at(small_log, trained, **search)
-        if k > 0:
-            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
-            one.renderers[ref], one.grids[ref] = drawn
-        assert polish(one)
-        ends.append(end_of(one, LIDAR))
-    mean, spread = combine_ends(ends, cal.cfg.polish_outlier_deg, cal.cfg.polish_outlier_cm)
+    spread = cal.draws[LIDAR]
+    assert spread.centred_by == "summed" and spread.draws == 2 and spread.left_out == []
+    assert "summed over 2 of 2 draws" in spread.describe()
     got = end_of(cal, LIDAR)
-    assert spread == cal.draws[LIDAR]
-    assert torch.allclose(got.translation, mean.translation, atol=1e-5)
-    assert float(rotation_angle_deg(got.rotation, mean.rotation)) < 1e-3
+    ref = cal.reference
+    nerfs = [(cal.renderers[ref], cal.grids[ref])]
+    nerfs.append(train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, 1)))
+    # Each draw alone, searched from the same start as a one-NeRF polish searches it.
+    own = []
+    for renderer, grid in nerfs:
+        one = _at(small_log, trained, **search)
+        one.renderers[ref], one.grids[ref] = renderer, grid
+        assert polish(one)
+        own.append(end_of(one, LIDAR))
+    axis = turn_axis(cal).double()
+    offset = float((got.translation - start.translation) @ axis)
+    assert torch.allclose(got.translation, start.translation + offset * axis, atol=1e-5)
+    assert float(rotation_angle_deg(got.rotation, start.rotation)) < 1e-4
+    # The summed loss, on the search's rays, every centimetre: its lowest is the end's.
+    usable = cal.usable_nerfs(cal.cfg.epochs - 1)
+    cal.calib.set_translation(LIDAR, start.translation)
+    gen = torch.Generator().manual_seed(cal.cfg.seed + POLISH_SEED_OFFSET + 1)
+    with frozen_and_unseen(cal):
+        loss_at, _ = _loss_along(cal, LIDAR, usable, gen)
+        grid_m = [k / 100 for k in range(-30, 31)]
+        summed = dict.fromkeys(grid_m, 0.0)
+        for renderer, grid in nerfs:
+            cal.renderers[ref], cal.grids[ref] = renderer, grid
+            for x in grid_m:
+                summed[x] += loss_at(x)
+    lowest = min(summed, key=summed.__getitem__)
+    assert abs(offset - lowest) <= 0.01 + 1e-6, (offset, lowest)
+    # Two draws: leaving either out leaves the other's minimum, so the jackknife's standard
+    # error is half their distance (each placed between grid points, hence the centimetre).
+    own_cm = [100 * float((e.translation - start.translation) @ axis) for e in own]
+    assert spread.translation_cm == pytest.approx(abs(own_cm[0] - own_cm[1]) / 2, abs=1.0)
+    assert spread.rotation_deg == 0.0 and spread.time_ms == 0.0
+    # Where draw 0's own search ended, for the assessment's probes through the run's NeRF.
+    assert spread.run_end_delta is not None
+    delta = torch.tensor(spread.run_end_delta[3:6], dtype=torch.float64)
+    assert torch.allclose(got.translation + delta, own[0].translation, atol=1e-5)
 
 
 def test_one_draw_is_the_plain_polish(small_log: DriveLog, trained: dict[str, object]) -> None:
