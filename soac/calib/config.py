@@ -198,8 +198,9 @@ class CalibConfig(BaseModel):
     about (its height, which its scans cannot see) to where its registration loss through
     its final NeRFs, frozen, is lowest within this many metres (``soac/calib/
     lidar_height.py``): the surfaces' basin is narrow, and a LiDAR outside it stays there.
-    Against each reference NeRF draw where it registers against the reference's
-    (``polish_reference_draws``). 0: none (the paper)."""
+    Where it registers against the reference's and that is drawn more than once
+    (``polish_reference_draws``), searched again over the loss summed over the draws,
+    which places it. 0: none (the paper)."""
     polish_lidar_rays: int = Field(2048, ge=8)
     """LiDAR rays on which the height search compares its offsets, the same for all."""
     polish_w_dssim: float | None = Field(None, ge=0)
@@ -433,7 +434,9 @@ _CPU_PRESET: dict[str, Any] = {
     # on a 2-core Intel Xeon, bench seed 0's LiDAR ended the training 47 cm above the
     # truth. Searched along the turn axis against the final reference NeRF and its two
     # draws, combined, seeds 0-4 went from 47.15 / 9.08 / 3.05 / 4.83 / 4.24 cm to 3.80 /
-    # 2.52 / 2.54 / 2.67 / 3.30 cm.
+    # 2.52 / 2.54 / 2.67 / 3.30 cm. Searched over the loss summed over five draws rather
+    # than averaged from each draw's minimum (2026-12-21, AMD EPYC; soac/calib/
+    # lidar_height.py): seed 1's draws' standard error 4.1 to 1.9 cm in a study of its curves.
     "polish_lidar_height_m": 0.75,
     # The front diagonals' NeRFs are registered against by no camera (they share no view)
     # and by no LiDAR (the reference's alone, above): not trained.

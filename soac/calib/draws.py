@@ -81,8 +81,8 @@ class DrawSpread:
     own NeRF, draw 0: the NeRF the assessment's probes render through. ``None`` where that
     end was left out, or in a checkpoint from before this was kept."""
     centre: int | None = None
-    """The draw whose end the others were measured from; ``None`` in a checkpoint from
-    before this was kept."""
+    """The draw whose end the others were measured from; ``None`` where none was (a
+    LiDAR's summed height) or in a checkpoint from before this was kept."""
     centred_by: Literal["medoid", "loss", "summed"] = "medoid"
     """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
     is the end whose registration loss, averaged over every draw's NeRF, was lowest;

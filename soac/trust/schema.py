@@ -56,8 +56,9 @@ class ReferenceDraws(_Model):
     through, lay from the mean; ``None`` where it was left out. ``optimum_offset`` is
     measured from that end."""
     centre: int | None = None
-    """The draw whose end the others were measured from (``None``: not recorded, in a
-    result from a checkpoint written before it was kept)."""
+    """The draw whose end the others were measured from (``None``: none was, for a LiDAR's
+    summed height, or not recorded, in a result from a checkpoint written before it was
+    kept)."""
     centred_by: Literal["medoid", "loss", "summed"] = "medoid"
     """``medoid``: the end nearest the others; ``loss``: the ends disagreed, and the centre
     is the end of lowest registration loss averaged over every draw's NeRF; ``summed``: a
