@@ -133,10 +133,12 @@ def run_trust(
     log_line: Callable[[str], None] = print,
     jobs: int = 1,
     good_seeds: int | None = None,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
-    """Every scenario (or those in ``only``) on seeds 0 to ``seeds`` - 1, the ``good``
-    scenario on seeds 0 to ``good_seeds`` - 1 where that is given; a run whose result file
-    is there is read, not run again.
+    """Every scenario (or those in ``only``) on ``seeds`` seeds from ``first_seed``, the
+    ``good`` scenario on ``good_seeds`` seeds from there where that is given; a run whose
+    result file is there is read, not run again. ``first_seed`` lets a later session add
+    good seeds to a table without running the earlier ones again.
 
     The rule that runs within :data:`GOOD` should be ``ok`` needs such runs to count: on
     one seed of each scenario none was (2026-12-20, AMD EPYC), while the protocol's
@@ -157,7 +159,8 @@ def run_trust(
             generate(log_dir, sc.synth)
         clean = read_log(log_dir)
         truths[sc.name] = (calibration_from("ground-truth", clean)[1], clean.reference)
-        for seed in range(good_seeds if sc.name == "good" and good_seeds else seeds):
+        count = good_seeds if sc.name == "good" and good_seeds else seeds
+        for seed in range(first_seed, first_seed + count):
             seed_dir = out / sc.name / f"seed{seed}"
             if not (seed_dir / "manifest.json").is_file():
                 copy_log(clean, seed_dir, perturb_manifest(clean.manifest, *sc.perturbation, seed))

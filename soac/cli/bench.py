@@ -16,7 +16,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("bench-output"))
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument(
-        "--first-seed", type=int, default=0, help="seeds FIRST to FIRST+SEEDS-1 (default 0)"
+        "--first-seed",
+        type=int,
+        default=0,
+        help="seeds FIRST to FIRST+SEEDS-1 (default 0); with --trust, the good "
+        "scenario's FIRST to FIRST+GOOD_SEEDS-1 too",
     )
     p.add_argument(
         "--jobs",
@@ -100,6 +104,7 @@ def cmd_trust(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
         log_line=console.print,
         jobs=args.jobs,
         good_seeds=args.good_seeds,
+        first_seed=args.first_seed,
     )
     console.print((args.out / "trust.md").read_text())
     console.print(f"wrote {args.out}/trust.md and trust.json")
@@ -115,8 +120,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.good_seeds is not None and not args.trust:
         raise CommandError("--good-seeds is for the trust bench (--trust)")
     if args.trust:
-        if args.first_seed != 0:
-            raise CommandError("--first-seed is for the protocol bench, not --trust")
         if args.good_seeds is not None and args.good_seeds < 1:
             raise CommandError("--good-seeds must be at least 1")
         args.out.mkdir(parents=True, exist_ok=True)

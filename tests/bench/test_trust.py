@@ -52,8 +52,9 @@ def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
     assert "| good | 1 |" in table and "| straight | 0 |" in table
     assert "flagged review or unreliable: 3" in table
     assert json.loads((out / "trust.json").read_text())["bad_runs"] == 3
-    # Re-assessing from the kept checkpoints reproduces the estimates without retraining.
-    first = (out / "good" / "result_seed0.json").read_text()
+    # Re-assessing from the kept checkpoints reproduces the estimates without retraining;
+    # from a first seed on, the table holds that seed's runs and no earlier one's.
+    first = (out / "good" / "result_seed1.json").read_text()
     again = run_trust(
         BASE,
         1,
@@ -64,11 +65,13 @@ def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
         overrides=TINY_OVERRIDES,
         reassess=True,
         log_line=lambda _: None,
+        first_seed=1,
     )
-    a, b = json.loads(first), json.loads((out / "good" / "result_seed0.json").read_text())
+    a, b = json.loads(first), json.loads((out / "good" / "result_seed1.json").read_text())
     for sid in a["sensors"]:
         assert a["sensors"][sid]["matrix"] == b["sensors"][sid]["matrix"]
-    assert again["runs"][0]["sensors"].keys() == summary["runs"][0]["sensors"].keys()
+    assert [(r["scenario"], r["seed"]) for r in again["runs"]] == [("good", 1)]
+    assert again["runs"][0]["sensors"].keys() == summary["runs"][1]["sensors"].keys()
 
 
 def test_unknown_scenario_is_named(tmp_path: Path, capsys) -> None:

@@ -1,0 +1,58 @@
+"""One trust table from the runs of several ``soac bench --trust`` outputs.
+
+The trust bench skips runs whose result files are in its output folder, so a table grows
+by running more seeds into the same folder; when the earlier runs' folder is gone (a new
+session's machine) but their ``trust.json`` was kept, this puts the runs of each
+``trust.json`` given into one table and one summary, as the bench would have written them
+had every run been in one folder. The same scenario and seed in two files is refused:
+which of the two runs counts would otherwise be silent.
+
+    .venv/bin/python benchmarks/merge_trust.py OUT a/trust.json b/trust.json ...
+
+Only runs of the same code and settings belong in one table; the script cannot tell, so
+the table's README must say which commits the runs came from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from soac.bench.trust import TrustRun, markdown, summarize
+
+
+def read_runs(path: Path) -> list[TrustRun]:
+    """The runs of one ``trust.json``, as the bench built them."""
+    rows = json.loads(path.read_text())["runs"]
+    return [TrustRun(r["scenario"], r["seed"], r["verdict"], r["sensors"]) for r in rows]
+
+
+def merge(paths: list[Path]) -> dict:
+    runs: dict[tuple[str, int], tuple[TrustRun, Path]] = {}
+    for path in paths:
+        for run in read_runs(path):
+            key = (run.scenario, run.seed)
+            if key in runs:
+                raise SystemExit(
+                    f"{path}: {run.scenario} seed {run.seed} is also in {runs[key][1]}"
+                )
+            runs[key] = (run, path)
+    return summarize([r for r, _ in runs.values()])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", type=Path, help="folder for the merged trust.json and trust.md")
+    ap.add_argument("inputs", type=Path, nargs="+", help="trust.json files of earlier runs")
+    args = ap.parse_args(argv)
+    summary = merge(args.inputs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "trust.json").write_text(json.dumps(summary, indent=2))
+    (args.out / "trust.md").write_text(markdown(summary))
+    print((args.out / "trust.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
