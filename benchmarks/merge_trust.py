@@ -18,8 +18,9 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
-from soac.bench.trust import TrustRun, markdown, summarize
+from soac.bench.trust import TrustRun, summarize, write_summary
 
 
 def read_runs(path: Path) -> list[TrustRun]:
@@ -28,7 +29,7 @@ def read_runs(path: Path) -> list[TrustRun]:
     return [TrustRun(r["scenario"], r["seed"], r["verdict"], r["sensors"]) for r in rows]
 
 
-def merge(paths: list[Path]) -> dict:
+def merge(paths: list[Path]) -> dict[str, Any]:
     runs: dict[tuple[str, int], tuple[TrustRun, Path]] = {}
     for path in paths:
         for run in read_runs(path):
@@ -46,10 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out", type=Path, help="folder for the merged trust.json and trust.md")
     ap.add_argument("inputs", type=Path, nargs="+", help="trust.json files of earlier runs")
     args = ap.parse_args(argv)
-    summary = merge(args.inputs)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "trust.json").write_text(json.dumps(summary, indent=2))
-    (args.out / "trust.md").write_text(markdown(summary))
+    write_summary(args.out, merge(args.inputs))
     print((args.out / "trust.md").read_text())
     return 0
 

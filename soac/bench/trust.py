@@ -193,9 +193,15 @@ def run_trust(
     for (name, seed), _ in zip(tasks, side_by_side(job.run, tasks, jobs), strict=True):
         collect(name, seed)
     summary = summarize(runs)
+    write_summary(out, summary)
+    return summary
+
+
+def write_summary(out: Path, summary: dict[str, Any]) -> None:
+    """``trust.json`` and ``trust.md`` of a :func:`summarize` result, in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
     (out / "trust.json").write_text(json.dumps(summary, indent=2))
     (out / "trust.md").write_text(markdown(summary))
-    return summary
 
 
 @dataclass(frozen=True)
