@@ -22,11 +22,28 @@ from typing import Any
 
 from soac.bench.trust import TrustRun, summarize, write_summary
 
+FIELDS = ("scenario", "seed", "verdict", "sensors")
+"""What the merge needs of each of a ``trust.json``'s runs; ``bad`` and ``good`` are derived."""
+
 
 def read_runs(path: Path) -> list[TrustRun]:
-    """The runs of one ``trust.json``, as the bench built them."""
-    rows = json.loads(path.read_text())["runs"]
-    return [TrustRun(r["scenario"], r["seed"], r["verdict"], r["sensors"]) for r in rows]
+    """The runs of one ``trust.json``, as the bench built them; ``ValueError`` naming the
+    file, and the run and field, where it is not one."""
+    try:
+        rows = json.loads(path.read_text())["runs"]
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror})") from e
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON ({e.msg}, line {e.lineno})") from e
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: no 'runs' list: not a trust.json") from e
+    if not isinstance(rows, list):
+        raise ValueError(f"{path}: 'runs' is not a list")
+    for i, r in enumerate(rows):
+        missing = [f for f in FIELDS if not isinstance(r, dict) or f not in r]
+        if missing:
+            raise ValueError(f"{path}: runs[{i}] has no {', '.join(missing)}")
+    return [TrustRun(*(r[f] for f in FIELDS)) for r in rows]
 
 
 def merge(paths: list[Path]) -> dict[str, Any]:
@@ -35,7 +52,7 @@ def merge(paths: list[Path]) -> dict[str, Any]:
         for run in read_runs(path):
             key = (run.scenario, run.seed)
             if key in runs:
-                raise SystemExit(
+                raise ValueError(
                     f"{path}: {run.scenario} seed {run.seed} is also in {runs[key][1]}"
                 )
             runs[key] = (run, path)
@@ -47,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out", type=Path, help="folder for the merged trust.json and trust.md")
     ap.add_argument("inputs", type=Path, nargs="+", help="trust.json files of earlier runs")
     args = ap.parse_args(argv)
-    write_summary(args.out, merge(args.inputs))
+    try:
+        summary = merge(args.inputs)
+    except ValueError as e:
+        raise SystemExit(f"merge_trust: {e}") from e
+    write_summary(args.out, summary)
     print((args.out / "trust.md").read_text())
     return 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -32,4 +33,22 @@ def test_a_run_in_two_tables_is_refused_by_name(tmp_path: Path) -> None:
     a, _, _ = _split(tmp_path)
     with pytest.raises(SystemExit, match="good seed 0 is also in"):
         main([str(tmp_path / "out"), str(a), str(a)])
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        (None, "cannot be read"),
+        ("{", "not JSON"),
+        ('{"summary": 1}', "no 'runs' list"),
+        ('{"runs": [{"scenario": "good", "seed": 0}]}', "runs[0] has no verdict, sensors"),
+    ],
+)
+def test_a_file_that_is_no_trust_table_is_named(tmp_path: Path, text, says) -> None:
+    bad = tmp_path / "bad.json"
+    if text is not None:
+        bad.write_text(text)
+    with pytest.raises(SystemExit, match=f"{re.escape(str(bad))}: .*{re.escape(says)}"):
+        main([str(tmp_path / "out"), str(bad)])
     assert not (tmp_path / "out").exists()
