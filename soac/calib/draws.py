@@ -89,6 +89,12 @@ class DrawSpread:
     ``summed``: a LiDAR's height, searched once over the loss summed over the draws
     (:func:`soac.calib.lidar_height.search_height_over`), its standard error the
     jackknife's over the draws and no end left out but for a draw without a finite loss."""
+    summed_probe_step: list[float] | None = None
+    """A camera's ``Δ`` (as ``run_end_delta``; six entries where its time offset is not
+    estimated) from the mean to the optimum of the quality probe summed over the kept
+    draws' NeRFs (:mod:`soac.trust.drawn`): how far the estimate lies from what the draws
+    prefer together. ``None`` for a LiDAR, where ``quality`` is off, or in a checkpoint from
+    before this was kept."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -52,6 +52,7 @@ from soac.calib.hop import (
 )
 from soac.calib.lidar_height import search_height, search_height_over
 from soac.calib.progress import StopCallback
+from soac.trust.drawn import summed_probe_step
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
@@ -181,6 +182,8 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                 if rounds > 1:
                     # Inside the frozen block: a disagreement is settled through the draws.
                     combined = {s: _combine(cal, s, ends[s], nerfs, usable) for s in ends}
+                    if cfg.quality:
+                        combined = {s: _probed(cal, s, *c, nerfs) for s, c in combined.items()}
                     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1)
                     for lid in redrawn.lidars:
                         if should_stop is not None and should_stop():
@@ -205,6 +208,21 @@ def _set(cal: SoacCalibrator, sid: str, end: End) -> None:
     cal.calib.set_rotation(sid, end.rotation)
     cal.calib.set_translation(sid, end.translation)
     cal.calib.set_time_offset(sid, end.time_offset_s)
+
+
+def _probed(
+    cal: SoacCalibrator,
+    cid: str,
+    end: End,
+    spread: DrawSpread,
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
+) -> tuple[End, DrawSpread]:
+    """``spread`` with the quality probe's optimum over the kept draws, measured from the
+    combined ``end`` (:mod:`soac.trust.drawn`), where the assessment will need it."""
+    _set(cal, cid, end)
+    kept = [k for k in range(len(nerfs)) if k not in spread.left_out]
+    step = summed_probe_step(cal, cid, nerfs, kept)
+    return end, dataclasses.replace(spread, summed_probe_step=step)
 
 
 def _summed_height(

@@ -120,15 +120,26 @@ def _run_end(cal: Calibrator, sid: str) -> torch.Tensor | None:
 
 
 def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -> Spread:
-    """How far the probe's optimum lies from where the sensor's registration ended against
-    the NeRFs the probe renders through.
+    """How far the probe's optimum lies from the estimate, measured as the estimate was made.
 
-    Where the estimate is the mean of the polish's ends over reference NeRF draws, the
-    probes see the run's own NeRF, draw 0, whose end differs from the mean by that draw's
-    share of the draws' scatter. The distance from the mean would count that scatter again
-    beside the draws' standard error, and at its full size rather than the mean's: with
-    three draws about 0.8 of one draw's deviation where the mean is off by 0.6. So the
-    distance is taken from draw 0's end, where one was kept."""
+    Where the estimate is the mean of the polish's ends over reference NeRF draws and the
+    polish kept the optimum of the quality probe summed over the kept draws' NeRFs
+    (:mod:`soac.trust.drawn`), that step's size. A probe through one NeRF is off what the
+    draws prefer together by that NeRF's own share of their scatter, which the draws'
+    standard error already counts at the mean's size. Through the run's NeRF alone, on
+    the trust bench's good seeds 5 and 6 (AMD EPYC, 2026-12-21), the probe's optimum lay
+    7.4 cm from the end of seed 6's front-left camera, 0.6 cm off the truth, and 3.9 cm
+    from seed 5's front-right camera's, 1.8 cm off.
+
+    Otherwise the distance from where the sensor's registration ended against the NeRFs
+    the probe renders through: for a drawn sensor without the summed step (a LiDAR, a
+    checkpoint from before it was kept), from draw 0's end, the run's own NeRF's, since
+    the distance from the mean would count draw 0's deviation again beside the draws'
+    standard error, and at its full size rather than the mean's."""
+    d = cal.draws.get(sid)
+    if d is not None and d.summed_probe_step is not None:
+        summed = torch.tensor(d.summed_probe_step, dtype=torch.float64)
+        return Spread(**spread_of(summed, learn_time, covariance=False))
     step, run_end = ev.step, _run_end(cal, sid)
     if step is not None and run_end is not None:
         step = step - run_end[: step.numel()].to(step.dtype)

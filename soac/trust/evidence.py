@@ -296,6 +296,53 @@ def evaluate(
     overlap = min(1.0, samples / entries_per_ray / rays)
     n_params = 7 if learn_time else 6
     fitted = probes + [p for p in support or [] if p.clusters.numel() >= MIN_PROBE_ENTRIES]
+    lin = _linearise(fitted, n_params)
+    # Scores at the probe's optimum: at the estimate they would also carry the offset to
+    # it, which the step already reports.
+    r_opt = lin.r + lin.J @ lin.step
+    step = _best_length(fitted, lin.sqrt_w, lin.r, lin.step)
+    scores = torch.zeros(lin.clusters, n_params, dtype=torch.float64, device=dev)
+    scores.index_add_(0, lin.cluster, lin.J * r_opt[:, None])
+    # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
+    # sandwich biased low, G/(G-P) does not.
+    meat = scores.T @ scores * (lin.clusters / max(lin.clusters - n_params, 1))
+    cov = lin.H_inv @ meat @ lin.H_inv
+    return Evidence(before, after, samples, overlap, cov.cpu(), step.cpu())
+
+
+def optimum_step(probes: list[Probe], learn_time: bool) -> torch.Tensor | None:
+    """``(P,)`` the Gauss-Newton step from the estimate to the optimum of ``probes``' summed
+    squared residuals (weighted as :func:`evaluate` weighs them), at the length the probes'
+    loss prefers; ``None`` without data. :func:`evaluate`'s step, without the residuals at
+    the prior or the covariance."""
+    fitted = [p for p in probes if p.clusters.numel() >= MIN_PROBE_ENTRIES]
+    if not fitted:
+        return None
+    lin = _linearise(fitted, 7 if learn_time else 6)
+    return _best_length(fitted, lin.sqrt_w, lin.r, lin.step).cpu()
+
+
+@dataclass
+class _Linearised:
+    """The weighted least-squares problem of some probes, linearised at the estimate."""
+
+    sqrt_w: torch.Tensor
+    """``(M,)`` square roots of the residuals' weights."""
+    r: torch.Tensor
+    """``(M,)`` weighted residuals at the estimate."""
+    J: torch.Tensor
+    """``(M, P)`` their Jacobian, by central differences."""
+    H_inv: torch.Tensor
+    """``(P, P)`` inverse of ``JᵀJ`` (ridged)."""
+    step: torch.Tensor
+    """``(P,)`` the full Gauss-Newton step ``-H⁻¹ Jᵀ r``."""
+    cluster: torch.Tensor
+    """``(M,)`` each residual's cluster, numbered apart across probes."""
+    clusters: int
+
+
+def _linearise(fitted: list[Probe], n_params: int) -> _Linearised:
+    dev = fitted[0].clusters.device
     sqrt_w = torch.cat(
         [
             torch.full((p.clusters.numel(),), math.sqrt(p.weight), dtype=torch.float64)
@@ -317,22 +364,11 @@ def evaluate(
         u, inv = torch.unique(p.clusters, return_inverse=True)
         ids.append(inv + base)
         base += u.numel()
-    cluster = torch.cat(ids)
     H = J.T @ J
     ridge = 1e-12 * float(torch.diagonal(H).max().clamp_min(1e-30))
     H_inv = torch.linalg.inv(H + ridge * torch.eye(n_params, dtype=H.dtype, device=dev))
     step = -H_inv @ (J.T @ r_fit)
-    # Scores at the probe's optimum: at the estimate they would also carry the offset to
-    # it, which the step already reports.
-    r_opt = r_fit + J @ step
-    step = _best_length(fitted, sqrt_w, r_fit, step)
-    scores = torch.zeros(base, n_params, dtype=torch.float64, device=dev)
-    scores.index_add_(0, cluster, J * r_opt[:, None])
-    # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
-    # sandwich biased low, G/(G-P) does not.
-    meat = scores.T @ scores * (base / max(base - n_params, 1))
-    cov = H_inv @ meat @ H_inv
-    return Evidence(before, after, samples, overlap, cov.cpu(), step.cpu())
+    return _Linearised(sqrt_w, r_fit, J, H_inv, step, torch.cat(ids), base)
 
 
 def _best_length(

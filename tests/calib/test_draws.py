@@ -25,6 +25,7 @@ from soac.calib.polish import POLISH_SEED_OFFSET, centre_by_loss, polish
 from soac.calib.soac_method import SoacCalibrator
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
+from soac.trust.drawn import summed_probe_step
 from tests.calib.conftest import tiny_config
 
 LIDAR = "lidar_top"
@@ -232,6 +233,36 @@ def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
         off = End(here.rotation, here.translation + metre, here.time_offset_s)
         assert centre_by_loss(cal, c, [off, here], nerfs, usable) == 1
         assert centre_by_loss(cal, c, [here, off], nerfs, usable) == 0
+
+
+def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draws(
+    small_log: DriveLog, trained: dict[str, object]
+) -> None:
+    # What the assessment reports as the distance to the probe's optimum: measured from
+    # the mean of the ends, through every kept draw's NeRF at once (soac/trust/drawn.py).
+    cal = _at(small_log, trained, polish_reference_draws=2, quality=True)
+    assert polish(cal)
+    _, nerfs = _ends_and_nerfs(small_log, trained, 2, polish_reference_draws=1)
+    again = _at(small_log, trained, quality=True)
+    cameras = [c for c in cal.draws if c in cal.cameras]
+    assert cameras
+    for c in cameras:
+        spread = cal.draws[c]
+        assert spread.summed_probe_step is not None
+        kept = [k for k in range(2) if k not in spread.left_out]
+        mean = end_of(cal, c)
+        again.calib.set_rotation(c, mean.rotation)
+        again.calib.set_translation(c, mean.translation)
+        again.calib.set_time_offset(c, mean.time_offset_s)
+        with frozen_and_unseen(again):
+            want = summed_probe_step(again, c, nerfs, kept)  # type: ignore[arg-type]
+        # These NeRFs are nearly flat (six frames, six training steps): no step length
+        # lowers the probe's loss, and the steps are zero. The linear case is in
+        # tests/trust/test_evidence.py, the bench's in the README.
+        assert want == pytest.approx(spread.summed_probe_step, abs=1e-5)
+    off = _at(small_log, trained, polish_reference_draws=2)
+    assert polish(off)
+    assert all(off.draws[c].summed_probe_step is None for c in cameras)
 
 
 def test_sensors_no_draw_moves_keep_their_polish_against_the_run_nerf(

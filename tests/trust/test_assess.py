@@ -182,17 +182,51 @@ def test_the_spread_of_the_reference_draws_enters_the_uncertainty(curve_log: Dri
     assert drawn >= 1
 
 
-def test_the_optimum_offset_of_a_drawn_sensor_is_taken_from_the_run_nerfs_end(
-    curve_log: DriveLog,
-) -> None:
-    # The probes render through the run's own NeRF: from the mean of the draws' ends, the
-    # probe's optimum lies off by draw 0's own deviation, which the draws' standard error
-    # already counts. Shifting where draw 0 ended by ±v moves the offset as a vector:
-    # |s - v|² + |s + v|² = 2|s|² + 2|v|², s the step from the mean.
+@pytest.fixture(scope="module")
+def drawn_run(curve_log: DriveLog) -> SoacCalibrator:
+    """A finished tiny run whose cameras were polished against two reference NeRF draws."""
     cal = SoacCalibrator(curve_log, tiny_config(polish_steps=2, polish_reference_draws=2))
     cal.run()
-    sid = next(iter(cal.draws))
+    return cal
+
+
+def test_a_drawn_cameras_optimum_offset_is_the_probe_optimum_over_the_draws(
+    drawn_run: SoacCalibrator,
+) -> None:
+    cal = drawn_run
+    cameras = [s for s in cal.draws if s in cal.cameras]
+    assert cameras
+    for sid in cameras:
+        drawn = cal.draws[sid]
+        assert drawn.summed_probe_step is not None
+        assert len(drawn.summed_probe_step) == (7 if cal.calib.learns_time(sid) else 6)
+    sid = cameras[0]
     drawn = cal.draws[sid]
+    v = [0.01, -0.02, 0.005, 0.06, 0.0, -0.08, 0.003]
+    cal.draws[sid] = dataclasses.replace(drawn, summed_probe_step=v)
+    try:
+        q = SensorQuality.model_validate(assess(cal)[0][sid])
+    finally:
+        cal.draws[sid] = drawn
+    # The summed step is the offset whatever draw 0's own end and probe say.
+    o = q.optimum_offset
+    assert o.rotation_deg == pytest.approx(math.degrees(math.hypot(*v[:3])))
+    assert o.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
+    assert o.time_ms == pytest.approx(1e3 * abs(v[6]))
+
+
+def test_without_the_summed_step_the_offset_is_taken_from_the_run_nerfs_end(
+    drawn_run: SoacCalibrator,
+) -> None:
+    # A LiDAR, or a checkpoint from before the summed step was kept. The probes render
+    # through the run's own NeRF: from the mean of the draws' ends, the probe's optimum
+    # lies off by draw 0's own deviation, which the draws' standard error already counts.
+    # Shifting where draw 0 ended by ±v moves the offset as a vector:
+    # |s - v|² + |s + v|² = 2|s|² + 2|v|², s the step from the mean.
+    cal = drawn_run
+    sid = next(s for s in cal.draws if s in cal.cameras)
+    kept = cal.draws[sid]
+    drawn = dataclasses.replace(kept, summed_probe_step=None)
     assert drawn.run_end_delta is not None
     v = [0.01, -0.02, 0.005, 0.06, 0.0, -0.08, 0.003]
 
@@ -209,6 +243,7 @@ def test_the_optimum_offset_of_a_drawn_sensor_is_taken_from_the_run_nerfs_end(
     sizes = (math.degrees(math.hypot(*v[:3])), 100 * math.hypot(*v[3:6]), 1e3 * abs(v[6]))
     for s, p, m, size in zip(raw, plus, minus, sizes, strict=True):
         assert p**2 + m**2 == pytest.approx(2 * s**2 + 2 * size**2, rel=1e-6)
-    kept = SensorQuality.model_validate(assess(cal)[0][sid]).reference_draws
-    assert kept is not None and kept.run_end_offset is not None
-    assert kept.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
+    reported = SensorQuality.model_validate(assess(cal)[0][sid]).reference_draws
+    cal.draws[sid] = kept
+    assert reported is not None and reported.run_end_offset is not None
+    assert reported.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))

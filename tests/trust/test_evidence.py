@@ -9,7 +9,14 @@ from soac.calib.params import CalibrationModel
 from soac.geometry.se3 import pose_to_matrix
 from soac.geometry.trajectory import Trajectory
 from soac.log import DriveLog
-from soac.trust.evidence import Probe, delta_to, evaluate, perturbed_poses, spread_of
+from soac.trust.evidence import (
+    Probe,
+    delta_to,
+    evaluate,
+    optimum_step,
+    perturbed_poses,
+    spread_of,
+)
 
 
 def linear_probe(
@@ -203,3 +210,28 @@ def test_a_step_past_the_trajectory_is_shortened_to_one_that_has_poses() -> None
     assert ev.step is not None
     # The full step is -x_hat (a linear problem); halved three times it fits.
     assert torch.allclose(ev.step, -x_hat / 8, atol=1e-6)
+
+
+def test_the_optimum_of_probes_summed_is_their_joint_least_squares_optimum() -> None:
+    gen = torch.Generator().manual_seed(7)
+    A = torch.randn(400, 7, generator=gen, dtype=torch.float64)
+    x_hat = torch.zeros(7, dtype=torch.float64)
+    # Two NeRFs that prefer different poses, as two draws of the reference NeRF do.
+    a = linear_probe(A, torch.full((7,), 0.02, dtype=torch.float64), x_hat, gen)
+    b = linear_probe(A, torch.full((7,), -0.01, dtype=torch.float64), x_hat, gen)
+    zero = torch.zeros(7, dtype=torch.float64)
+    alone = evaluate([a], zero, learn_time=True).step
+    assert alone is not None
+    step_a = optimum_step([a], learn_time=True)
+    assert step_a is not None and torch.allclose(step_a, alone)
+    both = optimum_step([a, b], learn_time=True)
+    step_b = optimum_step([b], learn_time=True)
+    assert both is not None and step_b is not None
+    # The same design: the joint optimum is the mean of each one's.
+    assert torch.allclose(both, (step_a + step_b) / 2, atol=1e-9)
+    assert float(both.norm()) < float(step_a.norm())
+    # Six parameters where the time offset is not estimated; nothing without data.
+    six = optimum_step([a], learn_time=False)
+    assert six is not None and six.shape == (6,)
+    empty = Probe("none", "photometric", a.residual, torch.zeros(0, dtype=torch.long), 0)
+    assert optimum_step([empty], learn_time=True) is None
