@@ -107,6 +107,7 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         else Spread(**spread_of(run_end, learn_time, covariance=False)),
         centre=d.centre,
         centred_by=d.centred_by,
+        optimum_over="run-nerf" if d.summed_probe_step is None else "draws",
     )
 
 

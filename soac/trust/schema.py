@@ -53,8 +53,13 @@ class ReferenceDraws(_Model):
     """Of the kept ends' mean: the part of the error that the draw of the NeRF leaves."""
     run_end_offset: Spread | None = None
     """How far the end against the run's own NeRF (draw 0), which the probes render
-    through, lay from the mean; ``None`` where it was left out. ``optimum_offset`` is
-    measured from that end."""
+    through, lay from the mean; ``None`` where it was left out. Where ``optimum_over`` is
+    ``run-nerf``, ``optimum_offset`` is measured from that end."""
+    optimum_over: Literal["draws", "run-nerf"] = "run-nerf"
+    """``draws``: ``optimum_offset`` is the step from the mean to the optimum of the
+    quality probe summed over the kept draws' NeRFs (:mod:`soac.trust.drawn`);
+    ``run-nerf``: through the run's own NeRF alone, from draw 0's end (a LiDAR, or a
+    checkpoint written before the summed step was kept)."""
     centre: int | None = None
     """The draw whose end the others were measured from (``None``: none was, for a LiDAR's
     summed height, or not recorded, in a result from a checkpoint written before it was
@@ -91,8 +96,8 @@ class SensorQuality(_Model):
     """Cluster-robust (per patch or scan) standard deviation of the probe's estimate."""
     optimum_offset: Spread
     """Distance to the local optimum of the probe residual (Gauss-Newton) from the
-    estimate or, where the estimate is the mean over reference NeRF draws, from the end
-    against the run's own NeRF, which the probes render through."""
+    estimate; where the estimate is the mean over reference NeRF draws, as
+    ``reference_draws.optimum_over`` says."""
     time_compensation: Spread | None = None
     """Time offset kept at the prior: the rotation and translation that the prior's
     assumed time error (``time_prior_sigma_ms``) hides in the space-only estimate."""

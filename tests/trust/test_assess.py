@@ -209,6 +209,7 @@ def test_a_drawn_cameras_optimum_offset_is_the_probe_optimum_over_the_draws(
     finally:
         cal.draws[sid] = drawn
     # The summed step is the offset whatever draw 0's own end and probe say.
+    assert q.reference_draws is not None and q.reference_draws.optimum_over == "draws"
     o = q.optimum_offset
     assert o.rotation_deg == pytest.approx(math.degrees(math.hypot(*v[:3])))
     assert o.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
@@ -246,4 +247,5 @@ def test_without_the_summed_step_the_offset_is_taken_from_the_run_nerfs_end(
     reported = SensorQuality.model_validate(assess(cal)[0][sid]).reference_draws
     cal.draws[sid] = kept
     assert reported is not None and reported.run_end_offset is not None
+    assert reported.optimum_over == "run-nerf"
     assert reported.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
