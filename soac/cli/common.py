@@ -9,8 +9,10 @@ from rich.console import Console
 
 from soac.log import ArchiveError, DriveLog, DriveLogError, read_log
 
-console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+# soft_wrap: a line (a path, an error naming a field) is never broken at the console's
+# width; scripts grep the output, and off a terminal that width is a guessed 80 columns.
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 class CommandError(Exception):

@@ -164,11 +164,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
             return 0 if report.ok else 1
         for p in report.problems:
             style = "red" if p.severity == "error" else "yellow"
-            console.print(
-                f"[{style}]{p.severity}[/]: {p.where}: {p.message}", markup=True, soft_wrap=True
-            )
+            console.print(f"[{style}]{p.severity}[/]: {p.where}: {p.message}", markup=True)
         if not report.ok:
-            console.print(f"[red]{args.log}: {len(report.errors)} errors[/]")
+            n = len(report.errors)
+            console.print(f"[red]{args.log}: {n} error{'' if n == 1 else 's'}[/]")
             return 1
         _print_summary(report.log)
         _print_observability(report.log)

@@ -55,6 +55,17 @@ def test_validate_lists_every_problem_and_fails(tiny_log: Path, capsys) -> None:
     assert "3 errors" in out
 
 
+def test_a_line_longer_than_the_console_is_not_broken(tiny_log: Path, capsys) -> None:
+    # Scripts grep the output: a log path past 80 columns once split "3 errors" in two.
+    deep = tiny_log.parent / ("a-directory-name-long-enough-to-pass-eighty-columns-" * 2) / "log"
+    deep.parent.mkdir(parents=True)
+    tiny_log.rename(deep)
+    edit_manifest(deep, lambda d: d["sensors"][0]["intrinsics"].update(fx=0))
+    code, out, _ = run(["validate", str(deep)], capsys)
+    assert code == 1
+    assert f"{deep}: 1 error" in out.splitlines()
+
+
 def test_validate_json(tiny_log: Path, capsys) -> None:
     code, out, _ = run(["validate", "--json", str(tiny_log)], capsys)
     assert code == 0
