@@ -29,7 +29,7 @@ from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
 from soac.synth import SynthConfig, generate
 from tests.calib.conftest import TINY_OVERRIDES
-from tests.service.cluster import Cluster, horses
+from tests.service.cluster import Cluster
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -91,7 +91,7 @@ def main() -> int:
                 break
             if time.monotonic() >= next_fault and counts["worker_kills"] < args.kills:
                 # Prefer a worker that is running a job: that is the fault that matters.
-                busy = {int(p) for p in horses()}
+                busy = set(cluster.horses())
                 victims = [i for i, w in cluster.workers.items() if w.pid in _parents(busy)]
                 victim = rng.choice(victims or list(cluster.workers))
                 cluster.kill_worker(victim)

@@ -1,11 +1,23 @@
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.helpers import write_tiny_log
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # Under pytest-xdist each worker would take every core for torch's threads: n workers
+    # on n cores would then fight over them. One share each instead. The accuracy tests'
+    # bounds hold on one thread as on two (tests/calib/test_accuracy.py).
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 @pytest.fixture

@@ -135,10 +135,10 @@ class Cluster:
         self.stop_api()
         self.redis.stop()
 
-
-def horses() -> list[int]:
-    out = subprocess.run(["pgrep", "-f", "main_work_horse"], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
+    def horses(self) -> list[int]:
+        """The work horses of this cluster's workers: not another cluster's on the same
+        machine (the tests run in parallel processes)."""
+        return horses_of([p.pid for p in self.workers.values()])
 
 
 def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: float = 0.2) -> T:
@@ -151,3 +151,21 @@ def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: fl
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(poll_s)
+
+
+def horses_of(parents: list[int]) -> list[int]:
+    """Pids of RQ work horses whose parent is one of ``parents``."""
+    out = subprocess.run(["pgrep", "-f", "main_work_horse"], capture_output=True, text=True)
+    mine = []
+    for pid in (int(p) for p in out.stdout.split()):
+        ps = subprocess.run(["ps", "-o", "ppid=", "-p", str(pid)], capture_output=True, text=True)
+        if ps.stdout.strip() and int(ps.stdout) in parents:
+            mine.append(pid)
+    return mine
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` is a process that has not exited (a zombie has)."""
+    ps = subprocess.run(["ps", "-o", "stat=", "-p", str(pid)], capture_output=True, text=True)
+    state = ps.stdout.strip()
+    return bool(state) and not state.startswith("Z")

@@ -13,7 +13,7 @@ import pytest
 from redis import Redis
 
 from soac.client import SoacClient
-from tests.service.cluster import Cluster, horses, wait_for
+from tests.service.cluster import Cluster, alive, wait_for
 from tests.service.conftest import TINY, upload
 
 pytestmark = pytest.mark.slow
@@ -68,7 +68,7 @@ def _ends(c: Cluster, job_id: str) -> list[str]:
 
 
 def _worker_of_horse(c: Cluster) -> int:
-    (horse,) = wait_for(horses, 30, "a work horse")
+    (horse,) = wait_for(c.horses, 30, "a work horse")
     ppid = int(subprocess.run(["ps", "-o", "ppid=", "-p", str(horse)], capture_output=True,
                               text=True).stdout)  # fmt: skip
     return next(i for i, p in c.workers.items() if p.pid == ppid)
@@ -122,10 +122,11 @@ def test_a_worker_killed_alone_takes_its_horse_with_it(cluster: Cluster, log_id:
     cluster.start_worker()
     job = _job(cluster, log_id)
     wait_for(lambda: _step(cluster, job) >= 4, 90, "progress")
-    (horse,) = horses()
+    (horse,) = cluster.horses()
     victim = _worker_of_horse(cluster)
     cluster.kill_worker_only(victim)
-    wait_for(lambda: horse not in horses(), 10, "the orphaned horse to die")
+    # By pid: orphaned, it is no longer any of this cluster's workers' horses.
+    wait_for(lambda: not alive(horse), 10, "the orphaned horse to die")
     cluster.start_worker()
     done = wait_for(lambda: (j := _get(cluster, job))["state"] in ("succeeded", "failed") and j,
                     120, "the end")  # fmt: skip
