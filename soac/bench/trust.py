@@ -103,6 +103,26 @@ def _covered(e: SensorError, q: dict[str, Any]) -> bool | None:
     return ok
 
 
+PARTS = (
+    "statistical",
+    "optimum_offset",
+    "last_epoch_change",
+    "time_compensation",
+    "restart_spread",
+    "prior_bound",
+)
+"""The parts of a quality block's uncertainty kept beside it in the table's JSON, with the
+draws' standard error: what a σ was made of, for study once the runs are gone."""
+
+
+def _parts(q: dict[str, Any]) -> dict[str, Any]:
+    parts = {k: q[k] for k in PARTS if q.get(k) is not None}
+    draws = q.get("reference_draws") or {}
+    if draws.get("standard_error") is not None:
+        parts["draws_standard_error"] = draws["standard_error"]
+    return parts
+
+
 def sensor_row(e: SensorError, q: dict[str, Any]) -> dict[str, Any]:
     u = q.get("uncertainty") or {}
     return {
@@ -114,6 +134,7 @@ def sensor_row(e: SensorError, q: dict[str, Any]) -> dict[str, Any]:
             "time_ms": e.time_ms,
         },
         "sigma": u,
+        "sigma_parts": _parts(q),
         "time_offset": q.get("time_offset"),
         "bad": _beyond(e, BAD),
         "good": not _beyond(e, GOOD),

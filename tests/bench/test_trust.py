@@ -48,6 +48,13 @@ def test_trust_table_sets_verdicts_against_error(tmp_path: Path) -> None:
     assert summary["sensor_runs"] == 9
     straight = summary["runs"][2]["sensors"]
     assert all(s["time_offset"] == "kept-prior" for s in straight.values())
+    # What each σ was made of is kept beside it.
+    for sid, row in summary["runs"][0]["sensors"].items():
+        if row["sigma"]:
+            parts = row["sigma_parts"]
+            assert {"statistical", "optimum_offset", "last_epoch_change"} <= parts.keys(), sid
+            assert parts["statistical"]["translation_cm"] <= row["sigma"]["translation_cm"]
+    assert all("time_compensation" in s["sigma_parts"] for s in straight.values() if s["sigma"])
     table = (out / "trust.md").read_text()
     assert "| good | 1 |" in table and "| straight | 0 |" in table
     assert "flagged review or unreliable: 3" in table
