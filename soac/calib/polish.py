@@ -146,7 +146,8 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
     it combined (:mod:`soac.calib.draws`; centred by :func:`centre_by_loss` where their
     medoid leaves one out), the LiDARs registered against it searched once more over the
     loss summed over the draws (:func:`_summed_height`); the other sensors keep their end
-    against the run's NeRFs.
+    against the run's NeRFs. Where ``cfg.quality``, each combined camera's spread also keeps
+    the quality probe's optimum over its kept draws (:func:`_probed`), which needs them all.
     Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
     NeRFs as they were before (a resume polishes again, the same way)."""
     cfg = cal.cfg
