@@ -125,12 +125,12 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
 
     Where the estimate is the mean of the polish's ends over reference NeRF draws and the
     polish kept the optimum of the quality probe summed over the kept draws' NeRFs
-    (:mod:`soac.trust.drawn`), that step's size. A probe through one NeRF is off what the
-    draws prefer together by that NeRF's own share of their scatter, which the draws'
-    standard error already counts at the mean's size. Through the run's NeRF alone, on
-    the trust bench's good seeds 5 and 6 (AMD EPYC, 2026-12-21), the probe's optimum lay
-    7.4 cm from the end of seed 6's front-left camera, 0.6 cm off the truth, and 3.9 cm
-    from seed 5's front-right camera's, 1.8 cm off.
+    (:mod:`soac.trust.drawn`), that step's size. A probe through one NeRF measures how far
+    that draw's end lies from what its probe prefers, about that draw's deviation from the
+    mean, which the draws' standard error already counts at the mean's size: through the
+    run's NeRF alone, on the trust bench's good seeds 5 and 6 (AMD EPYC, 2026-12-21), it
+    gave 7.4 cm for seed 6's front-left camera, 0.6 cm off the truth, and 3.9 cm for seed
+    5's front-right camera, 1.8 cm off; summed over the draws, 0.5 and 0.2 cm.
 
     Otherwise the distance from where the sensor's registration ended against the NeRFs
     the probe renders through: for a drawn sensor without the summed step (a LiDAR, a
