@@ -155,13 +155,14 @@ def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: fl
 
 def horses_of(parents: list[int]) -> list[int]:
     """Pids of RQ work horses whose parent is one of ``parents``."""
-    out = subprocess.run(["pgrep", "-f", "main_work_horse"], capture_output=True, text=True)
-    mine = []
-    for pid in (int(p) for p in out.stdout.split()):
-        ps = subprocess.run(["ps", "-o", "ppid=", "-p", str(pid)], capture_output=True, text=True)
-        if ps.stdout.strip() and int(ps.stdout) in parents:
-            mine.append(pid)
-    return mine
+    if not parents:
+        return []
+    # pgrep filters by parent itself (-P): no ps per process.
+    ids = ",".join(str(p) for p in parents)
+    out = subprocess.run(
+        ["pgrep", "-P", ids, "-f", "main_work_horse"], capture_output=True, text=True
+    )
+    return [int(p) for p in out.stdout.split()]
 
 
 def alive(pid: int) -> bool:
