@@ -34,6 +34,12 @@ from tests.service.cluster import Cluster
 TERMINAL = ("succeeded", "failed", "cancelled")
 
 
+def _terminal_events(redis: Redis, job_id: str) -> list[str]:
+    states = [json.loads(f[b"data"])["state"] for _, f in redis.xrange(f"soac:events:{job_id}")
+              if f[b"event"] == b"state"]  # fmt: skip
+    return [s for s in states if s in TERMINAL]
+
+
 def make_archive(root: Path) -> Path:
     cfg = SynthConfig(cameras=3, lidar=True, frames=6, width=64, height=40, supersample=1, seed=2)
     clean = read_log(generate(root / "clean", cfg).root)
@@ -91,8 +97,7 @@ def main() -> int:
                 break
             if time.monotonic() >= next_fault and counts["worker_kills"] < args.kills:
                 # Prefer a worker that is running a job: that is the fault that matters.
-                busy = set(cluster.horses())
-                victims = [i for i, w in cluster.workers.items() if w.pid in _parents(busy)]
+                victims = cluster.busy_workers()
                 victim = rng.choice(victims or list(cluster.workers))
                 cluster.kill_worker(victim)
                 cluster.start_worker()
@@ -116,9 +121,10 @@ def main() -> int:
         with cluster.client(30) as http:
             for j in jobs:
                 rec = http.get(f"/v1/jobs/{j}").json()
-                ends = [json.loads(f[b"data"])["state"] for _, f in redis.xrange(f"soac:events:{j}")
-                        if f[b"event"] == b"state"
-                        and json.loads(f[b"data"])["state"] in TERMINAL]  # fmt: skip
+                # The record is written before the end event is published: give it a moment.
+                deadline = time.monotonic() + 30
+                while not (ends := _terminal_events(redis, j)) and time.monotonic() < deadline:
+                    time.sleep(0.2)
                 has_result = Storage(cluster.data_dir).result_path(j).is_file()
                 report.append({"job": j, "state": rec["state"], "attempts": rec["attempts"],
                                "terminal_events": ends, "result": has_result,
@@ -146,17 +152,6 @@ def main() -> int:
     (out / "chaos.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "jobs_detail"}, indent=2))
     return 0 if ok else 1
-
-
-def _parents(pids: set[int]) -> set[int]:
-    out = set()
-    for pid in pids:
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text()
-            out.add(int(stat.rsplit(")", 1)[1].split()[1]))
-        except (OSError, ValueError, IndexError):
-            continue
-    return out
 
 
 if __name__ == "__main__":

@@ -140,6 +140,10 @@ class Cluster:
         machine (the tests run in parallel processes)."""
         return horses_of([p.pid for p in self.workers.values()])
 
+    def busy_workers(self) -> list[int]:
+        """This cluster's workers (their indices) that have a work horse: running a job."""
+        return [i for i, p in self.workers.items() if horses_of([p.pid])]
+
 
 def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: float = 0.2) -> T:
     """``predicate()``'s first truthy value, polled until ``timeout_s``."""

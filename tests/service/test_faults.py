@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -62,16 +61,24 @@ def _events(c: Cluster, job_id: str) -> list[tuple[str, dict[str, Any]]]:
     ]
 
 
-def _ends(c: Cluster, job_id: str) -> list[str]:
+def _end_events(c: Cluster, job_id: str) -> list[str]:
     return [d["state"] for e, d in _events(c, job_id) if e == "state"
             and d["state"] in ("succeeded", "failed", "cancelled")]  # fmt: skip
 
 
+def _ends(c: Cluster, job_id: str) -> list[str]:
+    """The job's end events, once the first is there: the worker writes the record (the
+    truth a poll reads) before it publishes the event, so a poll that saw the end can read
+    the stream a moment too early on a loaded machine (CI saw ``[]``). A second end event,
+    which would be a bug, is given a moment to show as well."""
+    ends = wait_for(lambda: _end_events(c, job_id), 30, f"{job_id}'s end event")
+    time.sleep(0.5)
+    return _end_events(c, job_id) or ends
+
+
 def _worker_of_horse(c: Cluster) -> int:
-    (horse,) = wait_for(c.horses, 30, "a work horse")
-    ppid = int(subprocess.run(["ps", "-o", "ppid=", "-p", str(horse)], capture_output=True,
-                              text=True).stdout)  # fmt: skip
-    return next(i for i, p in c.workers.items() if p.pid == ppid)
+    (worker,) = wait_for(c.busy_workers, 30, "a worker with a work horse")
+    return worker
 
 
 @pytest.fixture
