@@ -272,7 +272,9 @@ def assess(
             name = "LiDAR depth L1 (m)" if kind == "depth" else "LiDAR surface miss"
             if sid in cal.scan_targets:
                 support, scan = _scan_evidence(cal, sid, batch, probes, back, gen)
-        ev: Evidence = evaluate(probes, back, learn_time, support)
+        # A drawn camera's offset is the step summed over the draws (_optimum_offset).
+        summed = (d := cal.draws.get(sid)) is not None and d.summed_probe_step is not None
+        ev: Evidence = evaluate(probes, back, learn_time, support, with_step=not summed)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)
             if ev.samples and math.isfinite(ev.after) and math.isfinite(ev.before)

@@ -270,10 +270,13 @@ def evaluate(
     back_to_prior: torch.Tensor,
     learn_time: bool,
     support: list[Probe] | None = None,
+    with_step: bool = True,
 ) -> Evidence:
     """Residuals before/after, sandwich covariance and Gauss-Newton step over ``probes``;
     ``support`` probes (other kinds of evidence the estimate was fitted to) join the
-    covariance and the step, not the residuals, the overlap or the evidence's existence."""
+    covariance and the step, not the residuals, the overlap or the evidence's existence.
+    ``with_step=False`` leaves the step out (``None``) and saves its line search's renders,
+    for a caller that has the step to the optimum from elsewhere."""
     probes = [p for p in probes if p.clusters.numel() >= MIN_PROBE_ENTRIES]
     rays = sum(p.rays for p in probes) or 1
     if not probes:
@@ -300,14 +303,16 @@ def evaluate(
     # Scores at the probe's optimum: at the estimate they would also carry the offset to
     # it, which the step already reports.
     r_opt = lin.r + lin.J @ lin.step
-    step = _best_length(fitted, lin.sqrt_w, lin.r, lin.step)
+    step = _best_length(fitted, lin.sqrt_w, lin.r, lin.step) if with_step else None
     scores = torch.zeros(lin.clusters, n_params, dtype=torch.float64, device=dev)
     scores.index_add_(0, lin.cluster, lin.J * r_opt[:, None])
     # Few clusters (LiDAR scans) for seven parameters: the textbook G/(G-1) leaves the
     # sandwich biased low, G/(G-P) does not.
     meat = scores.T @ scores * (lin.clusters / max(lin.clusters - n_params, 1))
     cov = lin.H_inv @ meat @ lin.H_inv
-    return Evidence(before, after, samples, overlap, cov.cpu(), step.cpu())
+    return Evidence(
+        before, after, samples, overlap, cov.cpu(), None if step is None else step.cpu()
+    )
 
 
 def optimum_step(probes: list[Probe], learn_time: bool) -> torch.Tensor | None:

@@ -10,6 +10,7 @@ from soac.geometry.se3 import pose_to_matrix
 from soac.geometry.trajectory import Trajectory
 from soac.log import DriveLog
 from soac.trust.evidence import (
+    STEP_HALVINGS,
     Probe,
     delta_to,
     evaluate,
@@ -107,6 +108,36 @@ def test_support_probes_tighten_the_covariance_but_are_not_the_residual() -> Non
     faint = evaluate([main], zero, learn_time=True, support=[support])
     assert faint.covariance is not None
     assert bool((faint.covariance.diagonal()[4:] > 0.5 * alone.covariance.diagonal()[4:]).all())
+
+
+def test_without_the_step_the_evidence_is_the_same_and_no_step_is_searched() -> None:
+    calls = 0
+
+    def counted_probe() -> Probe:
+        gen = torch.Generator().manual_seed(3)
+        A = torch.randn(200, 7, generator=gen, dtype=torch.float64)
+        x_hat = torch.full((7,), 0.02, dtype=torch.float64)
+        probe = linear_probe(A, torch.zeros(7, dtype=torch.float64), x_hat, gen)
+        residual = probe.residual
+
+        def counted(delta: torch.Tensor) -> torch.Tensor:
+            nonlocal calls
+            calls += 1
+            return residual(delta)
+
+        probe.residual = counted
+        return probe
+
+    back = torch.full((7,), 0.5, dtype=torch.float64)
+    full = evaluate([counted_probe()], back, learn_time=True)
+    with_step, calls = calls, 0
+    bare = evaluate([counted_probe()], back, learn_time=True, with_step=False)
+    assert full.step is not None and bare.step is None
+    assert (bare.before, bare.after, bare.samples) == (full.before, full.after, full.samples)
+    assert full.covariance is not None and bare.covariance is not None
+    assert torch.equal(bare.covariance, full.covariance)
+    # The line search's trial lengths are the only evaluations left out.
+    assert with_step - calls == STEP_HALVINGS + 1, (with_step, calls)
 
 
 def test_no_probe_data_means_no_evidence() -> None:
