@@ -17,7 +17,14 @@ def pytest_configure(config: pytest.Config) -> None:
     if workers > 1:
         import torch
 
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+        share = max(1, (os.cpu_count() or 1) // workers)
+        torch.set_num_threads(share)
+        # And the processes the tests start (the service's workers and their work horses,
+        # the CLI) take the same share. Oversubscribed, torch's threads wait on each other:
+        # a fault test's 64-step job ran 1.25 s a step in its work horse beside the other
+        # pytest process, 0.19 s in-process; two threads beside a busy core took 42.9 s for
+        # what one thread did in 9.8 s (AMD EPYC, 2 cores, 2026-12-21).
+        os.environ["OMP_NUM_THREADS"] = str(share)
 
 
 @pytest.fixture
