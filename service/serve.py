@@ -30,6 +30,17 @@ def gpu_count() -> int:
         return 0
 
 
+def worker_threads(settings: ServiceSettings, gpus: int, cores: int | None) -> int | None:
+    """Torch threads of each worker's jobs: the setting where given, else, for several CPU
+    workers, each its share of the cores (rounded down, at least one); ``None`` leaves a
+    lone worker, or GPU workers, the default of every core."""
+    if settings.worker_threads is not None:
+        return settings.worker_threads
+    if gpus or settings.workers < 2:
+        return None
+    return max(1, (cores or 1) // settings.workers)
+
+
 def worker_command(index: int, gpus: int) -> list[str]:
     cmd = [sys.executable, "-m", "soac.cli.main", "worker"]
     if gpus:
@@ -54,13 +65,18 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
         "SOAC_JOB_TIMEOUT_S": str(settings.job_timeout_s),
     }
     gpus = gpu_count() if settings.workers else 0
+    threads = worker_threads(settings, gpus, os.cpu_count())
+    if threads is not None:
+        env["SOAC_WORKER_THREADS"] = str(threads)
     workers: list[subprocess.Popen[bytes]] = []
     stopping = threading.Event()
     try:
         for i in range(settings.workers):
             cmd = worker_command(i, gpus)
             workers.append(subprocess.Popen(cmd, env=env, start_new_session=True))
-            say(f"worker {i + 1}/{settings.workers} on {'GPU ' + str(i % gpus) if gpus else 'CPU'}")
+            where = f"GPU {i % gpus}" if gpus else "CPU"
+            share = "" if threads is None else f", {threads} thread{'s' if threads > 1 else ''}"
+            say(f"worker {i + 1}/{settings.workers} on {where}{share}")
         if workers:
             threading.Thread(
                 target=_supervise, args=(workers, gpus, env, stopping, say), daemon=True

@@ -25,6 +25,9 @@ def run_worker(
     # The horse reads these, not the flags of this process.
     os.environ["SOAC_DATA_DIR"] = str(settings.data_dir.resolve())
     os.environ["SOAC_REDIS_URL"] = settings.redis_url_or_fail()
+    if settings.worker_threads is not None:
+        # Read by torch as the horse imports it; this process runs no torch work itself.
+        os.environ["OMP_NUM_THREADS"] = str(settings.worker_threads)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     conn = jobqueue.connect(settings.redis_url_or_fail())
     device = "cpu" if gpu is None else f"gpu{gpu}"

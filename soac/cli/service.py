@@ -30,6 +30,7 @@ def _settings(args: argparse.Namespace) -> Any:
         "redis_url": getattr(args, "redis_url", None),
         "max_upload_bytes": getattr(args, "max_upload_bytes", None),
         "job_timeout_s": getattr(args, "job_timeout", None),
+        "worker_threads": getattr(args, "threads", None),
     }
     try:
         return ServiceSettings(**{k: v for k, v in flags.items() if v is not None})
@@ -56,6 +57,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--redis-url", help="Redis of the queue (SOAC_REDIS_URL)")
     p.add_argument("--name", help="worker name (default: host, device and pid)")
     p.add_argument("--burst", action="store_true", help="quit once the queue is empty")
+    p.add_argument(
+        "--threads",
+        type=int,
+        help="CPU threads of each job (SOAC_WORKER_THREADS; default: every core)",
+    )
     p.set_defaults(func=cmd_worker)
 
     p = sub.add_parser("keys", help="manage API keys")

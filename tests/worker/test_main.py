@@ -15,11 +15,13 @@ from rq.serializers import JSONSerializer
 pytestmark = pytest.mark.slow
 
 
-def _run_burst(redis_url: str, tmp_path: Path, queue: str, *flags: str) -> dict[str, str | None]:
+def _run_burst(
+    redis_url: str, tmp_path: Path, queue: str, *flags: str, **env_extra: str
+) -> dict[str, str | None]:
     conn = Redis.from_url(redis_url)
     q = Queue(queue, connection=conn, serializer=JSONSerializer)
     job = q.enqueue("tests.worker.probe.environment", job_timeout=120)
-    env = {**os.environ, "SOAC_QUEUE_NAME": queue}
+    env = {**os.environ, "SOAC_QUEUE_NAME": queue, **env_extra}
     env.pop("CUDA_VISIBLE_DEVICES", None)
     proc = subprocess.run(
         [sys.executable, "-m", "soac.cli.main", "worker", "--burst", "--redis-url", redis_url,
@@ -44,6 +46,14 @@ def test_no_gpu_flag_hides_every_gpu(redis_url: str, tmp_path: Path) -> None:
     seen = _run_burst(redis_url, tmp_path, "probe-cpu")
     assert seen["CUDA_VISIBLE_DEVICES"] == ""
     assert seen["cuda_devices"] == "0"
+
+
+def test_threads_flag_sets_the_work_horses_torch_threads(redis_url: str, tmp_path: Path) -> None:
+    # Over what the worker itself inherited: the flag is what the horse gets (torch takes
+    # no more threads than there are cores, hence one).
+    seen = _run_burst(redis_url, tmp_path, "probe-threads", "--threads", "1", OMP_NUM_THREADS="2")
+    assert seen["OMP_NUM_THREADS"] == "1"
+    assert seen["threads"] == "1"
 
 
 def test_worker_needs_redis(tmp_path: Path) -> None:
