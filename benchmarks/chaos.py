@@ -22,22 +22,12 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from redis import Redis
-
 from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
 from soac.synth import SynthConfig, generate
 from tests.calib.conftest import TINY_OVERRIDES
-from tests.service.cluster import Cluster
-
-TERMINAL = ("succeeded", "failed", "cancelled")
-
-
-def _terminal_events(redis: Redis, job_id: str) -> list[str]:
-    states = [json.loads(f[b"data"])["state"] for _, f in redis.xrange(f"soac:events:{job_id}")
-              if f[b"event"] == b"state"]  # fmt: skip
-    return [s for s in states if s in TERMINAL]
+from tests.service.cluster import TERMINAL, Cluster
 
 
 def make_archive(root: Path) -> Path:
@@ -116,15 +106,11 @@ def main() -> int:
                 next_fault = time.monotonic() + args.every_s * rng.uniform(0.6, 1.4)
             time.sleep(0.5)
 
-        redis = Redis.from_url(cluster.redis.url)
         report = []
         with cluster.client(30) as http:
             for j in jobs:
                 rec = http.get(f"/v1/jobs/{j}").json()
-                # The record is written before the end event is published: give it a moment.
-                deadline = time.monotonic() + 30
-                while not (ends := _terminal_events(redis, j)) and time.monotonic() < deadline:
-                    time.sleep(0.2)
+                ends = cluster.end_events(j)
                 has_result = Storage(cluster.data_dir).result_path(j).is_file()
                 report.append({"job": j, "state": rec["state"], "attempts": rec["attempts"],
                                "terminal_events": ends, "result": has_result,

@@ -120,6 +120,14 @@ def _run_end(cal: Calibrator, sid: str) -> torch.Tensor | None:
     return torch.tensor(d.run_end_delta, dtype=torch.float64)
 
 
+def _summed_step(cal: Calibrator, sid: str) -> torch.Tensor | None:
+    """The drawn camera's probe step summed over the kept draws (the polish's), if kept."""
+    d = cal.draws.get(sid)
+    if d is None or d.summed_probe_step is None:
+        return None
+    return torch.tensor(d.summed_probe_step, dtype=torch.float64)
+
+
 def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -> Spread:
     """How far the probe's optimum lies from the estimate, measured as the estimate was made.
 
@@ -137,9 +145,8 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
     checkpoint from before it was kept), from draw 0's end, the run's own NeRF's, since
     the distance from the mean would count draw 0's deviation again beside the draws'
     standard error, and at its full size rather than the mean's."""
-    d = cal.draws.get(sid)
-    if d is not None and d.summed_probe_step is not None:
-        summed = torch.tensor(d.summed_probe_step, dtype=torch.float64)
+    summed = _summed_step(cal, sid)
+    if summed is not None:
         return Spread(**spread_of(summed, learn_time, covariance=False))
     step, run_end = ev.step, _run_end(cal, sid)
     if step is not None and run_end is not None:
@@ -273,8 +280,8 @@ def assess(
             if sid in cal.scan_targets:
                 support, scan = _scan_evidence(cal, sid, batch, probes, back, gen)
         # A drawn camera's offset is the step summed over the draws (_optimum_offset).
-        summed = (d := cal.draws.get(sid)) is not None and d.summed_probe_step is not None
-        ev: Evidence = evaluate(probes, back, learn_time, support, with_step=not summed)
+        with_step = _summed_step(cal, sid) is None
+        ev: Evidence = evaluate(probes, back, learn_time, support, with_step=with_step)
         residual = (
             Residual(before=ev.before, after=ev.after, samples=ev.samples)
             if ev.samples and math.isfinite(ev.after) and math.isfinite(ev.before)

@@ -9,6 +9,7 @@ the machine would. Used by the fault tests and by ``benchmarks/chaos.py``.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -17,9 +18,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import httpx
+from redis import Redis
 
 from service.auth import create_key
 from service.redis_server import RedisServer, free_port
@@ -27,6 +29,7 @@ from service.serve import wait_ready
 from service.storage import Storage
 
 T = TypeVar("T")
+TERMINAL = ("succeeded", "failed", "cancelled")
 
 
 @dataclass
@@ -139,6 +142,30 @@ class Cluster:
         """The work horses of this cluster's workers: not another cluster's on the same
         machine (the tests run in parallel processes)."""
         return horses_of([p.pid for p in self.workers.values()])
+
+    def events(self, job_id: str) -> list[tuple[str, dict[str, Any]]]:
+        """The job's event stream as ``(event, data)`` pairs, oldest first."""
+        with Redis.from_url(self.redis.url) as r:
+            entries = r.xrange(f"soac:events:{job_id}")
+        return [(f[b"event"].decode(), json.loads(f[b"data"])) for _, f in entries]
+
+    def end_events(self, job_id: str, wait_s: float = 30.0, settle_s: float = 0.0) -> list[str]:
+        """The states of the job's end events, once the first is there (``[]`` if none
+        comes within ``wait_s``): the worker writes the record (the truth a poll reads)
+        before it publishes the event, so a poll that saw the end can read the stream a
+        moment too early on a loaded machine (CI saw ``[]``). ``settle_s`` gives a second
+        end event, which would be a bug, a moment to show as well."""
+        deadline = time.monotonic() + wait_s
+        while not (ends := self._end_events(job_id)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if ends and settle_s:
+            time.sleep(settle_s)
+            ends = self._end_events(job_id)
+        return ends
+
+    def _end_events(self, job_id: str) -> list[str]:
+        return [d["state"] for e, d in self.events(job_id)
+                if e == "state" and d["state"] in TERMINAL]  # fmt: skip
 
     def busy_workers(self) -> list[int]:
         """This cluster's workers (their indices) that have a work horse: running a job."""

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from redis import Redis
 
 from soac.client import SoacClient
 from tests.service.cluster import Cluster, alive, wait_for
@@ -54,26 +52,8 @@ def _step(c: Cluster, job_id: str) -> int:
     return int((_get(c, job_id)["progress"] or {}).get("step", 0))
 
 
-def _events(c: Cluster, job_id: str) -> list[tuple[str, dict[str, Any]]]:
-    r = Redis.from_url(c.redis.url)
-    return [
-        (f[b"event"].decode(), json.loads(f[b"data"])) for _, f in r.xrange(f"soac:events:{job_id}")
-    ]
-
-
-def _end_events(c: Cluster, job_id: str) -> list[str]:
-    return [d["state"] for e, d in _events(c, job_id) if e == "state"
-            and d["state"] in ("succeeded", "failed", "cancelled")]  # fmt: skip
-
-
 def _ends(c: Cluster, job_id: str) -> list[str]:
-    """The job's end events, once the first is there: the worker writes the record (the
-    truth a poll reads) before it publishes the event, so a poll that saw the end can read
-    the stream a moment too early on a loaded machine (CI saw ``[]``). A second end event,
-    which would be a bug, is given a moment to show as well."""
-    ends = wait_for(lambda: _end_events(c, job_id), 30, f"{job_id}'s end event")
-    time.sleep(0.5)
-    return _end_events(c, job_id) or ends
+    return c.end_events(job_id, settle_s=0.5)
 
 
 def _worker_of_horse(c: Cluster) -> int:
@@ -105,7 +85,7 @@ def test_killed_worker_is_detected_in_seconds_and_the_job_resumes_elsewhere(
                     120, "the end")  # fmt: skip
     assert done["state"] == "succeeded", done
     assert done["attempts"] == 2
-    events = _events(cluster, job)
+    events = cluster.events(job)
     starts = [i for i, (e, d) in enumerate(events) if e == "state" and d["state"] == "running"]
     resumed = next(d for e, d in events[starts[-1] :] if e == "progress")
     assert resumed["step"] >= 8, resumed
