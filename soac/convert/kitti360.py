@@ -14,6 +14,12 @@ unrectified one rotated by ``R_rect`` (``x_rect = R_rect · x_cam``), so
 ``P_rect_01[0, 3]`` is not used (the chain above carries it). Frames without a pose in
 ``cam0_to_world.txt`` and frames outside ``--frames`` are dropped and counted. Fisheye
 cameras (``image_02``, ``image_03``) are not perspective and are refused.
+
+The Velodyne sweeps are raw: the HDL-64E turns clockwise at 10 Hz and is stamped (and the
+cameras triggered) as it faces forward, so the seam lies behind the car. Each point is
+deskewed from its firing time, read off its azimuth, to the stamp along the trajectory
+through the data set's extrinsic (``soac.convert.deskew``); ``deskew=False`` keeps them raw.
+Measured on the real sample: ``benchmarks/results/2026-12-22-kitti360-deskew/``.
 """
 
 from __future__ import annotations
@@ -36,11 +42,20 @@ from soac.convert.common import (
     sensor_id,
     trajectory,
 )
+from soac.convert.deskew import azimuth_times, deskew_sweep
+from soac.geometry.trajectory import Trajectory
 from soac.log.writer import LogWriter
+
+VELODYNE_SPIN_HZ = 10.0
+
+
+# Keys the data set documents as text, not numbers: ``perspective.txt`` opens with the
+# calibration's date (``calib_time: 17-Feb-2016 14:23:48``).
+TEXT_KEYS = frozenset({"calib_time"})
 
 
 def _read_calib(path: Path) -> dict[str, list[float]]:
-    """``key: numbers`` lines (KITTI calibration files)."""
+    """``key: numbers`` lines (KITTI calibration files); the documented text keys skipped."""
     if not path.is_file():
         raise ConvertError(f"{path}: missing")
     out: dict[str, list[float]] = {}
@@ -48,6 +63,8 @@ def _read_calib(path: Path) -> dict[str, list[float]]:
         if ":" not in line:
             continue
         key, _, rest = line.partition(":")
+        if key.strip() in TEXT_KEYS:
+            continue
         try:
             out[key.strip()] = [float(v) for v in rest.split()]
         except ValueError as exc:
@@ -118,6 +135,7 @@ def convert_kitti360(
     cameras: tuple[str, ...] = ("image_00", "image_01"),
     lidar: bool = True,
     margin_s: float = 0.6,
+    deskew: bool = True,
 ) -> tuple[Path, Dropped]:
     root, out = Path(root), Path(out)
     ensure_empty(out)
@@ -181,7 +199,9 @@ def convert_kitti360(
             traj_t.append(ref_t[k])
             traj_T.append(T_w)
     writer = LogWriter(out, manifest)
-    writer.set_trajectory(trajectory(traj_t, traj_T))
+    samples = trajectory(traj_t, traj_T)
+    writer.set_trajectory(samples)
+    traj = Trajectory(samples.t_us, samples.translations, samples.quats_wxyz)
     for spec in specs:
         folder = raw2d / spec.id / "data_rect"
         for k in keep:
@@ -211,5 +231,15 @@ def convert_kitti360(
             raw = np.fromfile(path, dtype="<f4")
             if raw.size % 4:
                 raise ConvertError(f"{path}: size is not a multiple of 4 float32")
-            writer.add_lidar_frame("velodyne", stamps["velodyne"][k], raw.reshape(-1, 4))
+            points = raw.reshape(-1, 4)
+            if deskew:
+                stamp = float(traj.time_s(stamps["velodyne"][k]))
+                dt = azimuth_times(points, VELODYNE_SPIN_HZ, clockwise=True)
+                points = deskew_sweep(points, dt, traj, stamp, lidars[0].T_ref_s)
+            writer.add_lidar_frame("velodyne", stamps["velodyne"][k], points)
+        dropped.note(
+            "velodyne: sweeps deskewed to their stamps (clockwise, 10 Hz, stamped facing forward)"
+            if deskew
+            else "velodyne: sweeps kept raw (--no-deskew)"
+        )
     return writer.close(), dropped

@@ -48,7 +48,15 @@ def write_kitti360(root: Path, frames: int = 24, seed: int = 0) -> Kitti360Fixtu
     T_pose_velo = T(rot([0.5, 0.2, 1.0]), [0.8, 0.0, 1.7])
     calib = root / "calibration"
     calib.mkdir(parents=True)
-    lines = []
+    # The shipped perspective.txt opens with its date and the checkerboard's corner
+    # distance, and keeps the unrectified K, D, R, T and S of each camera beside the
+    # rectified ones.
+    lines = ["calib_time: 17-Feb-2016 14:23:48", "corner_dist: 0.100000"]
+    for idx in ("00", "01"):
+        lines += [f"S_{idx}: {W + 8:.6f} {H + 4:.6f}", f"K_{idx}: {_fmt(K)}",
+                  f"D_{idx}: -0.344441 0.141678 0.000414 -0.000222 -0.029608",
+                  f"R_{idx}: {_fmt(np.eye(3))}",
+                  f"T_{idx}: 0.000000 0.000000 0.000000"]  # fmt: skip
     for idx in ("00", "01"):
         P = np.hstack([K, np.array([[-30.0 if idx == "01" else 0.0], [0.0], [0.0]])])
         lines += [f"S_rect_{idx}: {W} {H}", f"R_rect_{idx}: {_fmt(R_rect[idx])}",

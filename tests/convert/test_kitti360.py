@@ -22,7 +22,8 @@ def marker_pixel(log, camera: str, k: int) -> np.ndarray:
 
 def test_converted_log_is_valid_and_the_marker_lands_on_its_pixel(tmp_path: Path) -> None:
     fx = write_kitti360(tmp_path / "kitti360")
-    out, dropped = convert_kitti360(fx.root, SEQ, tmp_path / "log", frames=(7, 12))
+    # The fixture's scans are taken at their stamps' poses: nothing to deskew.
+    out, dropped = convert_kitti360(fx.root, SEQ, tmp_path / "log", frames=(7, 12), deskew=False)
     report = validate_log(out)
     assert report.ok, [str(p) for p in report.problems]
     log = read_log(out)
@@ -52,3 +53,17 @@ def test_step_and_errors(tmp_path: Path) -> None:
     (fx.root / "calibration" / "calib_cam_to_velo.txt").write_text("1 2 3\n")
     with pytest.raises(ConvertError, match=r"calib_cam_to_velo\.txt"):
         convert_kitti360(fx.root, SEQ, tmp_path / "l3", frames=(6, 9))
+
+
+def test_calibration_text_keys_are_skipped_by_name_and_other_text_is_an_error(
+    tmp_path: Path,
+) -> None:
+    fx = write_kitti360(tmp_path / "kitti360")
+    persp = fx.root / "calibration" / "perspective.txt"
+    assert persp.read_text().startswith("calib_time: 17-Feb-2016")
+    convert_kitti360(fx.root, SEQ, tmp_path / "ok", frames=(6, 9))
+    lines = persp.read_text().splitlines()
+    lines.insert(3, "R_rect_02: not a number")
+    persp.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConvertError, match=r"perspective\.txt:4: not numbers"):
+        convert_kitti360(fx.root, SEQ, tmp_path / "bad", frames=(6, 9))
