@@ -83,16 +83,32 @@ class Trajectory:
         return torch.as_tensor(np.asarray(rel, dtype=np.float64) * 1e-6, device=self.device)
 
     def covers(self, t: torch.Tensor) -> torch.Tensor:
-        """Boolean mask of the times (relative seconds) the trajectory can interpolate."""
-        td = t.detach().to(self._times.dtype)
-        return (td >= self._times[0]) & (td <= self._times[-1])
+        """Boolean mask of the times (relative seconds) the trajectory can interpolate.
 
-    def rotation_translation(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(...)`` relative seconds to ``R_world_ref`` ``(..., 3, 3)`` and ``(..., 3)``."""
+        A frame stamped on the first or last sample is inside whatever arithmetic carried
+        its time: the ends are widened by half a microsecond (the stamps' resolution) plus
+        the rounding of ``t``'s dtype at the trajectory's end (a float32 4.9 s is 95 ns
+        past a float64 4.9 s).
+        """
+        td = t.detach().to(self._times.dtype)
+        slack = 0.5e-6
+        if t.is_floating_point():
+            slack += float(torch.finfo(t.dtype).eps) * max(1.0, self.end_s)
+        return (td >= self._times[0] - slack) & (td <= self._times[-1] + slack)
+
+    def rotation_translation(
+        self, t: torch.Tensor, *, extrapolate: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(...)`` relative seconds to ``R_world_ref`` ``(..., 3, 3)`` and ``(..., 3)``.
+
+        ``extrapolate`` continues the first and last segments' motion past the ends instead
+        of refusing those times: only for short local motion (a LiDAR sweep's deskewing),
+        never for a frame's pose.
+        """
         if not torch.is_tensor(t):
             t = torch.as_tensor(t, dtype=self.dtype, device=self.device)
         outside = ~self.covers(t)
-        if bool(outside.any()):
+        if not extrapolate and bool(outside.any()):
             bad = t.detach()[outside].flatten()[:3].tolist()
             raise TrajectoryCoverageError(
                 f"trajectory covers [0, {self.end_s:.6f}] s (relative to t_us={self.origin_us}); "
@@ -103,7 +119,11 @@ class Trajectory:
         idx = idx.clamp(0, len(self) - 2)
         t0 = self._times_out[idx]
         t1 = self._times_out[idx + 1]
-        alpha = ((t.to(self.dtype) - t0) / (t1 - t0)).unsqueeze(-1)
+        alpha = (t.to(self.dtype) - t0) / (t1 - t0)
+        if not extrapolate:
+            # Within the ends' slack the edge sample itself, not a step past it.
+            alpha = alpha.clamp(0.0, 1.0)
+        alpha = alpha.unsqueeze(-1)
         pos = self._pos[idx] + alpha * (self._pos[idx + 1] - self._pos[idx])
         R = self._R[idx] @ rotvec_to_rotmat(alpha * self._seg_rotvec[idx])
         return R, pos

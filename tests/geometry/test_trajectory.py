@@ -97,3 +97,33 @@ def test_float32_output_keeps_sub_millisecond_resolution() -> None:
     x = traj(traj.time_s(1_700_000_000_050_100).float())[0, 3]
     assert float(x) == pytest.approx(0.501, abs=1e-5)
     assert math.isfinite(float(x))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_frames_on_the_first_and_last_sample_are_inside(dtype: torch.dtype) -> None:
+    """Poses given per camera frame put the first and last frame on the trajectory's ends."""
+    t_us = 1_369_735_351_995_373 + np.arange(50) * 100_000  # KITTI-360's 10 Hz, 4.9 s
+    xyz = np.stack([np.arange(50.0), np.zeros(50), np.zeros(50)], axis=1)
+    q = np.tile([1.0, 0, 0, 0], (50, 1))
+    traj = Trajectory(t_us, xyz, q, dtype=dtype)
+    t = traj.time_s(t_us).to(dtype)  # float32 4.9 lies 95 ns past float64 4.9
+    assert bool(traj.covers(t).all())
+    R, pos = traj.rotation_translation(t)
+    assert pos[:, 0].double().numpy() == pytest.approx(xyz[:, 0], abs=1e-4)
+    assert torch.allclose(R, torch.eye(3, dtype=dtype).expand_as(R))
+    # A step past an end is still outside: the slack is the arithmetic's, not a margin.
+    with pytest.raises(TrajectoryCoverageError):
+        traj(torch.tensor([traj.end_s + 1e-3], dtype=dtype))
+
+
+def test_extrapolation_continues_the_edge_segments_motion() -> None:
+    t_us = np.array([0, 100_000, 200_000])
+    xyz = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    yaw = np.array([0.0, 0.1, 0.2])
+    q = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=1)
+    traj = Trajectory(t_us, xyz, q)
+    R, pos = traj.rotation_translation(torch.tensor([-0.05, 0.25], dtype=torch.float64),
+                                       extrapolate=True)  # fmt: skip
+    assert pos[:, 0].tolist() == pytest.approx([-0.5, 2.5])
+    angles = torch.atan2(R[:, 1, 0], R[:, 0, 0])
+    assert angles.tolist() == pytest.approx([-0.05, 0.25])
