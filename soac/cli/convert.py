@@ -25,6 +25,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--step", type=int, default=1, help="keep every STEP-th frame")
     k.add_argument("--cameras", type=_csv, default=("image_00", "image_01"))
     k.add_argument("--no-lidar", action="store_true")
+    k.add_argument("--no-deskew", action="store_true",
+                   help="keep the Velodyne sweeps raw (not motion-compensated)")  # fmt: skip
     k.set_defaults(func=cmd_kitti360)
 
     n = src.add_parser("nuscenes", help="a nuScenes scene, from its JSON tables")
@@ -76,7 +78,7 @@ def cmd_kitti360(args: argparse.Namespace) -> int:
     try:
         out, dropped = convert_kitti360(
             args.root, args.sequence, args.out, parse_frames(args.frames), args.step,
-            args.cameras, not args.no_lidar,
+            args.cameras, not args.no_lidar, deskew=not args.no_deskew,
         )  # fmt: skip
     except ConvertError as exc:
         raise CommandError(str(exc)) from exc

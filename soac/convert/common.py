@@ -48,15 +48,21 @@ class LidarSpec:
 
 @dataclass
 class Dropped:
-    """Frames left out, per sensor and reason (the converters' notes say which)."""
+    """Frames left out, per sensor and reason, and what a converter did to the data."""
 
     counts: Counter[tuple[str, str]] = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
+    """Changes made on the way (a LiDAR's sweeps deskewed, say), one line each."""
 
     def add(self, sensor: str, reason: str, n: int = 1) -> None:
         self.counts[(sensor, reason)] += n
 
+    def note(self, line: str) -> None:
+        self.notes.append(line)
+
     def lines(self) -> list[str]:
-        return [f"{s}: {n} frame(s) dropped ({r})" for (s, r), n in sorted(self.counts.items())]
+        dropped = [f"{s}: {n} frame(s) dropped ({r})" for (s, r), n in sorted(self.counts.items())]
+        return [*self.notes, *dropped]
 
 
 def sensor_id(name: str) -> str:
