@@ -153,7 +153,8 @@ def run_calibration(job_id: str) -> dict[str, Any]:
 
     reporter = _Reporter(conn, job, job_id)
     try:
-        drive_log = read_log(storage.drive_log_root(rec.drive_log_id))
+        # The calibration drops what its own time-offset reach leaves uncovered.
+        drive_log = read_log(storage.drive_log_root(rec.drive_log_id), time_bound_s=0.0)
         vehicle: VehicleRecord | None = (
             storage.vehicle(rec.tenant, rec.vehicle_id) if rec.vehicle_id else None
         )

@@ -110,7 +110,7 @@ def _run_one(
     its log line."""
     clean = read_log(out / "log")
     _, truth = calibration_from("ground-truth", clean)
-    log = read_log(out / f"seed{seed}")
+    log = read_log(out / f"seed{seed}", time_bound_s=0.0)
     cfg = make_config(
         spec.preset, {**spec.overrides, "method": method, "device": spec.device, "seed": seed}
     )

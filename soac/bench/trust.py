@@ -246,7 +246,7 @@ class _TrustJob:
         # (the run resumes at its last step), so the trust model can be revised without
         # retraining.
         result = calibrate(
-            read_log(self.out / name / f"seed{seed}"),
+            read_log(self.out / name / f"seed{seed}", time_bound_s=0.0),
             cfg,
             checkpoint_dir=self.out / name / f"checkpoints_seed{seed}",
             resume=self.reassess,

@@ -36,7 +36,7 @@ from soac.calib.scan_match import (
     scan_consistency,
 )
 from soac.geometry.trajectory import Trajectory
-from soac.log.drivelog import DriveLog
+from soac.log.drivelog import DriveLog, UnusableLogError
 from soac.log.schema import SensorPose
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 from soac.nerf.sampler import Spacing
@@ -59,6 +59,10 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
+class NothingToCalibrateError(UnusableLogError):
+    """A valid log without a sensor besides its reference camera."""
+
+
 class Calibrator(ABC):
     """Holds one calibration run; subclasses define a training step."""
 
@@ -67,7 +71,11 @@ class Calibrator(ABC):
     def __init__(
         self, log: DriveLog, config: CalibConfig, priors: dict[str, SensorPose] | None = None
     ) -> None:
-        self.log = log
+        if len(log.manifest.sensors) < 2:
+            raise NothingToCalibrateError(
+                f"drive log {log.name!r} has only its reference camera "
+                f"{log.reference!r}: there is no other sensor to calibrate against it"
+            )
         self.cfg = config
         self.device = resolve_device(config.device)
         torch.manual_seed(config.seed)
@@ -88,6 +96,16 @@ class Calibrator(ABC):
             if config.unobservable_time == "keep-prior"
             else frozenset()
         )
+        # The frames this run can place: a sensor whose offset it keeps needs the trajectory
+        # at its prior time only, not over the whole time bound.
+        reach = {
+            sid: 0.0
+            if sid == self.reference or not config.learn_time or sid in fixed_time
+            else config.time_bound_s
+            for sid in self.priors
+        }
+        log = log.covered({sid: p.time_offset_s for sid, p in self.priors.items()}, reach)
+        self.log = log
         self.calib = CalibrationModel(
             self.priors,
             self.reference,

@@ -14,6 +14,7 @@ from soac.calib.progress import CalibrationStopped, ProgressEvent
 from soac.calibration import calibration_from
 from soac.cli.common import CommandError, console, open_log, print_verdicts
 from soac.evaluate import calibration_errors
+from soac.log.drivelog import UnusableLogError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -47,7 +48,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             config = make_config("paper", {**config.model_dump(), **overrides})
     except ConfigError as exc:
         raise CommandError(str(exc)) from exc
-    log = open_log(args.log)
+    log = open_log(args.log, time_bound_s=0.0)
     try:
         with Progress(
             TextColumn("[bold]{task.fields[method]}[/] epoch {task.fields[epoch]}"),
@@ -81,7 +82,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 )
             except CalibrationStopped as exc:
                 raise CommandError(str(exc)) from exc
-            except RuntimeError as exc:
+            except (RuntimeError, UnusableLogError) as exc:
                 raise CommandError(str(exc)) from exc
         args.out.write_text(json.dumps(result.model_dump(mode="json"), indent=2) + "\n")
         gt_errors = {}

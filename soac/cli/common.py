@@ -8,6 +8,7 @@ from typing import Any
 from rich.console import Console
 
 from soac.log import ArchiveError, DriveLog, DriveLogError, read_log
+from soac.log.validate import DEFAULT_TIME_BOUND_S
 
 # soft_wrap: a line (a path, an error naming a field) is never broken at the console's
 # width; scripts grep the output, and off a terminal that width is a guessed 80 columns.
@@ -23,9 +24,11 @@ class CommandError(Exception):
         self.code = code
 
 
-def open_log(path: str | Path) -> DriveLog:
+def open_log(path: str | Path, time_bound_s: float = DEFAULT_TIME_BOUND_S) -> DriveLog:
+    """``time_bound_s``: 0 for a calibration, which drops the frames its own time-offset
+    reach leaves outside the trajectory (:meth:`DriveLog.covered`)."""
     try:
-        return read_log(Path(path))
+        return read_log(Path(path), time_bound_s)
     except (DriveLogError, ArchiveError) as exc:
         raise CommandError(f"{path}: {exc}") from exc
 

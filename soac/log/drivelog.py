@@ -6,6 +6,7 @@ long log costs little memory until its frames are used.
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,21 @@ class TrajectorySamples:
         n = self.t_us.shape[0]
         if self.translations.shape != (n, 3) or self.quats_wxyz.shape != (n, 4):
             raise ValueError("trajectory samples: inconsistent shapes")
+
+
+class UnusableLogError(ValueError):
+    """A valid log that a calibration cannot use (a sensor left without frames, nothing
+    besides the reference to calibrate); the message names the sensor."""
+
+
+def covered_frames(
+    frames: list[Frame], offset_s: float, reach_s: float, lo_us: int, hi_us: int
+) -> list[Frame]:
+    """The frames whose ``t + offset ± reach`` lies within ``[lo_us, hi_us]`` (the rule of
+    the format: frames outside are dropped, never extrapolated)."""
+    offset_us, widen_us = round(offset_s * 1e6), round(reach_s * 1e6)
+    return [f for f in frames if f.t_us + offset_us - widen_us >= lo_us
+            and f.t_us + offset_us + widen_us <= hi_us]  # fmt: skip
 
 
 @dataclass
@@ -95,6 +111,28 @@ class DriveLog:
         full = dict(gt)
         full.setdefault(self.reference, SensorPose.identity())
         return full
+
+    def covered(self, offsets_s: dict[str, float], reach_s: dict[str, float]) -> DriveLog:
+        """This log with only the frames a job can place: those whose ``t + offset ± reach``
+        the trajectory covers, ``reach`` being how far the job may move that sensor's time
+        offset (0 where it keeps it). The dropped frames are counted; the files are shared.
+
+        Raises:
+            UnusableLogError: naming a sensor left without frames.
+        """
+        lo, hi = int(self.trajectory_samples.t_us[0]), int(self.trajectory_samples.t_us[-1])
+        frames, dropped = {}, dict(self.dropped)
+        for sid, got in self.frames.items():
+            kept = covered_frames(got, offsets_s.get(sid, 0.0), reach_s.get(sid, 0.0), lo, hi)
+            if got and not kept:
+                raise UnusableLogError(
+                    f"sensor {sid!r}: none of its {len(got)} frames lies inside the "
+                    f"trajectory with its time offset ±{reach_s.get(sid, 0.0) * 1e3:.0f} ms"
+                )
+            if len(kept) < len(got):
+                dropped[sid] = dropped.get(sid, 0) + len(got) - len(kept)
+            frames[sid] = kept
+        return dataclasses.replace(self, frames=frames, dropped=dropped, _tmp=None)
 
     def load_image(self, sensor_id: str, k: int) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB of frame ``k``."""

@@ -24,7 +24,7 @@ from soac.log.csvfile import (
     parse_floats,
     read_csv,
 )
-from soac.log.drivelog import DriveLog, Frame, TrajectorySamples
+from soac.log.drivelog import DriveLog, Frame, TrajectorySamples, covered_frames
 from soac.log.problems import Problem, problems_from_validation_error
 from soac.log.schema import QUAT_NORM_TOLERANCE, Manifest
 
@@ -189,14 +189,9 @@ def _drop_uncovered(
     if not frames or sensor.time_offset_s is None:
         return frames, 0
     # The reference's offset is fixed at 0; every other offset may move by the job's bound.
-    widen_us = 0 if is_reference else round(bound_s * 1e6)
-    offset_us = round(sensor.time_offset_s * 1e6)
+    reach = 0.0 if is_reference else bound_s
     lo, hi = int(traj.t_us[0]), int(traj.t_us[-1])
-    kept = [
-        f
-        for f in frames
-        if f.t_us + offset_us - widen_us >= lo and f.t_us + offset_us + widen_us <= hi
-    ]
+    kept = covered_frames(frames, sensor.time_offset_s, reach, lo, hi)
     return kept, len(frames) - len(kept)
 
 
@@ -277,8 +272,9 @@ def validate_log(
     frames: dict[str, list[Frame]] = {}
     dropped: dict[str, int] = {}
     reference = manifest.reference_sensor if manifest is not None else None
+    named: dict[str, list[Frame]] = {}
     for shape in shapes:
-        got = _read_frames(root, shape, decode, problems)
+        got = named[shape.id] = _read_frames(root, shape, decode, problems)
         if traj is not None:
             got, n_drop = _drop_uncovered(got, shape, shape.id == reference, traj, time_bound_s)
             if n_drop:
@@ -303,7 +299,8 @@ def validate_log(
                         )
                     )
         frames[shape.id] = got
-    _extra_entries(root, {s.id for s in shapes}, frames, problems)
+    # A dropped frame's files are still named by its frames.csv: not extras.
+    _extra_entries(root, {s.id for s in shapes}, named, problems)
     if manifest is not None and traj is not None and not report.errors:
         report.log = DriveLog(
             root=root, manifest=manifest, trajectory_samples=traj, frames=frames, dropped=dropped

@@ -84,3 +84,14 @@ def test_throughput_bench(tmp_path: Path, capsys, monkeypatch) -> None:
     assert [r["encoding"].split()[0] for r in rows] == ["tri-plane", "hash"]
     assert all(r["rays_per_s"] > 0 for r in rows)
     assert (tmp_path / "throughput.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_log_with_nothing_to_calibrate_is_refused_with_its_reason(tmp_path: Path, capsys) -> None:
+    cfg = SynthConfig(cameras=1, lidar=False, frames=3, width=48, height=32, supersample=1)
+    log = generate(tmp_path / "one-camera", cfg).root
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps(TINY))
+    code = main(["calibrate", str(log), "--config", str(config), "--out", str(tmp_path / "r")])
+    assert code == 1
+    assert "only its reference camera" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -425,6 +425,8 @@ def test_frames_outside_trajectory_are_dropped_and_counted(tiny_log: Path) -> No
     assert report.log.dropped["cam_left"] >= 1
     assert len(report.log.frames["cam_left"]) < 3
     assert any("dropped" in p.message for p in report.warnings)
+    # A dropped frame's image is still named by its frames.csv: no "not named" warning.
+    assert not any("not named" in p.message for p in report.warnings)
 
 
 def test_trajectory_that_misses_every_frame(tiny_log: Path) -> None:
