@@ -62,7 +62,7 @@ def run_protocol(
         t = time.perf_counter()
         generate(log_dir, spec.synth)
         log_line(f"synthetic log {log_dir} in {time.perf_counter() - t:.1f} s")
-    clean = read_log(log_dir)
+    clean = read_log(log_dir, time_bound_s=0.0)  # copies keep every frame
     seeds = range(spec.first_seed, spec.first_seed + spec.seeds)
     for seed in seeds:
         seed_dir = out / f"seed{seed}"

@@ -178,7 +178,7 @@ def run_trust(
         log_dir = out / sc.name / "log"
         if not (log_dir / "manifest.json").is_file():
             generate(log_dir, sc.synth)
-        clean = read_log(log_dir)
+        clean = read_log(log_dir, time_bound_s=0.0)  # copies keep every frame
         truths[sc.name] = (calibration_from("ground-truth", clean)[1], clean.reference)
         count = good_seeds if sc.name == "good" and good_seeds else seeds
         for seed in range(first_seed, first_seed + count):

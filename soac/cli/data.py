@@ -179,7 +179,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_perturb(args: argparse.Namespace) -> int:
-    log = open_log(args.log)
+    # A copy keeps every frame: the offset bound's drops are a calibration's to make.
+    log = open_log(args.log, time_bound_s=0.0)
     try:
         manifest = perturb_manifest(
             log.manifest, args.rotation_deg, args.translation_m, args.time_ms, args.seed

@@ -22,7 +22,9 @@ def _log_on_its_samples(root: Path, sensors: tuple[str, ...], frames: int = 12) 
     data["sensors"] = [s for s in data["sensors"] if s["id"] in sensors]
     for s in data["sensors"]:
         s["prior"]["time_offset_s"] = 0.0
-    data["ground_truth"] = {k: v for k, v in data["ground_truth"].items() if k in sensors}
+    data["ground_truth"] = {
+        k: {**v, "time_offset_s": 0.0} for k, v in data["ground_truth"].items() if k in sensors
+    }
     writer = LogWriter(root, Manifest.model_validate(data))
     t_us = T0 + np.arange(frames, dtype=np.int64) * 100_000
     yaw = np.linspace(0, 0.3, frames)
@@ -68,3 +70,13 @@ def test_a_log_with_only_its_reference_camera_gets_a_clear_error(tmp_path: Path)
     log = read_log(_log_on_its_samples(tmp_path / "log", ("cam_front",)), time_bound_s=0.0)
     with pytest.raises(NothingToCalibrateError, match="only its reference camera 'cam_front'"):
         calibrate(log, tiny_config(quality=False))
+
+
+def test_a_perturbed_copy_keeps_the_frames_near_the_trajectorys_ends(tmp_path: Path) -> None:
+    from soac.cli.main import main
+
+    src = _log_on_its_samples(tmp_path / "log", ("cam_front", "lidar_top"))
+    out = tmp_path / "perturbed"
+    args = ["perturb", str(src), "--rotation-deg", "1", "--time-ms", "0", "--out", str(out)]
+    assert main(args) == 0
+    assert len(read_log(out, time_bound_s=0.0).frames["lidar_top"]) == 12
