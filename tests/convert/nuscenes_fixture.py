@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -90,8 +91,10 @@ def write_nuscenes(
         times = list(range(T0_US, T0_US + span_us + 1, period))
         if marker_t not in times and ch != "CAM_FRONT":
             times = sorted({*times, marker_t})
-        folder = root / "sweeps" / ch
-        folder.mkdir(parents=True)
+        # As the data set lays them out: key frames under samples/, the rest under sweeps/.
+        for top in ("samples", "sweeps"):
+            (root / top / ch).mkdir(parents=True)
+        first = len(sample_data)
         for j, t_us in enumerate(times):
             token = f"sd-{ch}-{j}"
             key = min(range(n_samples), key=lambda i: abs(samples[i]["timestamp"] - t_us))
@@ -99,11 +102,13 @@ def write_nuscenes(
             ego_poses.append({"token": f"ep-{token}", "timestamp": t_us,
                               "translation": T_g_ego[:3, 3].tolist(),
                               "rotation": quat_wxyz(T_g_ego[:3, :3])})  # fmt: skip
+            top = "samples" if t_us == samples[key]["timestamp"] else "sweeps"
+            stem = f"{top}/{ch}/n015-2018-07-24-11-22-45+0800__{ch}__{t_us}"
             if modality == "camera":
-                name = f"sweeps/{ch}/{t_us}.jpg"
+                name = f"{stem}.jpg"
                 Image.fromarray(random_image(rng)).save(root / name, quality=90)
             else:
-                name = f"sweeps/{ch}/{t_us}.pcd.bin"
+                name = f"{stem}.pcd.bin"
                 if world is None:
                     pts = random_points(rng)
                 else:
@@ -127,6 +132,10 @@ def write_nuscenes(
                 "width": W if modality == "camera" else 0,
                 "filename": name, "prev": "", "next": "",
             })  # fmt: skip
+        # Each channel's records are chained in time, as in the data set.
+        chain = sample_data[first:]
+        for a, b in pairwise(chain):
+            a["next"], b["prev"] = b["token"], a["token"]
     tables = {
         "scene": [{"token": "scn0", "name": "scene-0061", "log_token": "log0",
                    "nbr_samples": n_samples, "first_sample_token": "smp0",
@@ -136,7 +145,8 @@ def write_nuscenes(
         "calibrated_sensor": calibs,
         "sensor": sensors,
         "ego_pose": ego_poses,
-        "log": [{"token": "log0", "vehicle": "n015", "location": "singapore-onenorth"}],
+        "log": [{"token": "log0", "logfile": "n015-2018-07-24-11-22-45+0800", "vehicle": "n015",
+                 "date_captured": "2018-07-24", "location": "singapore-onenorth"}],
     }  # fmt: skip
     for name, rows in tables.items():
         (meta / f"{name}.json").write_text(json.dumps(rows))
