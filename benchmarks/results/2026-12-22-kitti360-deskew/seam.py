@@ -1,5 +1,5 @@
 import numpy as np, torch
-exec(open('/tmp/exp/dir.py').read().split("rng=np.random")[0])
+exec(open(__import__('pathlib').Path(__file__).with_name('dir.py')).read().split("rng=np.random")[0])
 def side_gap(p, center, width=np.radians(4)):
     az=np.arctan2(p[:,1],p[:,0]); d=(az-center+np.pi)%(2*np.pi)-np.pi
     a=p[(d>0)&(d<width),:3]; b=p[(d<0)&(d>-width),:3]
