@@ -31,8 +31,14 @@ class CalibConfig(BaseModel):
     """Patches drawn from each camera per mini-batch."""
     lidar_rays: int = Field(4096, ge=0)
     """LiDAR rays drawn per LiDAR per mini-batch."""
-    downscale: int = Field(1, ge=1)
-    """Integer image downscale factor (area average); the paper uses 4 on KITTI-360."""
+    downscale: int | None = Field(1, ge=1)
+    """Integer image downscale factor (area average); the paper uses 4 on KITTI-360.
+    ``None`` takes it from the log (:func:`soac.calib.budget.image_downscale`): the smallest
+    factor that brings the reference camera to at most ``focal_px``."""
+    focal_px: float = Field(100.0, gt=0)
+    """With ``downscale`` ``None``: the focal length, in pixels per radian, that images are
+    brought down to, so that a preset sees the same angle per pixel in every log (a pixel
+    of it is what a rotation resolves to before sub-pixel fitting)."""
 
     encoding: Literal["triplane", "triplane-sum", "hashgrid"] = "triplane"
     """Spatial encoding of the radiance fields."""
@@ -381,7 +387,11 @@ _CPU_PRESET: dict[str, Any] = {
     # 21.0 dB with a 15 m margin, 22.9 dB adding levels 32 and 512 (at 1.27x the
     # time), 27.2 dB at half the image size (the pixel it fits is 2x2 of the log's;
     # rotation still resolves to 0.6° per pixel before sub-pixel fitting).
-    "downscale": 2,
+    # Taken from the log: 2 on the bench log (focal length 191 px, where the figures above
+    # were measured at 2), 6 on KITTI-360's 552 px (the paper uses 4, Tab. 9: 4 and 8 give
+    # 0.2° / 4.6 cm and 0.4° / 12.3 cm there).
+    "downscale": None,
+    "focal_px": 100.0,
     "box_margin_m": (15.0, 15.0, 8.0),
     "resolutions": (32, 64, 128, 256, 512),
     "features": 8,

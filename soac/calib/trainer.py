@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from soac.calib import checkpoint as ckpt
+from soac.calib.budget import image_downscale
 from soac.calib.config import CalibConfig
 from soac.calib.dataset import (
     CameraData,
@@ -115,9 +116,10 @@ class Calibrator(ABC):
             config.learn_time,
             fixed_time,
         ).to(self.device)
+        self.downscale = image_downscale(config, log)
+        """The images' downscale factor, the config's or the log's (``downscale`` None)."""
         self.cameras: dict[str, CameraData] = {
-            c.id: load_camera(log, c.id, config.downscale, self.device)
-            for c in log.manifest.cameras
+            c.id: load_camera(log, c.id, self.downscale, self.device) for c in log.manifest.cameras
         }
         self.lidars: dict[str, LidarData] = {
             lid.id: load_lidar(log, lid.id, self.device) for lid in log.manifest.lidars
@@ -406,7 +408,11 @@ class Calibrator(ABC):
             if progress is not None:
                 progress(self.progress_event(phase, time.perf_counter() - start, message))
 
-        emit("setup", f"{self.method} on {self.device}; delays {self.delays}")
+        emit(
+            "setup",
+            f"{self.method} on {self.device}; images downscaled {self.downscale}x; "
+            f"delays {self.delays}",
+        )
         self.background = self.make_background()
         try:
             self._loop(emit, should_stop, checkpoint_dir)
