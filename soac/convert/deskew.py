@@ -71,10 +71,8 @@ def deskew_sweep(
     times = torch.as_tensor(stamp_s + dt_s, dtype=torch.float64)
     R, t = trajectory.rotation_translation(times.to(trajectory.device), extrapolate=True)
     T_w_ref = make_transform(R.double().cpu(), t.double().cpu())  # (N, 4, 4)
-    R0, t0 = trajectory.rotation_translation(
-        torch.tensor([stamp_s], dtype=torch.float64, device=trajectory.device)
-    )
-    T_ref0_w = invert(make_transform(R0.double().cpu(), t0.double().cpu()))[0]
+    stamp = torch.tensor([stamp_s], dtype=torch.float64, device=trajectory.device)
+    T_ref0_w = invert(trajectory(stamp).double().cpu())[0]
     T = torch.as_tensor(T_ref_lidar, dtype=torch.float64)
     # T_lidar(stamp)^-1 · T_lidar(fired) = T⁻¹ · T_ref0_w · T_w_ref(fired) · T
     M = invert(T) @ T_ref0_w @ T_w_ref @ T
