@@ -6,24 +6,40 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.soac-installed
 DEMO   ?= demo-output
-# The CPU build of torch that lies on this disk; a bare `torch` would pull a CUDA build.
-TORCH_SPEC ?= torch==2.13.0
+# What CI and the images install: every package pinned (see `make lock`). Its torch line
+# matches the CPU wheel on a development machine's disk, so no CUDA build is pulled here.
+LOCK   := requirements-dev.lock
 
-.PHONY: setup demo test lint clean redis-server
+.PHONY: setup demo test lint lock clean redis-server
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	@command -v redis-server >/dev/null || $(MAKE) redis-server
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
+
+# Rewrites the lock files from pyproject.toml's ranges: the runtime set (the images) in a
+# fresh virtual environment, the development set from this one. Commit both.
+lock: setup
+	rm -rf .lock-venv
+	$(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/python -m pip install --quiet --upgrade pip
+	.lock-venv/bin/python -m pip install --quiet "$$(grep '^torch==' $(LOCK))"
+	.lock-venv/bin/python -m pip install --quiet .
+	{ echo "# make lock: the runtime packages of soac-service (the Docker images)."; \
+	  .lock-venv/bin/python -m pip freeze | grep -v '^soac-service' | sed 's/^torch==\([^+]*\)+.*/torch==\1/'; } > requirements.lock
+	rm -rf .lock-venv
+	{ echo "# make lock: soac-service's runtime and development packages (make setup, CI)."; \
+	  $(BIN)/python -m pip freeze --exclude-editable | grep -v '^soac-service' | sed 's/^torch==\([^+]*\)+.*/torch==\1/'; } > $(LOCK)
 
 test: lint
 	$(BIN)/python -m pytest
@@ -34,7 +50,7 @@ demo: setup
 	$(BIN)/soac validate $(DEMO)/log
 	$(BIN)/soac perturb $(DEMO)/log --rotation-deg 5 --translation-m 0.5 --time-ms 100 --seed 0 --out $(DEMO)/log-perturbed
 	$(BIN)/soac evaluate prior $(DEMO)/log-perturbed
-	$(BIN)/python -m service.demo $(DEMO)/log-perturbed --out $(DEMO)
+	$(BIN)/python -m soac.cli.demo $(DEMO)/log-perturbed --out $(DEMO)
 	@echo "Demo output in $(DEMO)/: log/, log-perturbed/, result.json, preview_*.png, serve.log"
 
 # The tests and `soac serve` start their own redis-server; install it where it is missing.

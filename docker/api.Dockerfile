@@ -9,12 +9,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     SOAC_PORT=8000
 
 WORKDIR /app
-RUN pip install --index-url https://download.pytorch.org/whl/cpu "torch==2.5.1"
+# Every package at the version CI tested (requirements.lock); torch's CPU build of that
+# version from PyTorch's index, as its local version (+cpu) ranks above PyPI's CUDA build.
+COPY requirements.lock ./
+RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu -r requirements.lock
 COPY pyproject.toml README.md ./
 COPY soac ./soac
 COPY service ./service
 COPY worker ./worker
-RUN pip install .
+RUN pip install --no-deps .
 
 RUN useradd --create-home --uid 10001 soac && mkdir -p /data && chown soac /data
 USER 10001

@@ -1,5 +1,6 @@
-# A GPU worker: the CUDA build of PyTorch from its official runtime image.
-FROM pytorch/pytorch:2.5.1-cuda12.4-cudnn9-runtime
+# A GPU worker. PyPI's torch wheel is the CUDA build and brings the CUDA libraries it needs;
+# the host's NVIDIA driver comes in through the container toolkit.
+FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -8,12 +9,14 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MPLBACKEND=Agg
 
 WORKDIR /app
+# Every package at the version CI tested (requirements.lock), torch's the CUDA build of it.
+COPY requirements.lock ./
+RUN pip install -r requirements.lock
 COPY pyproject.toml README.md ./
 COPY soac ./soac
 COPY service ./service
 COPY worker ./worker
-# torch is already in the image; pip sees it satisfies the pin and leaves it alone.
-RUN pip install .
+RUN pip install --no-deps .
 
 RUN useradd --create-home --uid 10001 soac && mkdir -p /data && chown soac /data
 USER 10001

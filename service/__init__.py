@@ -1,1 +1,2 @@
-"""The FastAPI calibration service (uploads, jobs, results, previews); not built yet."""
+"""The FastAPI calibration service: drive-log uploads, jobs on an RQ queue, results, previews,
+vehicles' accepted calibrations, webhooks and metrics (``service.app:create_app``)."""

@@ -13,8 +13,9 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
-from soac.geometry.se3 import pose_to_matrix, rotation_angle_deg
+from soac.geometry.se3 import rotation_angle_deg
 from soac.log.drivelog import DriveLog
+from soac.log.poses import pose_to_matrix
 from soac.log.problems import problems_from_validation_error
 from soac.log.schema import CalibrationResult, ChangeFromPrior, SensorPose, SensorResult
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from soac.geometry.se3 import euler_xyz_to_rotmat, matrix_to_pose, pose_to_matrix
+from soac.geometry.se3 import euler_xyz_to_rotmat
+from soac.log.poses import matrix_to_pose, pose_to_matrix
 from soac.log.schema import Manifest, SensorPose
 
 

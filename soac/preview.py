@@ -19,9 +19,9 @@ import torch
 
 from soac.calibration import Calibration
 from soac.evaluate import calibration_errors
-from soac.geometry.camera import Pinhole
-from soac.geometry.se3 import invert, pose_to_matrix, transform_points
+from soac.geometry.se3 import invert, transform_points
 from soac.log.drivelog import DriveLog
+from soac.log.poses import pinhole, pose_to_matrix
 
 MAX_DEPTH_M = 40.0
 
@@ -52,7 +52,7 @@ def project_lidar(
 ) -> Projection:
     """Project each LiDAR's frame nearest in time to camera frame ``k`` into that frame."""
     traj = log.trajectory
-    cam = Pinhole.from_sensor(log.camera(camera_id))
+    cam = pinhole(log.camera(camera_id))
     t_cam = _capture_time(log, camera_id, k, calib)
     T_world_cam = traj(t_cam) @ pose_to_matrix(calib[camera_id])
     T_cam_world = invert(T_world_cam)

@@ -22,11 +22,11 @@ from service.fleet import drift, result_poses, starting_priors
 from service.records import JobRecord, JobState, Progress, VehicleRecord, utcnow
 from service.settings import ServiceSettings
 from service.storage import Storage, write_bytes_atomic, write_json_atomic
-from soac.calib import calibrate
 from soac.calib.progress import CalibrationStopped, ProgressEvent
 from soac.log import read_log
 from soac.log.drivelog import DriveLog
 from soac.log.schema import CameraSensor, SensorPose
+from soac.pipeline import calibrate
 from worker.lifeline import die_with_parent
 
 log = logging.getLogger("soac.worker")

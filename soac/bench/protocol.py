@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from soac.bench.parallel import side_by_side
-from soac.calib import calibrate, make_config
+from soac.calib import make_config
 from soac.calibration import calibration_from
 from soac.evaluate import SensorError, calibration_errors, errors_json, median_errors
 from soac.log import copy_log, read_log
 from soac.perturb import perturb_manifest
+from soac.pipeline import calibrate
 from soac.synth import SynthConfig, generate
 
 

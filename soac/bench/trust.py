@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from soac.bench.parallel import side_by_side
-from soac.calib import calibrate, make_config
+from soac.calib import make_config
 from soac.calibration import Calibration, calibration_from, read_result
 from soac.evaluate import SensorError, calibration_errors
 from soac.log import copy_log, read_log
 from soac.perturb import perturb_manifest
+from soac.pipeline import calibrate
 from soac.synth import SynthConfig, generate
 from soac.trust.schema import worst
 

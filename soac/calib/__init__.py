@@ -1,7 +1,6 @@
-"""The SOAC optimizer and the MOISST baseline."""
+"""The SOAC optimizer and the MOISST baseline; :func:`soac.calibrate` runs it."""
 
-from soac.calib.api import calibrate
 from soac.calib.config import CalibConfig, make_config
 from soac.calib.progress import CalibrationStopped, ProgressEvent
 
-__all__ = ["CalibConfig", "CalibrationStopped", "ProgressEvent", "calibrate", "make_config"]
+__all__ = ["CalibConfig", "CalibrationStopped", "ProgressEvent", "make_config"]

@@ -15,6 +15,7 @@ import torch.nn.functional as F
 
 from soac.geometry.camera import Pinhole, undistort_normalized
 from soac.log.drivelog import DriveLog
+from soac.log.poses import pinhole
 from soac.log.schema import CameraSensor
 
 LIDAR_MIN_RANGE_M = 1.0
@@ -66,7 +67,7 @@ def _camera_directions(sensor: CameraSensor, cam: Pinhole, downscale: int) -> to
 
 def load_camera(log: DriveLog, sensor_id: str, downscale: int, device: torch.device) -> CameraData:
     sensor = log.camera(sensor_id)
-    full = Pinhole.from_sensor(sensor)
+    full = pinhole(sensor)
     cam = full.scaled(1.0 / downscale) if downscale > 1 else full
     cam = Pinhole(
         cam.fx, cam.fy, cam.cx, cam.cy, sensor.width // downscale, sensor.height // downscale

@@ -77,7 +77,7 @@ class DrawSpread:
     """How far the farthest end left out lay from the central end (0 with none)."""
     run_end_delta: list[float] | None = None
     """The ``Δ`` (rotation vector rad, translation m, time s, applied as
-    :func:`soac.trust.evidence.delta_to` has it) from the mean to the end against the run's
+    :func:`soac.calib.probes.delta_to` has it) from the mean to the end against the run's
     own NeRF, draw 0: the NeRF the assessment's probes render through. ``None`` where that
     end was left out, or in a checkpoint from before this was kept."""
     centre: int | None = None
@@ -92,7 +92,7 @@ class DrawSpread:
     summed_probe_step: list[float] | None = None
     """A camera's ``Δ`` (as ``run_end_delta``; six entries where its time offset is not
     estimated) from the mean to the optimum of the quality probe summed over the kept
-    draws' NeRFs (:mod:`soac.trust.drawn`): how far the estimate lies from what the draws
+    draws' NeRFs (:mod:`soac.calib.drawn_probe`): how far the estimate lies from what the draws
     prefer together. ``None`` for a LiDAR, where ``quality`` is off, or in a checkpoint from
     before this was kept."""
 

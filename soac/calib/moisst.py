@@ -10,10 +10,10 @@ from typing import Any
 import torch
 
 from soac.calib.dataset import lidar_rays, sample_lidar, sample_patches
+from soac.calib.probes import Target
 from soac.calib.trainer import Calibrator
 from soac.nerf import losses
 from soac.nerf.renderer import VolumeRenderer
-from soac.trust.evidence import Target
 
 
 class MoisstCalibrator(Calibrator):

@@ -10,14 +10,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from soac.geometry.se3 import (
-    make_transform,
-    matrix_to_pose,
-    pose_to_matrix,
-    rotmat_to_rotvec,
-    rotvec_to_rotmat,
-)
+from soac.geometry.se3 import make_transform, rotmat_to_rotvec, rotvec_to_rotmat
 from soac.geometry.trajectory import Trajectory
+from soac.log.poses import matrix_to_pose, pose_to_matrix
 from soac.log.schema import SensorPose
 
 

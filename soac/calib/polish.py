@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from soac.calib.dataset import sample_patches
+from soac.calib.drawn_probe import summed_probe_step
 from soac.calib.draws import (
     DrawInputs,
     DrawSpread,
@@ -52,7 +53,6 @@ from soac.calib.hop import (
 )
 from soac.calib.lidar_height import search_height, search_height_over
 from soac.calib.progress import StopCallback
-from soac.trust.drawn import summed_probe_step
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
@@ -219,7 +219,7 @@ def _probed(
     nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
 ) -> tuple[End, DrawSpread]:
     """``spread`` with the quality probe's optimum over the kept draws, measured from the
-    combined ``end`` (:mod:`soac.trust.drawn`), where the assessment will need it."""
+    combined ``end`` (:mod:`soac.calib.drawn_probe`), where the assessment will need it."""
     _set(cal, cid, end)
     kept = [k for k in range(len(nerfs)) if k not in spread.left_out]
     step = summed_probe_step(cal, cid, nerfs, kept)

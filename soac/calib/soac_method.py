@@ -28,12 +28,12 @@ from soac.calib.dataset import LidarBatch, PatchBatch, lidar_rays, sample_lidar,
 from soac.calib.draws import DrawInputs, draw_seeds
 from soac.calib.hop import basin_hop
 from soac.calib.polish import polish, polish_draws
+from soac.calib.probes import Target
 from soac.calib.progress import StopCallback
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
 from soac.nerf.renderer import VolumeRenderer, guide_half_width, surface_width
-from soac.trust.evidence import Target
 
 
 @dataclass(frozen=True)

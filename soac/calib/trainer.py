@@ -27,6 +27,7 @@ from soac.calib.draws import DrawSpread
 from soac.calib.hop import Hop
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
+from soac.calib.probes import Target
 from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
 from soac.calib.recipe import FieldRecipe, decayed_lr
 from soac.calib.scan_match import (
@@ -38,12 +39,11 @@ from soac.calib.scan_match import (
 )
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import DriveLog, UnusableLogError
+from soac.log.observability import time_observability
 from soac.log.schema import SensorPose
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 from soac.nerf.sampler import Spacing
 from soac.nerf.scenebox import SceneBox
-from soac.trust.evidence import Target
-from soac.trust.observability import time_observability
 
 if TYPE_CHECKING:
     from soac.calib.background import BackgroundDraws

@@ -14,11 +14,11 @@ from rich.table import Table
 from soac.cli.common import CommandError, console, open_log, parse_size
 from soac.log import DriveLog, check_log, copy_log, write_manifest
 from soac.log.archive import ArchiveError, is_archive
+from soac.log.observability import scene_structure, time_observability
 from soac.log.validate import DEFAULT_TIME_BOUND_S
 from soac.perturb import PerturbError, perturb_manifest
 from soac.summary import summarize
 from soac.synth import SynthConfig, generate
-from soac.trust.observability import scene_structure, time_observability
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from soac.geometry.se3 import matrix_to_pose, quat_to_rotmat
+from soac.geometry.se3 import quat_to_rotmat
 from soac.log.drivelog import TrajectorySamples
+from soac.log.poses import matrix_to_pose
 from soac.log.schema import (
     CameraSensor,
     Distortion,

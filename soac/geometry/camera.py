@@ -9,8 +9,6 @@ from dataclasses import dataclass
 
 import torch
 
-from soac.log.schema import CameraSensor
-
 
 def distort_normalized(
     x: torch.Tensor, y: torch.Tensor, k: tuple[float, ...] | list[float]
@@ -51,12 +49,6 @@ class Pinhole:
     distortion: tuple[float, ...] | None = None
     """OpenCV ``[k1, k2, p1, p2, k3]`` of the images, or ``None`` when undistorted;
     :meth:`project` applies it, :meth:`directions` does not (the data loader undoes it)."""
-
-    @classmethod
-    def from_sensor(cls, sensor: CameraSensor) -> Pinhole:
-        k = sensor.intrinsics
-        dist = tuple(sensor.distortion.coeffs) if sensor.distortion is not None else None
-        return cls(k.fx, k.fy, k.cx, k.cy, sensor.width, sensor.height, dist)
 
     def scaled(self, factor: float) -> Pinhole:
         """The same camera sampled ``factor`` times more densely in each direction."""

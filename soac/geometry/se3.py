@@ -7,11 +7,8 @@ take batched tensors ``(..., k)`` and keep autograd intact.
 
 from __future__ import annotations
 
-import numpy as np
 import roma
 import torch
-
-from soac.log.schema import SensorPose
 
 
 def wxyz_to_xyzw(q: torch.Tensor) -> torch.Tensor:
@@ -75,24 +72,6 @@ def rotation_angle_deg(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:
 def euler_xyz_to_rotmat(angles_deg: torch.Tensor) -> torch.Tensor:
     """Extrinsic x, then y, then z rotations, ``(..., 3)`` degrees to ``(..., 3, 3)``."""
     return roma.euler_to_rotmat("xyz", angles_deg, degrees=True)
-
-
-def pose_to_matrix(pose: SensorPose, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """``T_ref_s`` of a spec pose as a ``(4, 4)`` tensor."""
-    R = quat_to_rotmat(torch.tensor(pose.rotation, dtype=dtype))
-    t = torch.tensor(pose.translation, dtype=dtype)
-    return make_transform(R, t)
-
-
-def matrix_to_pose(T: torch.Tensor | np.ndarray, time_offset_s: float) -> SensorPose:
-    """A spec pose from a ``(4, 4)`` transform and a time offset."""
-    T = torch.as_tensor(T, dtype=torch.float64)
-    q = rotmat_to_quat(T[:3, :3])
-    return SensorPose(
-        translation=[float(v) for v in T[:3, 3]],
-        rotation=[float(v) for v in q],
-        time_offset_s=float(time_offset_s),
-    )
 
 
 def _check_last(x: torch.Tensor, n: int, name: str) -> None:

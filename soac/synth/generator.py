@@ -15,9 +15,10 @@ import numpy as np
 import torch
 
 from soac.geometry.camera import Pinhole
-from soac.geometry.se3 import euler_xyz_to_rotmat, invert, make_transform, matrix_to_pose
+from soac.geometry.se3 import euler_xyz_to_rotmat, invert, make_transform
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import TrajectorySamples
+from soac.log.poses import matrix_to_pose
 from soac.log.schema import CameraSensor, Intrinsics, LidarSensor, Manifest, SensorPose
 from soac.log.writer import LogWriter
 from soac.synth import rig

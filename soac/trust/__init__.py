@@ -1,15 +1,3 @@
-"""Trust without ground truth: observability before optimising, evidence and verdicts after."""
-
-from soac.trust.observability import (
-    SceneStructure,
-    TimeObservability,
-    scene_structure,
-    time_observability,
-)
-
-__all__ = [
-    "SceneStructure",
-    "TimeObservability",
-    "scene_structure",
-    "time_observability",
-]
+"""Trust without ground truth: the assessment after a run (evidence, restarts, uncertainty) and
+the verdict it leads to. The probes it renders live in :mod:`soac.calib.probes`, beside the
+registration they measure; the drive's observability in :mod:`soac.log.observability`."""

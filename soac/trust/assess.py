@@ -9,11 +9,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from soac.calib.dataset import LidarBatch, sample_lidar, sample_patches
-from soac.calib.progress import StopCallback
-from soac.calib.scan_match import partner_frames
-from soac.calibration import pose_difference
-from soac.log.schema import SensorPose
-from soac.trust.evidence import (
+from soac.calib.probes import (
     Evidence,
     Probe,
     camera_probe,
@@ -24,7 +20,11 @@ from soac.trust.evidence import (
     scan_probe,
     spread_of,
 )
-from soac.trust.observability import TimeObservability, scene_structure
+from soac.calib.progress import StopCallback
+from soac.calib.scan_match import partner_frames
+from soac.calibration import pose_difference
+from soac.log.observability import TimeObservability, scene_structure
+from soac.log.schema import SensorPose
 from soac.trust.restarts import Restarts, restart_spread
 from soac.trust.schema import ReferenceDraws, Residual, SensorQuality, Spread, worst
 from soac.trust.verdict import Tolerance, against_unreliable, combine, judge, probe_spread
@@ -133,7 +133,7 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
 
     Where the estimate is the mean of the polish's ends over reference NeRF draws and the
     polish kept the optimum of the quality probe summed over the kept draws' NeRFs
-    (:mod:`soac.trust.drawn`), that step's size. A probe through one NeRF measures how far
+    (:mod:`soac.calib.drawn_probe`), that step's size. A probe through one NeRF measures how far
     that draw's end lies from what its probe prefers, about that draw's deviation from the
     mean, which the draws' standard error already counts at the mean's size: through the
     run's NeRF alone, on the trust bench's good seeds 5 and 6 (AMD EPYC, 2026-12-21), it

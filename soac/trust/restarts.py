@@ -1,6 +1,6 @@
 """Restarts: does the registration loss localise a camera's estimate at the metre scale?
 
-The probe's curvature (:mod:`soac.trust.evidence`) describes the minimum the estimate sits
+The probe's curvature (:mod:`soac.calib.probes`) describes the minimum the estimate sits
 in, not whether it is the right one: on `soac bench --trust` cameras 76-316 cm and 8-32°
 off had 3σ of 3-4 m in translation but 6-20° in rotation, and a side camera 47 cm and 56 ms
 off, 3σ of 84 ms. So, once trained, each non-reference camera is registered again, the

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from soac.calib import calibrate
 from soac.calib.config import CalibConfig
 from soac.calibration import calibration_from
 from soac.evaluate import SensorError, calibration_errors
 from soac.log import DriveLog
+from soac.pipeline import calibrate
 from soac.synth import SynthConfig
 from tests.calib.conftest import tiny_config
 from tests.helpers import perturbed_synthetic_log

@@ -11,6 +11,7 @@ import roma
 import torch
 
 from soac.calib.config import ConfigError, make_config
+from soac.calib.drawn_probe import summed_probe_step
 from soac.calib.draws import (
     DrawInputs,
     End,
@@ -25,7 +26,6 @@ from soac.calib.polish import POLISH_SEED_OFFSET, centre_by_loss, polish
 from soac.calib.soac_method import SoacCalibrator
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
-from soac.trust.drawn import summed_probe_step
 from tests.calib.conftest import tiny_config
 
 LIDAR = "lidar_top"
@@ -239,7 +239,7 @@ def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draw
     small_log: DriveLog, trained: dict[str, object]
 ) -> None:
     # What the assessment reports as the distance to the probe's optimum: measured from
-    # the mean of the ends, through every kept draw's NeRF at once (soac/trust/drawn.py).
+    # the mean of the ends, through every kept draw's NeRF at once (soac/calib/drawn_probe.py).
     cal = _at(small_log, trained, polish_reference_draws=2, quality=True)
     assert polish(cal)
     _, nerfs = _ends_and_nerfs(small_log, trained, 2, polish_reference_draws=1)

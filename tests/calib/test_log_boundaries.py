@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from soac.calib.api import calibrate
 from soac.calib.trainer import NothingToCalibrateError
 from soac.log import LogWriter, Manifest, TrajectorySamples, read_log
+from soac.pipeline import calibrate
 from tests.calib.conftest import tiny_config
 from tests.helpers import T0, H, W, manifest_dict
 

@@ -8,12 +8,13 @@ from typing import Any
 import pytest
 import torch
 
-from soac.calib import CalibrationStopped, calibrate
+from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.moisst import MoisstCalibrator
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
+from soac.pipeline import calibrate
 from tests.calib.conftest import tiny_config
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from soac.convert.kitti360 import convert_kitti360
-from soac.geometry.se3 import pose_to_matrix
 from soac.log import read_log
+from soac.log.poses import pose_to_matrix
 from soac.log.validate import validate_log
 from tests.real_data import KITTI360, KITTI360_FRAMES, KITTI360_SEQUENCE, require
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -21,12 +22,48 @@ def _hadolint() -> str | None:
 
 def test_there_are_api_and_worker_images() -> None:
     assert [p.name for p in DOCKERFILES] == ["api.Dockerfile", "worker.Dockerfile"]
-    base = next(
-        line
-        for line in (DOCKER / "worker.Dockerfile").read_text().splitlines()
-        if line.startswith("FROM ")
-    )
-    assert "cuda" in base, base
+
+
+def _torch_pin(lock: Path) -> str:
+    pins = [line for line in lock.read_text().splitlines() if line.startswith("torch==")]
+    assert len(pins) == 1, f"{lock.name}: {pins}"
+    return pins[0].removeprefix("torch==")
+
+
+def test_one_torch_version_everywhere() -> None:
+    """The images and `make setup` install from the lock files, which pin one torch, the
+    release pyproject.toml's range starts at."""
+    root = DOCKER.parent
+    runtime = _torch_pin(root / "requirements.lock")
+    dev = _torch_pin(root / "requirements-dev.lock")
+    assert runtime == dev
+    assert f'"torch>={".".join(runtime.split(".")[:2])},<' in (root / "pyproject.toml").read_text()
+    for dockerfile in DOCKERFILES:
+        text = dockerfile.read_text()
+        assert "-r requirements.lock" in text, dockerfile.name
+        assert not re.search(r"torch==\d", text) and "pytorch/pytorch" not in text, dockerfile.name
+    # The API never trains: PyTorch's CPU index; the worker: PyPI's CUDA build.
+    assert "download.pytorch.org/whl/cpu" in (DOCKER / "api.Dockerfile").read_text()
+    assert "download.pytorch.org" not in (DOCKER / "worker.Dockerfile").read_text()
+    makefile = (root / "Makefile").read_text()
+    assert "LOCK   := requirements-dev.lock" in makefile and "-r $(LOCK)" in makefile
+    assert not re.search(r"torch==\d", makefile), "the Makefile names a torch version"
+
+
+def test_dev_lock_holds_every_runtime_package() -> None:
+    root = DOCKER.parent
+
+    def pins(lock: str) -> dict[str, str]:
+        out = {}
+        for line in (root / lock).read_text().splitlines():
+            if line and not line.startswith("#"):
+                name, version = line.split("==")
+                out[name.lower().replace("_", "-")] = version
+        return out
+
+    runtime, dev = pins("requirements.lock"), pins("requirements-dev.lock")
+    assert runtime, "requirements.lock is empty"
+    assert {k: dev.get(k) for k in runtime} == runtime
 
 
 @pytest.mark.parametrize("dockerfile", DOCKERFILES, ids=lambda p: p.name)

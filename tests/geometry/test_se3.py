@@ -10,13 +10,10 @@ from soac.geometry.camera import Pinhole
 from soac.geometry.se3 import (
     invert,
     make_transform,
-    matrix_to_pose,
-    pose_to_matrix,
     quat_to_rotmat,
     rotmat_to_quat,
     transform_points,
 )
-from soac.log.schema import SensorPose
 
 
 def test_quaternion_is_w_first() -> None:
@@ -41,19 +38,6 @@ def test_invert_and_transform_points() -> None:
     assert torch.allclose(eye, torch.eye(4, dtype=torch.float64).expand(5, 4, 4), atol=1e-12)
     p = torch.randn(5, 3, dtype=torch.float64)
     assert torch.allclose(transform_points(invert(T), transform_points(T, p)), p, atol=1e-12)
-
-
-def test_pose_matrix_round_trip() -> None:
-    pose = SensorPose(
-        translation=[0.1, -0.2, 0.3], rotation=[0.5, 0.5, -0.5, 0.5], time_offset_s=0.012
-    )
-    T = pose_to_matrix(pose)
-    # The spec's example result gives this quaternion with this matrix.
-    expected = torch.tensor([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=torch.float64)
-    assert torch.allclose(T[:3, :3], expected, atol=1e-12)
-    back = matrix_to_pose(T, pose.time_offset_s)
-    assert back.translation == pytest.approx(pose.translation)
-    assert back.rotation == pytest.approx(pose.rotation)
 
 
 def test_make_transform_checks_shapes() -> None:

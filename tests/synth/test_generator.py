@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from soac.calibration import Calibration
-from soac.geometry.camera import Pinhole
-from soac.geometry.se3 import pose_to_matrix
 from soac.log import DriveLog, read_log, validate_log
+from soac.log.poses import pinhole, pose_to_matrix
 from soac.perturb import perturb_manifest
 from soac.preview import project_lidar
 from soac.summary import summarize
@@ -35,7 +34,7 @@ def _depth_agreement(
     traj = log.trajectory
     t_cam = traj.time_s(log.frames[cam_id][k].t_us) + gt[cam_id].time_offset_s
     T_world_cam = traj(t_cam) @ pose_to_matrix(gt[cam_id])
-    cam = Pinhole.from_sensor(log.camera(cam_id))
+    cam = pinhole(log.camera(cam_id))
     # The scene clock starts at the first reference frame's capture.
     t_scene = float(t_cam - traj.time_s(log.frames[log.reference][0].t_us))
     depth = render_depth(synth.scene, t_scene, T_world_cam, cam)
@@ -51,7 +50,7 @@ def _depth_agreement(
 def _intensity_correlation(log: DriveLog, calib: Calibration, cam_id: str, k: int) -> float:
     """Correlation of LiDAR intensity (surface albedo) with image brightness under it."""
     proj = project_lidar(log, calib, cam_id, k)
-    cam = Pinhole.from_sensor(log.camera(cam_id))
+    cam = pinhole(log.camera(cam_id))
     img = log.load_image(cam_id, k).astype(np.float64).mean(axis=2)
     u = np.round(proj.uv[:, 0]).astype(int).clip(0, cam.width - 1)
     v = np.round(proj.uv[:, 1]).astype(int).clip(0, cam.height - 1)

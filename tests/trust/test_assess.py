@@ -8,11 +8,11 @@ import math
 
 import pytest
 
-from soac.calib import calibrate
 from soac.calib.hop import Hop
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from soac.log.schema import CalibrationResult
+from soac.pipeline import calibrate
 from soac.trust.assess import assess
 from soac.trust.schema import SensorQuality
 from tests.calib.conftest import tiny_config

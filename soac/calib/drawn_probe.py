@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from soac.calib.dataset import sample_patches
-from soac.trust.evidence import Probe, camera_probe, optimum_step
+from soac.calib.probes import Probe, camera_probe, optimum_step
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator

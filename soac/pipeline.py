@@ -1,4 +1,8 @@
-"""``soac.calibrate()``: the one call the CLI and the workers make."""
+"""``soac.calibrate()``: the one call the CLI, the benches and the workers make.
+
+It sits above the optimizer (:mod:`soac.calib`) and the assessment (:mod:`soac.trust`) and runs
+them in order: the calibration, then, with ``config.quality``, the assessment of its result.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import build_result
 from soac.log.drivelog import DriveLog
 from soac.log.schema import CalibrationResult, SensorPose
+from soac.trust.assess import assess
 
 
 def calibrate(
@@ -48,8 +53,6 @@ def calibrate(
             progress(calibrator.progress_event(phase, time.perf_counter() - start, message))
 
     if config.quality:
-        from soac.trust.assess import assess
-
         # The assessment's restarts take a minute or two on a CPU; say what is going on.
         emit("assess", "checking the result: probes and restarts")
         quality, trust = assess(calibrator, should_stop)

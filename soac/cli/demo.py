@@ -4,7 +4,7 @@ Starts ``soac serve`` (private Redis, API, one worker), makes an API key, upload
 drive log, starts a job, follows its progress, prints the per-sensor result with its error
 against the log's ground truth, saves result and previews, and stops everything.
 
-    python -m service.demo LOG --out DIR [--preset cpu]
+    python -m soac.cli.demo LOG --out DIR [--preset cpu]
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from soac.log import read_log
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m service.demo")
+    ap = argparse.ArgumentParser(prog="python -m soac.cli.demo")
     ap.add_argument("log", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--preset", default="cpu", choices=("paper", "cpu", "gpu"))

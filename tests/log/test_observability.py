@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from soac.log import DriveLog
-from soac.trust.observability import (
+from soac.log.observability import (
     FAR_RANGE_M,
     MIN_TIME_SIGNATURE_MPS,
     scene_structure,

@@ -39,8 +39,9 @@ from soac.calib.scan_match import (
     point_to_plane,
 )
 from soac.calib.visibility import VisibilityGrid
-from soac.geometry.se3 import make_transform, pose_to_matrix, rotmat_to_rotvec, rotvec_to_rotmat
+from soac.geometry.se3 import make_transform, rotmat_to_rotvec, rotvec_to_rotmat
 from soac.geometry.trajectory import TrajectoryCoverageError
+from soac.log.poses import pose_to_matrix
 from soac.log.schema import SensorPose
 from soac.nerf import losses
 from soac.nerf.renderer import RenderOutput, VolumeRenderer, surface_width

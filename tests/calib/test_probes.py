@@ -6,10 +6,7 @@ from collections.abc import Callable
 import torch
 
 from soac.calib.params import CalibrationModel
-from soac.geometry.se3 import pose_to_matrix
-from soac.geometry.trajectory import Trajectory
-from soac.log import DriveLog
-from soac.trust.evidence import (
+from soac.calib.probes import (
     STEP_HALVINGS,
     Probe,
     delta_to,
@@ -18,6 +15,9 @@ from soac.trust.evidence import (
     perturbed_poses,
     spread_of,
 )
+from soac.geometry.trajectory import Trajectory
+from soac.log import DriveLog
+from soac.log.poses import pose_to_matrix
 
 
 def linear_probe(

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from soac.geometry.se3 import pose_to_matrix, rotmat_to_rotvec
+from soac.geometry.se3 import rotmat_to_rotvec
 from soac.geometry.trajectory import Trajectory
 from soac.log.drivelog import DriveLog
+from soac.log.poses import pose_to_matrix
 from soac.log.schema import SensorPose
 
 SCENE_DEPTH_M = 10.0
