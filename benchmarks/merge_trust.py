@@ -1,8 +1,8 @@
 """One trust table from the runs of several ``soac bench --trust`` outputs.
 
 The trust bench skips runs whose result files are in its output folder, so a table grows
-by running more seeds into the same folder; when the earlier runs' folder is gone (a new
-session's machine) but their ``trust.json`` was kept, this puts the runs of each
+by running more seeds into the same folder; when the earlier runs' folder is gone (another
+machine's) but their ``trust.json`` was kept, this puts the runs of each
 ``trust.json`` given into one table and one summary, as the bench would have written them
 had every run been in one folder. The same scenario and seed in two files is refused:
 which of the two runs counts would otherwise be silent.

@@ -31,8 +31,7 @@ class ServiceSettings(BaseSettings):
     worker_threads: int | None = Field(None, ge=1)
     """CPU threads of torch in each job's work horse (its ``OMP_NUM_THREADS``). Unset, a
     lone worker's horse takes every core, and ``soac serve`` gives each of several CPU
-    workers its share: two horses each on every core wait on each other's threads (a tiny
-    job's step 6.5 times slower in the tests, 2026-12-21)."""
+    workers its share: two horses each on every core wait on each other's threads."""
     max_upload_bytes: int = Field(8 << 30, gt=0)
     """Largest drive-log archive accepted; a bigger upload is refused with 413."""
     max_unpacked_bytes: int = Field(32 << 30, gt=0)

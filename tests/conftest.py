@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import write_tiny_log
+from soac.log import DriveLog
+from soac.synth import SynthConfig
+from tests.helpers import perturbed_synthetic_log, write_tiny_log
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -40,3 +42,22 @@ def redis_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     server = RedisServer(tmp_path_factory.mktemp("redis")).start()
     yield server.url
     server.stop()
+
+
+# Small perturbed synthetic logs shared by the optimizer, probe, observability and trust tests.
+def _log(tmp_path_factory: pytest.TempPathFactory, motion: str) -> DriveLog:
+    root = tmp_path_factory.mktemp(f"trust-{motion}")
+    cfg = SynthConfig(frames=6, width=64, height=40, supersample=1, seed=3, motion=motion)
+    return perturbed_synthetic_log(root, cfg, seed=1)
+
+
+@pytest.fixture(scope="session")
+def curve_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    """3 cameras + LiDAR on a weaving drive with speed changes, priors perturbed."""
+    return _log(tmp_path_factory, "curve")
+
+
+@pytest.fixture(scope="session")
+def straight_log(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
+    """The same rig on a straight line at constant speed, priors perturbed."""
+    return _log(tmp_path_factory, "straight")

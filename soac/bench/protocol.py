@@ -34,7 +34,7 @@ class BenchSpec:
     """Config fields set on top of ``preset`` for every method and seed."""
     first_seed: int = 0
     """The seeds are ``first_seed`` to ``first_seed + seeds - 1``: a bench split across
-    machines or sessions perturbs each seed exactly as the whole one would."""
+    machines or commands perturbs each seed exactly as the whole one would."""
     jobs: int = 1
     """Runs at once, each in its own process with ``cpu_count // jobs`` torch threads; the
     runs are independent, so their estimates are those of one run at a time."""

@@ -159,7 +159,7 @@ def run_trust(
 ) -> dict[str, Any]:
     """Every scenario (or those in ``only``) on ``seeds`` seeds from ``first_seed``, the
     ``good`` scenario on ``good_seeds`` seeds from there where that is given; a run whose
-    result file is there is read, not run again. ``first_seed`` lets a later session add
+    result file is there is read, not run again. ``first_seed`` lets a later command add
     good seeds to a table without running the earlier ones again.
 
     The rule that runs within :data:`GOOD` should be ``ok`` needs such runs to count: on

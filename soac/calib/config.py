@@ -68,16 +68,9 @@ class CalibConfig(BaseModel):
     coarse_to_fine_epochs: tuple[float, float] | None = None
     """``(start, end)`` epochs over which the radiance fields' encoding levels join one by
     one, coarsest first (BARF's coarse-to-fine, Lin et al. 2021); until ``start`` only the
-    coarsest level is on. ``None`` keeps every level on from the start (the paper).
-    Registered against fine detail, a camera whose prior is far off can stop behind a
-    barrier between it and the truth; a smooth field has none. On the bench log (cpu
-    preset, one thread) the front-left camera, which stops about 1 m off on seeds 3 and 4
-    (against the reference NeRF at the end of seed 4, its photometric loss along the
-    reference's x axis, all else at the truth, is 0.011 at the truth, 0.044 at +0.8 m and
-    0.030 at +1.2 m: a second minimum behind a barrier), came to 12.6 and 12.0 cm with
-    ``(1, 4)`` and 3 levels at first; but on seeds 0 and 1 the cameras ended at 6.7-14.8
-    cm (without it 1.5-9.2 cm) and seed 1's LiDAR 65 cm off in height, so no preset turns
-    it on."""
+    coarsest level is on. ``None`` keeps every level on from the start (the paper). A smooth
+    field has no barrier between a far prior and the truth, but on the bench it made the
+    other seeds worse (docs/optimizer.md), so no preset turns it on."""
     coarse_to_fine_levels: int = Field(1, ge=1)
     """Levels on (coarsest first) until ``coarse_to_fine_epochs`` starts; more than
     ``resolutions`` has means all of them (a preset's value then fits smaller fields)."""
@@ -221,7 +214,7 @@ class CalibConfig(BaseModel):
     sets where the polish ends. Each draw costs one NeRF's training and one polish."""
     polish_outlier_deg: float = Field(1.0, gt=0)
     """An end whose rotation lies this far from the central one of the draws' ends is left
-    out of their mean: it settled in another minimum (bench seed 3's, 4.9° off). The
+    out of their mean: it settled in another minimum. The
     central end is their medoid, or, where the medoid leaves one out, the end of lowest
     registration loss over every draw's NeRF (``soac.calib.polish.centre_by_loss``)."""
     polish_outlier_cm: float = Field(20.0, gt=0)
@@ -258,13 +251,8 @@ class CalibConfig(BaseModel):
     quality_patches: int = Field(1024, ge=4)
     """Patches per camera in the quality probes. More shrink the probe's spread and its
     optimum's offset, but not towards the error of a sensor settled in a wrong minimum:
-    that is what the restarts are for. With 96 patches and 2,048 LiDAR rays (the default
-    until 2026-12-17) the probe's spread alone was 4-7 cm on every sensor of the trust
-    bench's good runs, so no sensor could be `ok` at a 10 cm tolerance. On `soac bench
-    --trust` (cpu preset, 12 runs reassessed) 1024 and 16,384 left every bad run flagged
-    and made 2 of the 4 good and nearly-right runs `ok` on every sensor; a camera among
-    unmasked moving cars, 6.5 cm off, was then `ok` at 1σ 1.4 cm (README, "Can the result
-    be trusted?"). Before the restarts the same sizes made a side camera 52.7 cm off `ok`."""
+    that is what the restarts are for. With 96 patches the probe's spread alone was 4-7 cm,
+    too wide for any sensor to be ``ok`` at a 10 cm tolerance (docs/trust.md)."""
     quality_lidar_rays: int = Field(16384, ge=32)
     """Rays per LiDAR in the quality probes (see ``quality_patches``)."""
     quality_restart_distances_m: tuple[float, ...] = (0.5, 1.0)
@@ -364,16 +352,12 @@ ASSESSMENT_FIELDS = (
 """Fields read only after training, by :func:`soac.trust.assess.assess`."""
 
 
-# Sized for a 2-core machine; the gpu preset takes its LiDAR handling.
+# Sized for two CPU cores; each departure from the paper and the evidence for it is in
+# docs/optimizer.md ("Departures from the paper").
 _CPU_PRESET: dict[str, Any] = {
-    # Bench seeds 0 and 1 (one thread each): after 12 epochs the cameras' translation was
-    # still falling along the reference camera's z by 2-4 cm an epoch (front-left 10.1 and
-    # 14.0 cm, front-right 5.3 and 3.6 cm at the end); after 18, 1.2 / 4.9 and 4.5 / 3.0 cm.
-    # A run, its assessment included, took 547-667 s alone on two AMD EPYC cores (the
-    # draws trained beside it, the idle NeRFs untrained; bench, 2026-12-17).
+    # 12 epochs left the cameras' translation still falling by 2-4 cm an epoch.
     "epochs": 18,
-    # 80 steps an epoch brought every bench median under 3.3 cm, but the front-left camera
-    # settled a metre off in a second minimum in 3 of 7 runs (README, "Tried and not kept").
+    # More steps an epoch put the front-left camera in a second minimum more often.
     "steps_per_epoch": 60,
     "patch_size": 4,
     "patches_per_camera": 48,
@@ -381,15 +365,8 @@ _CPU_PRESET: dict[str, Any] = {
     "lr_field": 3e-2,
     "warmup_epochs": 1,
     "proposal_warmup_steps": 100,
-    # What the registration sees is the NeRFs' sharpness. One camera's NeRF at the
-    # ground truth, 720 steps on the bench log, held-out PSNR: 19.9 dB with levels 64 to
-    # 256 and a 30 m margin (the inner box then fills half of each plane: 72 cm cells);
-    # 21.0 dB with a 15 m margin, 22.9 dB adding levels 32 and 512 (at 1.27x the
-    # time), 27.2 dB at half the image size (the pixel it fits is 2x2 of the log's;
-    # rotation still resolves to 0.6° per pixel before sub-pixel fitting).
-    # Taken from the log: 2 on the bench log (focal length 191 px, where the figures above
-    # were measured at 2), 6 on KITTI-360's 552 px (the paper uses 4, Tab. 9: 4 and 8 give
-    # 0.2° / 4.6 cm and 0.4° / 12.3 cm there).
+    # Registration reads the NeRFs' sharpness: a smaller image and finer levels give a
+    # sharper field in the same steps. The scale comes from the log (soac/calib/budget.py).
     "downscale": None,
     "focal_px": 100.0,
     "box_margin_m": (15.0, 15.0, 8.0),
@@ -399,91 +376,32 @@ _CPU_PRESET: dict[str, Any] = {
     "proposal_resolutions": ((32, 64), (64, 128)),
     "proposal_samples": (48, 24),
     "fine_samples": 16,
-    # Each Adam step moves a parameter by about the learning rate, so 720 steps at the
-    # paper's 1e-3 cannot carry a 0.5 m or 100 ms correction. Over 5 seeds, 8e-3 beat 4e-3
-    # (3 seeds) and 1.5e-2 (which let some sensors run away) on the overall medians.
+    # Adam moves a parameter by about its rate a step: 1e-3 cannot carry 0.5 m or 100 ms
+    # in this preset's steps.
     "lr_calib_start": 8e-3,
     "lr_calib_end": 8e-4,
-    # On seed 0 of the bench (3 cameras + LiDAR, 5° / 0.5 m / 100 ms), translation still
-    # fell steadily at the last epoch at the rotation's rate; three times it converged
-    # further without noise at the end.
     "lr_translation_scale": 3.0,
     "lr_time_scale": 1.5,
-    # A LiDAR 0.5 m / 5° off bends the geometry of every NeRF it teaches, and cameras
-    # registered against those NeRFs follow it (bench seed 1: from 0.75° / 23.5 cm and
-    # 0.07° / 7.8 cm when it joined to 0.22° / 40.6 cm and 0.58° / 24.8 cm); taught only
-    # to NeRFs no camera registers against, it fits its own wrong pose (seed 1: 2.9° /
-    # 170 cm). So it does not teach, and is registered against the cameras' NeRFs by
-    # whether its points fall on their surfaces, through their seen space only. Those
-    # NeRFs, 720 steps at the truth, put a third of a LiDAR ray's weight at its range and
-    # the rest on half-transparent surfaces and behind: their expected depth is 8 to 12 m
-    # off (L1) and has no minimum at the truth (registered by it, the LiDAR walked from
-    # the truth to 10° / 137 cm), while the surface share fell for every 1-3° and 10-30
-    # cm move across the street and in height. Seed 1: LiDAR 8.5° / 87 cm / 100 ms to
-    # 0.4° / 16 cm / 10 ms, the cameras within 0.15° / 2.7 cm.
+    # A LiDAR still off bends every NeRF it teaches, and the cameras follow it; it is
+    # registered by surface share through the reference NeRF, whose expected depth has no
+    # minimum at the truth but whose surfaces do.
     "lidar_teaches": False,
-    # Which NeRFs: at the end of bench seed 0 (18 epochs), the LiDAR's surface miss through
-    # the reference camera's NeRF, along each axis from the truth, was lowest at the truth
-    # (to 4 cm) across the street and in height; through the two other cameras' NeRFs, whose
-    # geometry their own estimates place and their own single views shape, it was lowest
-    # 4-20 cm off (the right camera's pulling 20 cm across the street). Registered through
-    # all three the LiDAR ended 6.2 and 11.0 cm off on seeds 0 and 1; through the
-    # reference's alone, 4.0 and 4.2 cm.
     "lidar_nerfs": "reference",
     "lidar_registration_loss": "surface",
     "lidar_seen_only": True,
-    # Against those NeRFs alone the LiDAR's position along the street stayed where the
-    # prior put it (seeds 0 and 4, one thread: 65 and 47 cm at the end). Its own scans,
-    # asked to agree with each other, fix it and its time offset; the NeRFs keep its
-    # height, which the scans cannot see on a flat road. Weight 1: 6.0 / 6.6 cm; 3: 6.1 /
-    # 6.7 cm; 10: 2.7 / 8.5 cm and 0.03° / 0.01°; 30: the height, left to the NeRFs among
-    # the scans' noise, was still 34 cm off on seed 0 (all measured with 12 epochs and
-    # every camera's NeRF).
+    # Its own scans fix the LiDAR along the street and in time, which the NeRFs do not.
     "w_lidar_scan": 10.0,
-    # The scans cannot see the LiDAR's height and the NeRF surfaces' basin in it is narrow:
-    # on a 2-core Intel Xeon, bench seed 0's LiDAR ended the training 47 cm above the
-    # truth. Searched along the turn axis against the final reference NeRF and its two
-    # draws, combined, seeds 0-4 went from 47.15 / 9.08 / 3.05 / 4.83 / 4.24 cm to 3.80 /
-    # 2.52 / 2.54 / 2.67 / 3.30 cm. Searched over the loss summed over five draws rather
-    # than averaged from each draw's minimum (2026-12-21, AMD EPYC; soac/calib/
-    # lidar_height.py): seed 1's draws' standard error 4.1 to 1.9 cm in a study of its curves.
+    # The scans cannot see height on a level drive, and the NeRFs' basin in it is narrow.
     "polish_lidar_height_m": 0.75,
-    # The front diagonals' NeRFs are registered against by no camera (they share no view)
-    # and by no LiDAR (the reference's alone, above): not trained.
+    # With three cameras no sensor registers against the diagonals' NeRFs.
     "train_idle_nerfs": False,
     "visibility_resolution": 32,
-    # The front-left camera settled about 1 m off on bench seeds 3 and 4 (77 and 113 cm),
-    # in a second photometric minimum. Hopping after epoch 7, seed 4's found a start 1 m
-    # along -x ending with a fifth less loss (0.0287 to 0.0227) and ended 2.5 cm off;
-    # seed 3's, 18° off as well, found none; no other seed's camera hopped. (All with 12
-    # epochs. With 18, seed 4's camera hopped 110 cm after epoch 11, loss 0.0314 to
-    # 0.0202, and ended the training 1.6 cm off; no other camera of the five seeds hopped.
-    # A hop at the last epoch, before the polish, found nothing on seeds 0 and 3, seed 3's
-    # camera then 4.6° / 56 cm off: 58 s for nothing.)
-    # 7 of 12 epochs (now after 11 of 18): the NeRFs are sharp, and a third of the run
-    # remains to settle after a hop.
+    # A camera can settle in a second minimum about a metre from the truth.
     "hop_fraction": 7 / 12,
-    # The cameras trail NeRFs that every step changes, and the front-left camera of bench
-    # seed 3 ended in a second minimum (4.6° / 56 cm) that the hop did not leave. 400 steps
-    # against the frozen final NeRFs, the learning rate falling from the run's first to its
-    # last (five seeds, the same training): front-left 8.2 / 4.9 / 6.8 / 55.7 / 1.6 cm to
-    # 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm (seed 3's at 0.12°), front-right 7.0 / 3.2 / 0.7 / 4.3
-    # / 2.2 cm to 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm.
+    # The cameras trail NeRFs that every step changes; against the frozen ones they settle.
     "polish_steps": 400,
-    # The same five trained runs polished with DSSIM at 0.5 instead of the run's 0.1:
-    # front-left 9.4 / 4.6 / 5.7 / 8.9 / 3.7 cm to 8.3 / 4.2 / 5.1 / 8.2 / 4.4 cm,
-    # front-right 4.0 / 3.3 / 1.0 / 3.9 / 0.8 cm to 3.8 / 3.1 / 1.3 / 4.0 / 0.7 cm. Over
-    # 8 x 8 patches, or at 1.0 for 800 steps, the front-left camera of seed 2 or 3 fared worse.
-    # Neither a lower last rate for the polish, averaging its last steps, more patches in
-    # it, nor a refinement on 4x the patches after it helped (README, "Tried and not kept").
     "polish_w_dssim": 0.5,
-    # Polished against one reference NeRF, the front-left camera's end was mostly the draw
-    # of that NeRF (1.1-10.5 cm over redraws of the same five trained runs; README). Five
-    # rather than three (2026-12-20, Intel Xeon, the five bench seeds each polished against
-    # its run's NeRF and four draws, the ends combined as the polish combines them): the
-    # front-left camera's median 5.13 to 4.36 cm, the front-right's 2.97 to 1.77 cm, the
-    # LiDAR's 2.45 to 2.16 cm; the front-left ends lay -7.4 to +7.4 cm along the reference
-    # camera's z (seed 3's in a second minimum aside), and their mean cancels part of it.
+    # Against one NeRF a camera's end is mostly that NeRF's draw; five average it out.
     "polish_reference_draws": 5,
 }
 
@@ -498,10 +416,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lidar_rays": 4096,
         "lr_calib_start": 2e-3,
         "lr_calib_end": 2e-4,
-        # What the cpu preset measured about the LiDAR is about the scene, not the batch:
-        # depth from a wrong extrinsic bends the NeRFs the cameras register against, their
-        # expected depth has no minimum at the truth, and a street looks the same shifted
-        # along itself, and the scans cannot see its height. Not yet measured on a GPU.
+        # The cpu preset's LiDAR handling answers the scene, not the batch size
+        # (docs/optimizer.md). Not yet measured on a GPU.
         **{k: v for k, v in _CPU_PRESET.items() if k.startswith("lidar_") and k != "lidar_rays"},
         "w_lidar_scan": _CPU_PRESET["w_lidar_scan"],
         "polish_lidar_height_m": _CPU_PRESET["polish_lidar_height_m"],

@@ -1,16 +1,12 @@
 """The quality probe's optimum over the reference NeRF draws a camera was polished against.
 
 Where a camera's estimate is the mean of its polish's ends against several draws of the
-reference NeRF (:mod:`soac.calib.draws`), a probe through one of them, the run's own,
-measures how far that draw's end lies from what that NeRF's probe prefers, not how far the
-mean lies from what the draws prefer together. On the trust bench's good seed 6 (AMD EPYC,
-2026-12-21) the front-left camera's end against the run's NeRF lay 7.4 cm from the mean,
-and the probe's optimum through that NeRF 7.4 cm from that end, with the mean 0.6 cm off
-the truth: the one NeRF's probe measured that draw's deviation, which the draws' standard
-error already counts at the mean's size. So the offset is measured as the estimate was
-made: the Gauss-Newton step of the probe's photometric residuals summed over the kept
-draws' NeRFs, from the mean (0.5 cm there). Computed at the end of the polish, the one
-time every draw's NeRF is at hand.
+reference NeRF (:mod:`soac.calib.draws`), a probe through one of them, the run's own, measures
+how far that draw's end lies from what that NeRF prefers, not how far the mean lies from what
+the draws prefer together; the draws' standard error already counts the first. So the offset
+is measured as the estimate was made: the Gauss-Newton step of the probe's photometric
+residuals summed over the kept draws' NeRFs, from the mean. Computed at the end of the polish,
+the one time every draw's NeRF is at hand.
 """
 
 from __future__ import annotations

@@ -1,24 +1,18 @@
 """Reference NeRF draws: the polish repeated against fresh reference NeRFs, its ends combined.
 
 Where every other camera registers against the reference camera's NeRF alone (the ``cpu``
-preset), that NeRF learns from the reference images alone, and the polish's end is set by
-the draw of that one NeRF: on the five bench seeds (Intel machine, 2026-12-17), the same
-state before the polish, polished against reference NeRFs trained on the same images by the
-same schedule from other torch seeds, left the front-left camera 1.1 to 10.5 cm off, the
-run's own NeRFs 4.2 to 8.3 cm, while the front-right camera stayed within 0.7-4.8 cm.
-Averaging each seed's three ends as vectors would have left it 2.0-6.5 cm off, but for one
-end that fell into a second minimum (4.9°, 44 cm). So each draw is a fresh NeRF, every
-camera that registers against the reference is polished against it from the same start,
-an end far from the others (in rotation or translation) is left out, and the rest are
-averaged: rotation by the projection of the mean rotation matrix onto SO(3), translation and
-time offset arithmetically. Their spread is what the draw of the NeRF leaves uncertain.
+preset), the polish's end is mostly set by the draw of that one NeRF. So each draw is a fresh
+NeRF trained on the reference images, every camera that registers against the reference is
+polished against it from the same start, an end far from the others (in rotation or
+translation) is left out, and the rest are averaged: rotation by the projection of the mean
+rotation matrix onto SO(3), translation and time offset arithmetically. Their spread is what
+the draw of the NeRF leaves uncertain.
 
-Far from the others means nearest the medoid only while most draws find the right minimum.
-Where the training ends in a second minimum, most polishes can stay in it and one leave it
-(bench seed 3, Intel Xeon, 2026-12-20: 8.5 cm against the run's NeRF, 74.5 and 69.1 cm
-against the fresh draws). So where the medoid leaves an end out, the polish takes as the
-centre the end whose registration loss, averaged over every draw's NeRF, is lowest
-(:func:`soac.calib.polish.centre_by_loss`).
+Far from the others means far from the medoid only while most draws find the right minimum.
+Where the training ends in a second minimum, most polishes can stay in it and one leave it; so
+where the medoid leaves an end out, the centre is the end whose registration loss, averaged
+over every draw's NeRF, is lowest (:func:`soac.calib.polish.centre_by_loss`). Evidence:
+docs/optimizer.md ("Cameras").
 """
 
 from __future__ import annotations

@@ -1,18 +1,16 @@
 """Basin hopping for cameras: is there a clearly better registration minimum a metre away?
 
-A camera registered photometrically against another camera's NeRF (Eq. 4, 6) descends into
+A camera registered photometrically against another camera's NeRF (Eq. 4, 5) descends into
 the minimum nearest its prior. Where the view they share has little parallax or repeats
-itself, a second minimum sits about a metre away behind a barrier (bench seed 4, front-left
-camera against the reference NeRF, everything else at the truth: loss 0.011 at the truth,
-0.044 at +0.8 m, 0.030 at +1.2 m along the reference camera's x), and a prior 0.5 m off per
+itself, a second minimum sits about a metre away behind a barrier, and a prior 0.5 m off per
 axis can fall on its side. Once the NeRFs are trained, each camera is registered again from
 starts a set distance from its estimate along the reference camera's horizontal axes, the
-fields frozen; a start that ends with a clearly lower loss on fixed probe patches replaces
-the estimate, and training continues from there.
+fields frozen; a start that ends with a clearly lower loss on fixed probe patches replaces the
+estimate, and training continues from there.
 
-Its patches come from its own generator and the torch generators' states (CPU, and CUDA
-where the run is on it) are restored after it, so a hop that finds nothing leaves the run
-exactly as it would have been without it.
+Its patches come from its own generator and the torch generators' states (CPU, and CUDA where
+the run is on it) are restored after it, so a hop that finds nothing leaves the run exactly as
+it would have been without it.
 """
 
 from __future__ import annotations

@@ -2,24 +2,15 @@
 
 On a drive in a plane the scan-to-scan consistency (:mod:`soac.calib.scan_match`) does not
 constrain a LiDAR's translation along the axis the vehicle turns about (hand-eye
-calibration's unobservable direction): its height. Only the NeRF surfaces do, and their
-basin is narrow. At the end of bench seed 0 (cpu preset, a 2-core Intel Xeon), the
-LiDAR sat 47 cm above the truth; along that axis its surface miss through the reference
-NeRF, on fixed rays, had its lowest value 2-3 cm from the truth (0.839) and a second,
-shallow minimum 37 cm above (0.855) behind a rise at 22 cm (0.857), while the scan term
-fell by 0.03 over the same 80 cm towards the wrong side. Descending the sum stays where it
-is. So the polish searches that axis alone, by the NeRF terms alone: every
-:data:`COARSE_STEP_M` over the span, then every :data:`FINE_STEP_M` around the best.
+calibration's unobservable direction): its height. Only the NeRF surfaces do, and their basin
+is narrow, with shallow second minima that descending the summed loss does not leave. So the
+polish searches that axis alone, by the NeRF terms alone: every :data:`COARSE_STEP_M` over the
+span, then every :data:`FINE_STEP_M` around the best.
 
-Where the polish draws the reference NeRF more than once (:mod:`soac.calib.draws`), the
-height is searched once over the loss summed over the draws (:func:`search_height_over`)
-rather than averaged from each draw's own search: the draws are not alike. Bench seed 1
-(AMD EPYC, 2026-12-21), five draws of the reference NeRF, the loss along the axis on the
-search's rays: four draws had a basin 10-19 % deep, lowest 6.0 cm below to 0.9 cm above the
-truth; one a basin 3 % deep and 12 cm wide, lowest 19.1 cm above. The mean of the five
-minima lay 2.9 cm above the truth with a standard error of 4.1 cm (the trust bench's good
-seed 1: 2.99 and 4.44 cm); the summed loss's minimum 1.5 cm below, its leave-one-draw-out
-standard error 1.9 cm: a flat draw's loss moves the sum's minimum little.
+Where the polish draws the reference NeRF more than once (:mod:`soac.calib.draws`), the height
+is searched once over the loss summed over the draws (:func:`search_height_over`) rather than
+averaged from each draw's own search: the draws are not alike, and a flat draw's loss moves the
+sum's minimum little. The evidence is in docs/optimizer.md ("LiDAR").
 """
 
 from __future__ import annotations

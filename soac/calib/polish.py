@@ -1,24 +1,16 @@
 """Polishing: the cameras registered once more against the final, frozen NeRFs.
 
-During training every registration step aims at NeRFs that the next step changes, and by
-the last epochs the calibration's learning rate is a tenth of its start: along directions
-where the loss is nearly flat the estimate trails the NeRFs it is registered against. At the
-end of bench seed 0 (cpu preset), everything else at the truth, the front-right camera's
-loss against the final reference NeRF was lowest at the truth of the ±4 cm steps along the
-reference camera's z, while its estimate sat 6.9 cm forward; 400 registration steps with the
-fields frozen took it to 3.5 cm, and 120 from the truth left it within 3 cm. Over the five
-bench seeds the polish took the front-left camera's median from 6.84 to 5.67 cm and one that
-had settled in a second minimum (4.6°, 56 cm) to 0.12° and 8.9 cm: it starts again at the
-run's first learning rate. Weighing DSSIM at 0.5 rather than the run's 0.1
-(``polish_w_dssim``) took that median on to 5.08 cm, the front-right camera's from 3.32 to
-3.05 cm.
+During training every registration step aims at NeRFs that the next step changes, and by the
+last epochs the calibration's learning rate is a tenth of its start: along directions where
+the loss is nearly flat the estimate trails the NeRFs. Registered against the frozen final
+NeRFs, starting again at the run's first learning rate, a camera settles in their minimum and
+can leave a second one. DSSIM weighs more here (``polish_w_dssim``): structure, not the NeRFs'
+blurred colour, places a camera.
 
-What the polish is left with is then mostly the draw of the reference NeRF, the one NeRF
-the cameras register against in the ``cpu`` preset: ``polish_reference_draws`` repeats it
-against fresh ones and combines the ends (:mod:`soac.calib.draws`). Each LiDAR's height,
-which its scans cannot see, is then searched against the same NeRFs
-(:mod:`soac.calib.lidar_height`): once against the run's, and, where there are draws, once
-over the loss summed over all of them, which places it.
+What the polish is left with is then mostly the draw of the reference NeRF:
+``polish_reference_draws`` repeats it against fresh ones and combines the ends
+(:mod:`soac.calib.draws`). Each LiDAR's height, which its scans cannot see, is then searched
+against the same NeRFs (:mod:`soac.calib.lidar_height`). Evidence: docs/optimizer.md.
 """
 
 from __future__ import annotations

@@ -384,12 +384,9 @@ def _best_length(
     the lowest weighted probe loss; zero if none lowers it.
 
     The step is reported as how far the estimate sits from the probe's optimum. On a loss
-    far from quadratic the full step can overshoot the probe's minimum: at the end of bench
-    seed 0 (16,384 rays) the LiDAR's full step through the reference NeRF, 7.4 cm, raised its
-    surface miss (3.4671 to 3.4697); half of it lowered it. Merely lowering the loss is no
-    sign of the minimum either: on a quadratic every length up to twice the optimum's does.
-    Reassessing `soac bench --trust` (cpu preset, 38 sensor-runs) this way shortened 7 steps
-    (the good runs' seed 1 LiDAR from 8.6 to 4.3 cm) and changed no verdict."""
+    far from quadratic the full step can overshoot the probe's minimum, and merely lowering
+    the loss is no sign of the minimum either (on a quadratic every length up to twice the
+    optimum's does), so the length of lowest loss is taken."""
     best_loss = float(r_fit.pow(2).sum())
     best = torch.zeros_like(step)
     delta = torch.zeros(7, dtype=torch.float64, device=step.device)

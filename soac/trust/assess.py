@@ -135,10 +135,7 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
     polish kept the optimum of the quality probe summed over the kept draws' NeRFs
     (:mod:`soac.calib.drawn_probe`), that step's size. A probe through one NeRF measures how far
     that draw's end lies from what its probe prefers, about that draw's deviation from the
-    mean, which the draws' standard error already counts at the mean's size: through the
-    run's NeRF alone, on the trust bench's good seeds 5 and 6 (AMD EPYC, 2026-12-21), it
-    gave 7.4 cm for seed 6's front-left camera, 0.6 cm off the truth, and 3.9 cm for seed
-    5's front-right camera, 1.8 cm off; summed over the draws, 0.5 and 0.2 cm.
+    mean, which the draws' standard error already counts at the mean's size.
 
     Otherwise the distance from where the sensor's registration ended against the NeRFs
     the probe renders through: for a drawn sensor without the summed step (a LiDAR, a

@@ -1,37 +1,21 @@
 """Restarts: does the registration loss localise a camera's estimate at the metre scale?
 
-The probe's curvature (:mod:`soac.calib.probes`) describes the minimum the estimate sits
-in, not whether it is the right one: on `soac bench --trust` cameras 76-316 cm and 8-32°
-off had 3σ of 3-4 m in translation but 6-20° in rotation, and a side camera 47 cm and 56 ms
-off, 3σ of 84 ms. So, once trained, each non-reference camera is registered again, the
-NeRFs frozen, from the basin hop's starts around its estimate
-(:func:`soac.calib.hop.starts`), its learning rates falling from the run's first to its
-last, and each end's loss is compared with the estimate's on the same fixed probe patches.
+The probe's curvature (:mod:`soac.calib.probes`) describes the minimum the estimate sits in,
+not whether it is the right one: cameras metres off can report a small σ. So, once trained,
+each non-reference camera is registered again, the NeRFs frozen, from the basin hop's starts
+around its estimate (:func:`soac.calib.hop.starts`), its learning rates falling from the run's
+first to its last, and each end's loss is compared with the estimate's on the same fixed probe
+patches.
 
 Reading the mean loss over ``n`` patches as a likelihood with the patches as independent
 units, an end whose loss ``L`` satisfies ``n (L - L0) / L0 <= k²`` lies inside the ``k``σ
-region of the estimate's (``k`` = ``quality_restart_sigmas``): a *rival*. Its distance
-``d`` from the estimate then says one standard deviation is at least ``d / k``. A rival
-among the farthest starts means the loss does not rise over that distance at all around
-the estimate: it is *not localised*, and what the data say about its error is no more than
-how far it moved from the prior plus how far the prior may be off.
-
-On the trust bench's first seed (cpu preset) the estimates that were not localised were
-exactly the five cameras that had failed (the 20° / 2 m prior's two, the straight drive's
-two, the side camera), with 7 to 16 rivals each; the eight cameras within 10 cm had 0 to 2
-rivals, none at 1 m, their 1 m ends at 1.28 to 3.2 times the estimate's loss.
-
-The bound ``d / k`` is one standard deviation of the likelihood of the restarts' ``n``
-patches; the rest of the uncertainty (the probe's cluster-robust spread) is that of the
-quality probe's ``quality_patches``. Under the same independence of patches the standard
-deviation shrinks as one over the root of their number, so the rival's bound is stated for
-the quality probe's count: ``d / k`` times ``sqrt(n / quality_patches)``. Left at the
-restarts' count it was 2.3 times the probe's scale (200 against 1,024 patches): on the trust
-bench's good seed 0 (AMD EPYC, 2026-12-20) the front-left camera's one rival, 31 cm away at
-a loss 2.7% above the estimate's (Δχ² 5.5 on its 200 patches; the same relative rise on
-1,024 would be 28), made 10.2 cm of its 1σ 11.2 cm. Whether a rival is one, and so whether
-the estimate is localised, is still decided on the restarts' own patches: a coarser test,
-the one the failures above were caught by.
+region of the estimate's (``k`` = ``quality_restart_sigmas``): a *rival*. Its distance ``d``
+from the estimate says one standard deviation is at least ``d / k``, stated for the quality
+probe's patches as the rest of the uncertainty is: times ``sqrt(n / quality_patches)``. A
+rival among the farthest starts means the loss does not rise over that distance at all: the
+estimate is *not localised*, and what the data say about its error is no more than how far it
+moved from the prior plus how far the prior may be off. Whether an end is a rival is decided
+on the restarts' own patches, the coarser test.
 
 The calibration and the torch generators are as they were afterwards.
 """

@@ -258,7 +258,7 @@ def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draw
             want = summed_probe_step(again, c, nerfs, kept)  # type: ignore[arg-type]
         # These NeRFs are nearly flat (six frames, six training steps): no step length
         # lowers the probe's loss, and the steps are zero. The linear case is in
-        # tests/trust/test_evidence.py, the bench's in the README.
+        # tests/calib/test_probes.py, the bench's in docs/trust.md.
         assert want == pytest.approx(spread.summed_probe_step, abs=1e-5)
     off = _at(small_log, trained, polish_reference_draws=2)
     assert polish(off)
