@@ -59,19 +59,26 @@ def test_calibrate_argument_errors(log_dir: Path, tmp_path: Path, capsys) -> Non
     bad.write_text(json.dumps({"epochs": -1}))
     assert main(["calibrate", str(log_dir), "--config", str(bad)]) == 1
     assert "epochs" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "calibrate",
-                str(log_dir),
-                "--device",
-                "cuda:7",
-                "--config",
-                str(tmp_path / "missing.json"),
-            ]
-        )
-        == 1
+    assert main(["calibrate", str(log_dir), "--config", str(tmp_path / "missing.json")]) == 1
+    assert "missing.json" in capsys.readouterr().err
+
+
+def test_a_cuda_device_without_cuda_is_refused(log_dir: Path, tmp_path: Path, capsys) -> None:
+    """A valid config, so that only the device can end the run; on a machine with CUDA the
+    device index is past any it has."""
+    import torch
+
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps(TINY))
+    out = tmp_path / "result.json"
+    device = f"cuda:{torch.cuda.device_count() + 7}"
+    code = main(
+        ["calibrate", str(log_dir), "--config", str(config), "--device", device, "--out", str(out)]
     )
+    err = capsys.readouterr().err
+    assert code == 1
+    assert device in err or "CUDA" in err, err
+    assert not out.exists()
 
 
 def test_throughput_bench(tmp_path: Path, capsys, monkeypatch) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import math
 import pickle
+import shutil
 import struct
 import zlib
 from pathlib import Path
@@ -124,17 +125,31 @@ def test_at_least_one_camera(tiny_log: Path) -> None:
     _assert_error(tiny_log, "sensors", "at least one camera")
 
 
-def test_at_most_16_sensors(tiny_log: Path) -> None:
-    def change(d: dict[str, Any]) -> None:
-        extra = []
-        for i in range(15):
-            s = dict(d["sensors"][2])
-            s["id"] = f"lidar_{i}"
-            extra.append(s)
-        d["sensors"].extend(extra)
+def _add_lidars(root: Path, n: int) -> None:
+    """``n`` more LiDARs, each a full copy of ``lidar_top``'s folder, so that nothing but
+    their number can be wrong."""
 
-    edit_manifest(tiny_log, change)
-    _assert_error(tiny_log, "sensors")
+    def change(d: dict[str, Any]) -> None:
+        lidar = next(s for s in d["sensors"] if s["id"] == "lidar_top")
+        d["sensors"].extend({**lidar, "id": f"lidar_{i}"} for i in range(n))
+
+    for i in range(n):
+        shutil.copytree(root / "sensors" / "lidar_top", root / "sensors" / f"lidar_{i}")
+    edit_manifest(root, change)
+
+
+def test_sixteen_sensors_are_valid(tiny_log: Path) -> None:
+    _add_lidars(tiny_log, 13)
+    report = validate_log(tiny_log)
+    assert report.ok, [str(p) for p in report.problems]
+    assert report.log is not None and len(report.log.manifest.sensors) == 16
+
+
+def test_at_most_16_sensors(tiny_log: Path) -> None:
+    _add_lidars(tiny_log, 14)
+    report = validate_log(tiny_log)
+    assert [p.where for p in report.errors] == ["sensors"], [str(p) for p in report.errors]
+    assert "16" in report.errors[0].message
 
 
 def test_near_unit_quaternion_is_normalised(tiny_log: Path) -> None:

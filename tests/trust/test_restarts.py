@@ -14,6 +14,7 @@ from soac.log import DriveLog
 from soac.trust.assess import _better_minimum, assess
 from soac.trust.restarts import Restarts, is_rival, restart_spread
 from soac.trust.schema import SensorQuality, Spread
+from soac.trust.verdict import per_group
 from tests.calib.conftest import tiny_config
 
 RESTARTS = {"quality_restart_distances_m": (0.25, 0.5), "quality_restart_steps": 3}
@@ -121,13 +122,34 @@ def test_an_estimate_not_localised_is_unreliable_with_the_priors_bound(
     lidar = SensorQuality.model_validate(quality["lidar_top"])
     assert not any(r.startswith("not localised") for r in lidar.reasons)
     assert (lidar.prior_bound is None) == (lidar.verdict != "unreliable"), lidar.reasons
-    # A localised estimate has no such bound.
-    quality, _ = assess(_with(trained, quality_restart_sigmas=1e-3))
-    q = SensorQuality.model_validate(quality["cam_front_left"])
-    assert q.restart_spread is not None
-    if restart_spread(trained, "cam_front_left").localised:  # type: ignore[union-attr]
+
+
+def test_a_localised_estimate_gets_no_priors_bound(
+    trained: SoacCalibrator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tiny run's NeRFs are too flat for any estimate to be localised, so the restarts'
+    real result is given its far rivals' count of zero: what the assessment then makes of a
+    localised camera is the subject."""
+    import dataclasses
+
+    import soac.trust.assess as assess_module
+
+    real = assess_module.restart_spread
+
+    def localised(cal: SoacCalibrator, sid: str, should_stop: object = None) -> Restarts | None:
+        r = real(cal, sid, should_stop)  # type: ignore[arg-type]
+        if r is None:
+            return None
+        none = per_group(lambda v: 0.0 * v, r.farthest)
+        return dataclasses.replace(r, rivals=0, far_rivals=0, farthest=none)
+
+    monkeypatch.setattr(assess_module, "restart_spread", localised)
+    quality, _ = assess(trained)
+    for cid in ("cam_front_left", "cam_front_right"):
+        q = SensorQuality.model_validate(quality[cid])
+        assert q.restart_spread is not None and q.restart_spread.translation_cm == 0
+        assert not any(r.startswith("not localised") for r in q.reasons), q.reasons
         assert (q.prior_bound is None) == (q.verdict != "unreliable"), q.reasons
-        assert not any(r.startswith("not localised") for r in q.reasons)
 
 
 def test_every_unreliable_sensor_reports_the_priors_bound_in_its_uncertainty(

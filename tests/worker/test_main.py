@@ -21,8 +21,8 @@ def _run_burst(
     conn = Redis.from_url(redis_url)
     q = Queue(queue, connection=conn, serializer=JSONSerializer)
     job = q.enqueue("tests.worker.probe.environment", job_timeout=120)
-    env = {**os.environ, "SOAC_QUEUE_NAME": queue, **env_extra}
-    env.pop("CUDA_VISIBLE_DEVICES", None)
+    env = {k: v for k, v in os.environ.items() if k != "CUDA_VISIBLE_DEVICES"}
+    env.update({"SOAC_QUEUE_NAME": queue, **env_extra})
     proc = subprocess.run(
         [sys.executable, "-m", "soac.cli.main", "worker", "--burst", "--redis-url", redis_url,
          "--data-dir", str(tmp_path), *flags],
@@ -43,9 +43,21 @@ def test_gpu_flag_pins_the_work_horse(redis_url: str, tmp_path: Path) -> None:
 
 
 def test_no_gpu_flag_hides_every_gpu(redis_url: str, tmp_path: Path) -> None:
-    seen = _run_burst(redis_url, tmp_path, "probe-cpu")
+    # The worker's own environment exposes two GPUs; without --gpu its horses see none.
+    seen = _run_burst(redis_url, tmp_path, "probe-cpu", CUDA_VISIBLE_DEVICES="0,1")
     assert seen["CUDA_VISIBLE_DEVICES"] == ""
-    assert seen["cuda_devices"] == "0"
+    import torch
+
+    if torch.cuda.is_available():
+        # Only where this process sees a GPU does the horse's count of 0 say anything.
+        assert seen["cuda_devices"] == "0"
+
+
+def test_gpu_flag_overrides_the_inherited_devices(redis_url: str, tmp_path: Path) -> None:
+    seen = _run_burst(
+        redis_url, tmp_path, "probe-gpu-env", "--gpu", "1", CUDA_VISIBLE_DEVICES="0,1"
+    )
+    assert seen["CUDA_VISIBLE_DEVICES"] == "1"
 
 
 def test_threads_flag_sets_the_work_horses_torch_threads(redis_url: str, tmp_path: Path) -> None:
