@@ -21,6 +21,52 @@ def test_matches_an_independent_hmac() -> None:
     assert sign(secret, "msg_1", 1700000000, body) == f"v1,{expected}"
 
 
+# The Standard Webhooks specification's published example (also Svix's).
+VECTOR_SECRET = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw"
+VECTOR_ID = "msg_p5jXN8AQM9LWM0D4loKWxJek"
+VECTOR_TS = 1614265330
+VECTOR_BODY = b'{"test": 2432232314}'
+VECTOR_SIGNATURE = "v1,g0hM9SsE+OTPJTGt/tmIKtSyZlE3uFJELVlNIOLJ1OE="
+
+
+def test_signs_the_specifications_test_vector() -> None:
+    assert sign(VECTOR_SECRET, VECTOR_ID, VECTOR_TS, VECTOR_BODY) == VECTOR_SIGNATURE
+    headers = {
+        "webhook-id": VECTOR_ID,
+        "webhook-timestamp": str(VECTOR_TS),
+        "webhook-signature": VECTOR_SIGNATURE,
+    }
+    # Five years old: refused as stale unless the tolerance reaches back to it.
+    assert not verify(VECTOR_SECRET, headers, VECTOR_BODY)
+    assert verify(VECTOR_SECRET, headers, VECTOR_BODY, tolerance_s=time.time())
+    assert not verify(VECTOR_SECRET, headers, b'{"test": 2432232315}', tolerance_s=time.time())
+
+
+def test_the_standardwebhooks_package_verifies_what_we_sign() -> None:
+    from datetime import UTC, datetime
+
+    from standardwebhooks.webhooks import Webhook, WebhookVerificationError
+
+    lib = Webhook(VECTOR_SECRET)
+    assert lib.sign(VECTOR_ID, datetime.fromtimestamp(VECTOR_TS, UTC), VECTOR_BODY) == (
+        sign(VECTOR_SECRET, VECTOR_ID, VECTOR_TS, VECTOR_BODY)
+    )
+    now = int(time.time())
+    body = b'{"type":"job.succeeded","data":{"job_id":"job_1"}}'
+    headers = {
+        "webhook-id": "msg_1",
+        "webhook-timestamp": str(now),
+        "webhook-signature": sign(VECTOR_SECRET, "msg_1", now, body),
+    }
+    assert lib.verify(body, headers)["data"]["job_id"] == "job_1"
+    try:
+        lib.verify(body.replace(b"job_1", b"job_2"), headers)
+    except WebhookVerificationError:
+        pass
+    else:
+        raise AssertionError("a tampered body verified")
+
+
 def test_verify_accepts_good_and_refuses_tampered_or_stale() -> None:
     secret = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw"
     body = b'{"a":1}'

@@ -87,8 +87,11 @@ def test_success_webhook_is_signed_and_retried(service: Service, drive_log: dict
         assert hooks[0]["attempts"] == 3 and hooks[0]["last_status"] == 204
         ids = {h["webhook-id"] for h, _, _ in receiver.deliveries}
         assert len(ids) == 1 and ids == {hooks[0]["delivery_id"]}
+        from standardwebhooks.webhooks import Webhook
+
         for headers, body, _ in receiver.deliveries:
             assert standard_webhooks_ok(secret, headers, body)
+            assert Webhook(secret).verify(body, headers)["data"]["job_id"] == job["id"]
             assert not standard_webhooks_ok(secret, headers, body.replace(b"succeeded", b"failed"))
             payload = json.loads(body)
             assert payload["type"] == "job.succeeded"

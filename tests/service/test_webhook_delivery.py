@@ -1,0 +1,131 @@
+"""The delivery loop's edge paths, against a real Redis, real storage and a real receiver:
+giving up after the last attempt, refusing a host at delivery time, and sending again a
+delivery whose sender died holding its lease."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from redis import Redis
+from standardwebhooks.webhooks import Webhook
+
+from service import webhooks
+from service.auth import create_key
+from service.records import JobRecord, JobRequestRecord, JobState
+from service.settings import ServiceSettings
+from service.storage import Storage
+from tests.service.test_webhooks import Receiver
+
+
+@pytest.fixture
+def conn(redis_url: str) -> Iterator[Redis]:
+    c = Redis.from_url(redis_url)
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def receiver() -> Iterator[Receiver]:
+    r = Receiver(fail_first=0)
+    yield r
+    r.close()
+
+
+def _job(storage: Storage, url: str, job_id: str) -> JobRecord:
+    create_key(storage, "acme")
+    rec = JobRecord(
+        id=job_id,
+        tenant="acme",
+        drive_log_id="log_0",
+        vehicle_id="veh-1",
+        request=JobRequestRecord(drive_log_id="log_0", callback_url=url),
+        state=JobState.succeeded,
+    )
+    storage.create_job(rec)
+    return rec
+
+
+def _settings(tmp_path: Path, **kw: object) -> ServiceSettings:
+    base = {"data_dir": tmp_path, "webhook_backoff_s": 0.01, "webhook_allowed_hosts": ["127.0.0.1"]}
+    return ServiceSettings(**{**base, **kw})  # type: ignore[arg-type]
+
+
+def _send(d: webhooks.Deliverer, delivery_id: str) -> None:
+    async def go() -> None:
+        async with httpx.AsyncClient(timeout=5.0) as client:
+            await d.send_one(client, delivery_id)
+
+    asyncio.run(go())
+
+
+def test_a_delivery_gives_up_after_its_last_attempt(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    receiver.fail_first = 10**6  # 503 for ever
+    settings = _settings(tmp_path, webhook_max_attempts=3)
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_giveup")
+    d = webhooks.Deliverer(settings, conn, storage)
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    for attempt in (1, 2, 3):
+        _send(d, delivery)
+        status = storage.job(rec.id).webhooks[0]
+        assert status.attempts == attempt and not status.delivered
+        assert status.gave_up == (attempt == 3) and status.last_status == 503
+    # Nothing is left to send: the delivery is gone from Redis and no longer due.
+    assert not conn.exists(webhooks.delivery_key(delivery))
+    assert conn.zscore(webhooks.DUE_KEY, delivery) is None
+    assert len(receiver.deliveries) == 3
+
+
+def test_a_host_taken_off_the_allow_list_is_refused_at_delivery(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_refused")
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    # The job was accepted under a list that named the host; the list has shrunk since.
+    d = webhooks.Deliverer(
+        _settings(tmp_path, webhook_allowed_hosts=["hooks.example.com"]), conn, storage
+    )
+    _send(d, delivery)
+    status = storage.job(rec.id).webhooks[0]
+    assert status.gave_up and not status.delivered and status.last_status is None
+    assert "allow-list" in (status.last_error or "")
+    assert receiver.deliveries == []
+    assert not conn.exists(webhooks.delivery_key(delivery))
+
+
+def test_a_delivery_whose_sender_died_comes_due_again(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_lease")
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    now = time.time()
+    assert delivery in d._due(now)
+    # A sender claims it, then dies before sending: the lease holds it back from others ...
+    assert d._claim(keys=[webhooks.DUE_KEY], args=[delivery, now, now + webhooks.LEASE_S])
+    assert delivery not in d._due(now + 1)
+    assert not d._claim(
+        keys=[webhooks.DUE_KEY], args=[delivery, now + 1, now + 1 + webhooks.LEASE_S]
+    )
+    # ... until it runs out; then the next sender claims it and it arrives, signed.
+    later = now + webhooks.LEASE_S + 1
+    assert delivery in d._due(later)
+    assert d._claim(keys=[webhooks.DUE_KEY], args=[delivery, later, later + webhooks.LEASE_S])
+    _send(d, delivery)
+    assert storage.job(rec.id).webhooks[0].delivered
+    ((headers, body, _),) = receiver.deliveries
+    secret = storage.tenant("acme").webhook_secret
+    payload = Webhook(secret).verify(body, headers)
+    assert payload["data"]["job_id"] == rec.id and headers["webhook-id"] == delivery
