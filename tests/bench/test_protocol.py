@@ -4,7 +4,9 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
+from soac.bench.parallel import threads_per_job
 from soac.bench.protocol import BenchSpec, run_protocol
 from soac.cli.main import main
 from soac.synth import SynthConfig
@@ -49,7 +51,14 @@ def test_runs_in_parallel_processes_match_the_same_runs_in_one(tmp_path: Path) -
         synth=BASE,
         overrides={**TINY_OVERRIDES, "quality": False},
     )
-    serial = run_protocol(spec, tmp_path / "serial", log_line=lambda _: None)
+    # Float sums depend on the thread count: the serial runs take the threads each of the
+    # two parallel processes gets, so that the comparison can be exact on any machine.
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads_per_job(2))
+    try:
+        serial = run_protocol(spec, tmp_path / "serial", log_line=lambda _: None)
+    finally:
+        torch.set_num_threads(before)
     lines: list[str] = []
     parallel = run_protocol(
         BenchSpec(**{**spec.__dict__, "jobs": 2}), tmp_path / "parallel", log_line=lines.append

@@ -11,15 +11,17 @@ from typing import Any
 
 import pytest
 
+from tests.service.cluster import horses_of
 from tests.service.conftest import TINY, Service, start_job, wait_state
 
 pytestmark = pytest.mark.slow
 
 
-def _horse_pids() -> list[int]:
-    # SpawnWorker starts each horse as `python -c <source that calls main_work_horse>`.
-    out = subprocess.run(["pgrep", "-f", "main_work_horse"], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
+def _horse_pids(service: Service) -> list[int]:
+    """This service's work horses only: the children of its workers, which are the children
+    of its ``soac serve`` (another pytest process's service has horses of its own)."""
+    out = subprocess.run(["pgrep", "-P", str(service.proc.pid)], capture_output=True, text=True)
+    return horses_of([int(p) for p in out.stdout.split()])
 
 
 def test_killed_horse_is_retried_from_its_checkpoint(
@@ -36,7 +38,7 @@ def test_killed_horse_is_retried_from_its_checkpoint(
             assert got["state"] in ("queued", "running"), got
             assert time.monotonic() < deadline, got
             time.sleep(0.1)
-        pids = _horse_pids()
+        pids = _horse_pids(service)
         assert len(pids) == 1, pids
         os.kill(pids[0], signal.SIGKILL)
 
