@@ -15,9 +15,10 @@ import torch
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
-def run_key(log_name: str, config_json: str, priors_json: str) -> str:
-    """Identifies a run: a checkpoint only resumes the same log, config and priors."""
-    return hashlib.sha256(f"{log_name}\n{config_json}\n{priors_json}".encode()).hexdigest()[:16]
+def run_key(log_digest: str, config_json: str, priors_json: str) -> str:
+    """Identifies a run: a checkpoint only resumes the same log content
+    (:func:`soac.log.digest.log_digest`), config and priors."""
+    return hashlib.sha256(f"{log_digest}\n{config_json}\n{priors_json}".encode()).hexdigest()[:16]
 
 
 def save_checkpoint(directory: Path, state: dict[str, Any]) -> Path:
@@ -30,12 +31,25 @@ def save_checkpoint(directory: Path, state: dict[str, Any]) -> Path:
     return path
 
 
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read (truncated, corrupt, not ours); names the file."""
+
+
 def load_checkpoint(directory: Path, key: str) -> dict[str, Any] | None:
-    """The checkpoint in ``directory`` if it belongs to the run ``key``, else ``None``."""
+    """The checkpoint in ``directory`` if it belongs to the run ``key``, else ``None``.
+
+    Raises:
+        CheckpointError: the file is there but cannot be read as a checkpoint.
+    """
     path = Path(directory) / CHECKPOINT_NAME
     if not path.is_file():
         return None
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several kinds for a damaged file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from exc
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a readable checkpoint (no state in it)")
     if state.get("key") != key:
         return None
     return state

@@ -38,6 +38,7 @@ from soac.calib.scan_match import (
     scan_consistency,
 )
 from soac.geometry.trajectory import Trajectory
+from soac.log.digest import log_digest
 from soac.log.drivelog import DriveLog, UnusableLogError
 from soac.log.observability import time_observability
 from soac.log.schema import SensorPose
@@ -78,6 +79,7 @@ class Calibrator(ABC):
                 f"{log.reference!r}: there is no other sensor to calibrate against it"
             )
         self.cfg = config
+        self._log_digest: str | None = None
         self.device = resolve_device(config.device)
         torch.manual_seed(config.seed)
         self.gen = torch.Generator().manual_seed(config.seed)
@@ -344,7 +346,10 @@ class Calibrator(ABC):
 
     def run_key(self) -> str:
         priors = json.dumps({k: v.model_dump() for k, v in sorted(self.priors.items())})
-        return ckpt.run_key(self.log.name, self.cfg.training_json(), priors)
+        if self._log_digest is None:
+            # Read once: the frames' bytes, not the log's name, identify the run.
+            self._log_digest = log_digest(self.log)
+        return ckpt.run_key(self._log_digest, self.cfg.training_json(), priors)
 
     def state(self) -> dict[str, Any]:
         return {
@@ -399,8 +404,14 @@ class Calibrator(ABC):
         resume: bool = False,
     ) -> dict[str, SensorPose]:
         start = time.perf_counter()
+        note = ""
         if resume and checkpoint_dir is not None:
-            state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
+            try:
+                state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
+            except ckpt.CheckpointError as exc:
+                # A damaged checkpoint costs the work it held, not the run: start over (the
+                # next epoch's checkpoint replaces it).
+                state, note = None, f"; {exc}: starting from the first step"
             if state is not None:
                 self.load_state(state)
 
@@ -411,7 +422,7 @@ class Calibrator(ABC):
         emit(
             "setup",
             f"{self.method} on {self.device}; images downscaled {self.downscale}x; "
-            f"delays {self.delays}",
+            f"delays {self.delays}{note}",
         )
         self.background = self.make_background()
         try:

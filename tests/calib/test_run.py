@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.moisst import MoisstCalibrator
 from soac.calib.soac_method import SoacCalibrator
-from soac.log import DriveLog
+from soac.log import DriveLog, read_log
 from soac.pipeline import calibrate
 from tests.calib.conftest import tiny_config
 
@@ -417,3 +420,48 @@ def test_idle_nerfs_are_left_untrained_where_asked(small_log: DriveLog) -> None:
     # The paper trains every camera's NeRF.
     assert SoacCalibrator(small_log, tiny_config()).trained_nerfs == list(cal.cameras)
     assert make_config("cpu").train_idle_nerfs is False
+
+
+def _copy_log(log: DriveLog, dest: Path) -> DriveLog:
+    shutil.copytree(log.root, dest)
+    return read_log(dest, time_bound_s=0.0)
+
+
+def test_a_checkpoint_resumes_the_same_content_not_the_same_name(
+    small_log: DriveLog, tmp_path: Path
+) -> None:
+    """The run key comes from the log's bytes: a copy elsewhere resumes, a log of the same
+    name and priors with one image changed does not."""
+    ckpt_dir = tmp_path / "ckpt"
+    calibrate(small_log, tiny_config(), checkpoint_dir=ckpt_dir)
+    copy = _copy_log(small_log, tmp_path / "copy")
+    events: list = []
+    calibrate(copy, tiny_config(), checkpoint_dir=ckpt_dir, resume=True, progress=events.append)
+    assert events[0].step == events[0].steps  # resumed at the end
+
+    other = _copy_log(small_log, tmp_path / "other")
+    cam = other.reference
+    image = other.sensor_dir(cam) / other.frames[cam][0].path
+    pixels = np.asarray(Image.open(image).convert("RGB")).copy()
+    pixels[0, 0] = 255 - pixels[0, 0]
+    Image.fromarray(pixels).save(image)
+    assert other.name == small_log.name and other.priors() == small_log.priors()
+    events.clear()
+    calibrate(other, tiny_config(), checkpoint_dir=ckpt_dir, resume=True, progress=events.append)
+    assert events[0].step == 0
+
+
+def test_a_corrupt_checkpoint_is_reported_and_the_run_starts_over(
+    small_log: DriveLog, tmp_path: Path
+) -> None:
+    (tmp_path / CHECKPOINT_NAME).write_bytes(b"PK\x03\x04 not a checkpoint" * 10)
+    events: list = []
+    result = calibrate(
+        small_log, tiny_config(quality=False), checkpoint_dir=tmp_path, resume=True,
+        progress=events.append,
+    )  # fmt: skip
+    assert events[0].step == 0
+    assert "not a readable checkpoint" in events[0].message and CHECKPOINT_NAME in events[0].message
+    assert result.sensors
+    # The run's own checkpoints replaced the damaged file.
+    assert torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)["step"] > 0
