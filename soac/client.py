@@ -131,8 +131,12 @@ class SoacClient:
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self._json(self.http.post(f"/v1/jobs/{job_id}:cancel"))
 
-    def accept(self, job_id: str) -> dict[str, Any]:
-        return self._json(self.http.post(f"/v1/jobs/{job_id}:accept"))
+    def accept(self, job_id: str, override: str | None = None) -> dict[str, Any]:
+        """Make the job's result its vehicle's current calibration. An ``unreliable`` result
+        is refused (:class:`ServiceError` 409) unless ``override`` says why it is accepted
+        anyway; the vehicle's history keeps the reason."""
+        body = {"override": override} if override is not None else None
+        return self._json(self.http.post(f"/v1/jobs/{job_id}:accept", json=body))
 
     def events(self, job_id: str) -> Iterator[tuple[str, dict[str, Any]]]:
         """``(event, data)`` from the job's server-sent events until it ends."""

@@ -102,3 +102,20 @@ def test_a_log_with_nothing_to_calibrate_is_refused_with_its_reason(tmp_path: Pa
     assert code == 1
     assert "only its reference camera" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_device_auto_takes_cuda_where_there_is_one_else_the_cpu(
+    log_dir: Path, tmp_path: Path
+) -> None:
+    import torch
+
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "quality": False}))
+    out = tmp_path / "result.json"
+    args = ["calibrate", str(log_dir), "--config", str(config), "--device", "auto"]
+    assert main([*args, "--out", str(out)]) == 0
+    device = json.loads(out.read_text())["device"]
+    if torch.cuda.is_available():
+        assert device.startswith("cuda"), device
+    else:
+        assert device == "cpu"

@@ -188,3 +188,19 @@ def test_deleting_a_drive_log(service: Service, log_archive) -> None:
         assert c.get(f"/v1/drive-logs/{log['id']}").status_code == 404
         assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 404
         assert not (service.data_dir / "drive-logs" / log["id"]).exists()
+
+
+def test_a_drive_log_in_use_is_not_deleted(service: Service, log_archive) -> None:
+    from tests.service.conftest import upload
+
+    with service.client() as c:
+        log = upload(c, log_archive)
+        job = start_job(c, log["id"], config={**TINY, "epochs": 500})
+        busy = c.delete(f"/v1/drive-logs/{log['id']}")
+        assert busy.status_code == 409 and job["id"] in busy.json()["detail"]
+        assert c.get(f"/v1/drive-logs/{log['id']}").status_code == 200
+        assert (service.data_dir / "drive-logs" / log["id"]).is_dir()
+        assert c.post(f"/v1/jobs/{job['id']}:cancel").status_code in (200, 202)
+        assert wait_state(c, job["id"], ("cancelled",), timeout_s=60)["state"] == "cancelled"
+        # Once no queued or running job uses it, it goes.
+        assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 204

@@ -1,8 +1,22 @@
-"""``soac serve``'s share of the cores for the workers it starts."""
+"""``soac serve``: the share of the cores for the workers it starts, its private Redis, its
+readiness."""
 
 from __future__ import annotations
 
-from service.serve import worker_threads
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+from redis import Redis
+from redis.exceptions import ConnectionError as RedisConnectionError
+
+from service.redis_server import free_port
+from service.serve import wait_ready, worker_threads
 from service.settings import ServiceSettings
 
 
@@ -26,3 +40,39 @@ def test_a_lone_worker_or_gpu_workers_keep_every_core() -> None:
 def test_the_setting_wins() -> None:
     assert worker_threads(_settings(workers=4, worker_threads=6), gpus=0, cores=2) == 6
     assert worker_threads(_settings(workers=1, worker_threads=2), gpus=1, cores=16) == 2
+
+
+@pytest.mark.slow
+def test_serve_starts_its_own_redis_and_is_not_ready_without_workers(tmp_path: Path) -> None:
+    """Without SOAC_REDIS_URL, ``soac serve`` runs a private redis-server with its data
+    under the data directory (AOF on, noeviction); with no worker alive /readyz answers 503
+    while /healthz answers 200; on SIGTERM the private server stops too."""
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SOAC_")}
+    data = tmp_path / "data"
+    log_path = tmp_path / "serve.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
+             "--workers", "0", "--data-dir", str(data)],
+            env=env, stdout=log, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_ready(url, proc, 90.0, path="/healthz")
+        ready = httpx.get(f"{url}/readyz", timeout=10)
+        assert ready.status_code == 503
+        checks = ready.json()["checks"]
+        assert checks["redis"] == "ok" and checks["workers"] == "0 alive"
+        said = re.search(r"private redis-server on (redis://\S+)", log_path.read_text())
+        assert said, log_path.read_text()
+        conn = Redis.from_url(said.group(1))
+        assert conn.config_get("appendonly")["appendonly"] == "yes"
+        assert conn.config_get("maxmemory-policy")["maxmemory-policy"] == "noeviction"
+        assert Path(conn.config_get("dir")["dir"]).resolve() == (data / "redis").resolve()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+    assert proc.returncode in (0, 128 + signal.SIGTERM), log_path.read_text()
+    with pytest.raises(RedisConnectionError):
+        Redis.from_url(said.group(1), socket_connect_timeout=2).ping()

@@ -59,3 +59,51 @@ def test_submit_without_key_fails_clearly(log_archive: Path) -> None:
     )  # fmt: skip
     assert proc.returncode == 1
     assert "SOAC_API_KEY" in proc.stderr
+
+
+def _log_of_vehicle(log_archive: Path, vehicle_id: str, tmp_path: Path) -> Path:
+    """The test log under another vehicle id, so that accepting its result changes no other
+    test's vehicle."""
+    import json
+
+    from soac.log.archive import pack_directory, unpack_archive
+
+    root = unpack_archive(log_archive, tmp_path / "log")
+    manifest = root / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    doc["vehicle_id"] = vehicle_id
+    manifest.write_text(json.dumps(doc))
+    return pack_directory(root, tmp_path / "log.tar.gz")
+
+
+def test_client_accepts_cancels_and_reads_the_vehicles_history(
+    service: Service, log_archive: Path, tmp_path: Path
+) -> None:
+    with SoacClient(service.url, service.keys["acme"]) as c:
+        log = c.upload(_log_of_vehicle(log_archive, "client-veh-1", tmp_path))
+        assert log["vehicle_id"] == "client-veh-1"
+        # A tolerance nothing meets: the result is unreliable, so accepting needs a reason.
+        strict = {**TINY, "ok_tolerance": [1e-9, 1e-9, 1e-9]}
+        job = c.submit(log["id"], preset="paper", config=strict)
+        done = c.wait(job["id"], timeout_s=180)
+        assert done["state"] == "succeeded" and done["verdict"] == "unreliable"
+        assert c.vehicle_calibrations("client-veh-1")["current"] is None
+        with pytest.raises(ServiceError) as refused:
+            c.accept(job["id"])
+        assert refused.value.status == 409 and "override" in str(refused.value)
+        accepted = c.accept(job["id"], override="checked the overlay by hand")
+        assert accepted["accepted_at"] is not None
+        history = c.vehicle_calibrations("client-veh-1")
+        assert history["current"]["job_id"] == job["id"]
+        assert history["current"]["override"] == "checked the overlay by hand"
+        assert job["id"] in history["jobs"]
+
+        long = c.submit(log["id"], preset="paper", config={**TINY, "epochs": 500})
+        asked = c.cancel(long["id"])
+        assert asked["cancel_requested"] or asked["state"] == "cancelled"
+        assert c.wait(long["id"], timeout_s=120)["state"] == "cancelled"
+        with pytest.raises(ServiceError) as gone:
+            c.cancel(long["id"])
+        assert gone.value.status == 409
+        # The cancelled job's result never became the vehicle's.
+        assert c.vehicle_calibrations("client-veh-1")["current"]["job_id"] == job["id"]

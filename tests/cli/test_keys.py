@@ -1,0 +1,59 @@
+"""``soac keys create`` and ``soac keys webhook-secret`` as an operator runs them."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+
+from service.auth import AuthError, KeyRing
+from service.storage import Storage
+from soac.cli.main import main
+
+
+def _create(capsys: pytest.CaptureFixture[str], tenant: str, data: Path) -> str:
+    assert main(["keys", "create", tenant, "--data-dir", str(data)]) == 0
+    out = capsys.readouterr()
+    assert "shown once" in out.err
+    return out.out.strip()
+
+
+def test_create_prints_a_key_that_authenticates_and_keeps_only_its_hash(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    first = _create(capsys, "fleet-a", tmp_path)
+    second = _create(capsys, "fleet-a", tmp_path)
+    other = _create(capsys, "fleet-b", tmp_path)
+    assert len({first, second, other}) == 3 and first.startswith("soac_")
+    storage = Storage(tmp_path)
+    ring = KeyRing(storage.keys_file)
+    assert [ring.tenant_of(k) for k in (first, second, other)] == ["fleet-a", "fleet-a", "fleet-b"]
+    with pytest.raises(AuthError):
+        ring.tenant_of(first + "x")
+    stored = storage.keys_file.read_text()
+    assert first not in stored and hashlib.sha256(first.encode()).hexdigest() in stored
+
+
+def test_webhook_secret_is_the_tenants_and_stays_put(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _create(capsys, "fleet-a", tmp_path)
+    assert main(["keys", "webhook-secret", "fleet-a", "--data-dir", str(tmp_path)]) == 0
+    secret = capsys.readouterr().out.strip()
+    assert (
+        secret.startswith("whsec_") and secret == Storage(tmp_path).tenant("fleet-a").webhook_secret
+    )
+    # Another key for the same tenant leaves its signing secret as it was.
+    _create(capsys, "fleet-a", tmp_path)
+    assert main(["keys", "webhook-secret", "fleet-a", "--data-dir", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip() == secret
+
+
+def test_bad_tenants_are_refused_clearly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["keys", "create", "no spaces", "--data-dir", str(tmp_path)]) == 1
+    assert "no spaces" in capsys.readouterr().err
+    assert main(["keys", "webhook-secret", "nobody", "--data-dir", str(tmp_path)]) == 1
+    assert "create a key for it first" in capsys.readouterr().err
