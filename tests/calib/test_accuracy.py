@@ -48,11 +48,16 @@ def errors_before_and_after(
     return before, after
 
 
+#: Each bound is the error measured on one torch thread (as the suite runs) times 1.5; the
+#: measurements are in the tests' comments. A regression past the margin fails.
+MARGIN = 1.5
+
+
 @pytest.mark.slow
 def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
-    # Six epochs end at 0.20 and 0.08 of the prior's rotation error on one torch thread
-    # and on two (2026-12-21); eight at 0.14-0.18 and 0.05-0.09, at a third more time,
-    # five at 0.34.
+    # Measured from 8.53° / 86.6 cm / 100 ms: front-left 1.713°, front-right 0.697°. On 12
+    # frames of 96x64 translation and time are not told apart (85.4 and 81.8 cm, 114 and
+    # 120 ms): they are held to not running away, under the correction bounds.
     cfg = tiny_config(
         **CAMERA_RUN,
         epochs=6,
@@ -62,8 +67,11 @@ def test_soac_cuts_camera_rotation_error(street: DriveLog) -> None:
         warmup_epochs=1,
     )
     before, after = errors_before_and_after(street, cfg)
-    for sid in ("cam_front_left", "cam_front_right"):
-        assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
+    measured = {"cam_front_left": 1.713, "cam_front_right": 0.697}
+    for sid, deg in measured.items():
+        assert before[sid].rotation_deg > 8.5, before[sid]
+        assert after[sid].rotation_deg < deg * MARGIN, (sid, after[sid])
+        assert after[sid].translation_cm < 95.0 and after[sid].time_ms < 130.0, (sid, after[sid])
 
 
 @pytest.fixture(scope="module")
@@ -93,14 +101,14 @@ def test_soac_cuts_camera_translation_error_where_the_time_offsets_are_known(
         learn_time=False,
         warmup_epochs=2,
     )
-    # The front-right camera converges last: 52.0 cm to 17.6 cm on one torch thread
-    # (2026-12-21), just over a third of the prior's error, which passed on two threads
-    # only; eight epochs leave it at 26-27 cm on either. The front-left ends at 7 cm.
+    # Measured from 1.73° / 52.0 cm: front-left 0.302° / 7.28 cm, front-right 0.292° /
+    # 17.62 cm (it converges last). Time is neither perturbed nor learned here.
     before, after = errors_before_and_after(known_time_street, cfg)
-    for sid in ("cam_front_left", "cam_front_right"):
-        assert after[sid].translation_cm < before[sid].translation_cm / 2, (sid, after[sid])
-        assert after[sid].rotation_deg < before[sid].rotation_deg / 3, (sid, after[sid])
-        assert after[sid].time_ms < 1e-6, (sid, after[sid])
+    measured = {"cam_front_left": (0.302, 7.28), "cam_front_right": (0.292, 17.62)}
+    for sid, (deg, cm) in measured.items():
+        assert before[sid].translation_cm > 50.0, before[sid]
+        assert after[sid].translation_cm < cm * MARGIN, (sid, after[sid])
+        assert after[sid].rotation_deg < deg * MARGIN, (sid, after[sid])
 
 
 @pytest.fixture(scope="module")
@@ -110,10 +118,9 @@ def lidar_street(tmp_path_factory: pytest.TempPathFactory) -> DriveLog:
     return perturbed_synthetic_log(root, cfg, (2.0, 0.3, 30.0))
 
 
-@pytest.mark.slow
-def test_scan_consistency_cuts_the_lidars_horizontal_and_time_error(
-    lidar_street: DriveLog,
-) -> None:
+def _lidar_run(log: DriveLog, method: str) -> tuple[SensorError, list[float], list[float]]:
+    """The LiDAR's error after a short run, and its translation error per axis (cm, the
+    reference camera's x, y, z) after and at the prior."""
     cfg = tiny_config(
         epochs=6,
         steps_per_epoch=40,
@@ -127,21 +134,39 @@ def test_scan_consistency_cuts_the_lidars_horizontal_and_time_error(
         lr_calib_end=4e-3,
         lr_translation_scale=3.0,
         quality=False,
+        method=method,
     )
-    result = calibrate(lidar_street, cfg)
-    _, gt = calibration_from("ground-truth", lidar_street)
-    _, prior = calibration_from("prior", lidar_street)
+    result = calibrate(log, cfg)
+    _, gt = calibration_from("ground-truth", log)
+    _, prior = calibration_from("prior", log)
     est = {k: r.pose() for k, r in result.sensors.items()}
-    before = calibration_errors(prior, gt, lidar_street.reference)["lidar_top"]
-    after = calibration_errors(est, gt, lidar_street.reference)["lidar_top"]
-    assert after.rotation_deg < before.rotation_deg / 3, after
-    assert after.time_ms < before.time_ms / 3, after
-    # Height is the NeRFs' to fix (the scans cannot see it on a flat road); across and
-    # along the street (the reference camera's x and z) the scans fix it.
-    horizontal = [
-        abs(est["lidar_top"].translation[i] - gt["lidar_top"].translation[i]) for i in (0, 2)
-    ]
-    initial = [
-        abs(prior["lidar_top"].translation[i] - gt["lidar_top"].translation[i]) for i in (0, 2)
-    ]
-    assert sum(horizontal) < sum(initial) / 3, (horizontal, initial)
+    after = calibration_errors(est, gt, log.reference)["lidar_top"]
+    g = gt["lidar_top"].translation
+    axes = [100 * (est["lidar_top"].translation[i] - g[i]) for i in range(3)]
+    initial = [100 * (prior["lidar_top"].translation[i] - g[i]) for i in range(3)]
+    return after, axes, initial
+
+
+@pytest.mark.slow
+def test_scan_consistency_cuts_the_lidars_horizontal_and_time_error(
+    lidar_street: DriveLog,
+) -> None:
+    # Measured from 3.44° / 30 cm per axis / 30 ms: 0.051°, x +8.37 cm, z -6.99 cm, 0.56 ms.
+    # Height (y) is the NeRFs' to fix, as the scans cannot see it on a flat road, and one
+    # 64x40 camera's NeRF does not: it ended at -53 cm, so it is not asserted here.
+    after, axes, initial = _lidar_run(lidar_street, "soac")
+    assert initial == pytest.approx([-30.0, -30.0, -30.0], abs=0.01)
+    assert after.rotation_deg < 0.051 * MARGIN, after
+    assert after.time_ms < 0.56 * MARGIN, after
+    assert abs(axes[0]) < 8.37 * MARGIN and abs(axes[2]) < 6.99 * MARGIN, axes
+
+
+@pytest.mark.slow
+def test_moisst_calibrates_the_lidar_height_included(lidar_street: DriveLog) -> None:
+    # MOISST's one NeRF learns from the LiDAR too, which places its height. Measured from
+    # the same prior: 0.083°, x +6.91, y +5.10, z -6.71 cm, 0.66 ms.
+    after, axes, _ = _lidar_run(lidar_street, "moisst")
+    assert after.rotation_deg < 0.083 * MARGIN, after
+    assert after.time_ms < 0.66 * MARGIN, after
+    for axis, cm in zip(axes, (6.91, 5.10, 6.71), strict=True):
+        assert abs(axis) < cm * MARGIN, axes
