@@ -17,14 +17,24 @@ from standardwebhooks.webhooks import Webhook
 from service import webhooks
 from service.auth import create_key
 from service.records import JobRecord, JobRequestRecord, JobState
+from service.redis_server import RedisServer
 from service.settings import ServiceSettings
 from service.storage import Storage
 from tests.service.test_webhooks import Receiver
 
 
+@pytest.fixture(scope="module")
+def own_redis(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A Redis of these tests' own: the session's is shared with a running service, whose
+    delivery loop would send these deliveries too."""
+    server = RedisServer(tmp_path_factory.mktemp("webhook-redis")).start()
+    yield server.url
+    server.stop()
+
+
 @pytest.fixture
-def conn(redis_url: str) -> Iterator[Redis]:
-    c = Redis.from_url(redis_url)
+def conn(own_redis: str) -> Iterator[Redis]:
+    c = Redis.from_url(own_redis)
     yield c
     c.close()
 

@@ -249,3 +249,35 @@ def test_without_the_summed_step_the_offset_is_taken_from_the_run_nerfs_end(
     assert reported is not None and reported.run_end_offset is not None
     assert reported.optimum_over == "run-nerf"
     assert reported.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
+
+
+@pytest.mark.slow
+def test_a_run_far_from_the_truth_is_flagged(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """From a 20° / 2 m prior per axis a short run ends metres off (measured: 1.1° /
+    313 cm / 5.7 ms): the assessment must call it unreliable, without ground truth."""
+    from soac.calibration import calibration_from
+    from soac.evaluate import calibration_errors
+    from soac.synth import SynthConfig
+    from tests.helpers import perturbed_synthetic_log
+
+    cfg = SynthConfig(cameras=1, lidar=True, frames=20, width=64, height=40, supersample=1, seed=1)
+    log = perturbed_synthetic_log(tmp_path_factory.mktemp("far"), cfg, (20.0, 2.0, 0.0))
+    result = calibrate(
+        log,
+        tiny_config(
+            epochs=6, steps_per_epoch=40, lidar_rays=256, lidar_teaches=False,
+            lidar_registration_loss="surface", lidar_seen_only=True, w_lidar_scan=10.0,
+            lidar_scan_gap_frames=10, lr_calib_start=8e-3, lr_calib_end=4e-3,
+            lr_translation_scale=3.0,
+        ),
+    )  # fmt: skip
+    _, gt = calibration_from("ground-truth", log)
+    est = {k: r.pose() for k, r in result.sensors.items()}
+    error = calibration_errors(est, gt, log.reference)["lidar_top"]
+    assert error.translation_cm > 100, error  # the premise: the run did end far off
+    q = SensorQuality.model_validate(result.sensors["lidar_top"].quality)
+    assert q.verdict == "unreliable", q.reasons
+    assert result.model_extra is not None and result.model_extra["verdict"] == "unreliable"
+    # Its reported bound covers the actual error.
+    assert q.uncertainty.translation_cm is not None
+    assert 3 * q.uncertainty.translation_cm > error.translation_cm
