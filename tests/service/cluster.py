@@ -188,11 +188,11 @@ def horses_of(parents: list[int]) -> list[int]:
     """Pids of RQ work horses whose parent is one of ``parents``."""
     if not parents:
         return []
-    # pgrep filters by parent itself (-P): no ps per process.
+    # pgrep filters by parent itself (-P): no ps per process. A horse's command line names
+    # main_work_horse, unless setproctitle is installed: rq then retitles it.
     ids = ",".join(str(p) for p in parents)
-    out = subprocess.run(
-        ["pgrep", "-P", ids, "-f", "main_work_horse"], capture_output=True, text=True
-    )
+    pattern = "main_work_horse|rq:worker:.*: Processing "
+    out = subprocess.run(["pgrep", "-P", ids, "-f", pattern], capture_output=True, text=True)
     return [int(p) for p in out.stdout.split()]
 
 
