@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 from soac.log.drivelog import DriveLog
 
@@ -18,8 +19,8 @@ def log_digest(log: DriveLog) -> str:
     it is (after :meth:`DriveLog.covered`, the ones a calibration uses)."""
     h = hashlib.sha256()
 
-    def add_file(path: object) -> None:
-        with open(path, "rb") as f:  # type: ignore[call-overload]
+    def add_file(path: Path) -> None:
+        with path.open("rb") as f:
             while chunk := f.read(_CHUNK):
                 h.update(chunk)
 
