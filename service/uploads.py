@@ -51,10 +51,15 @@ def _suffix(content_type: str | None, head: bytes) -> str:
         return ".bag"
     if head.startswith(b"\x89MCAP"):
         return ".mcap"
-    if head.startswith(b"PK\x03\x04") or (content_type or "").endswith("zip"):
-        return ".zip"
     if head.startswith(b"\x1f\x8b"):
         return ".tar.gz"
+    # "application/gzip" ends in "zip" too: only the zip types name a zip.
+    ctype = (content_type or "").split(";")[0].strip().lower()
+    if head.startswith(b"PK\x03\x04") or ctype in (
+        "application/zip",
+        "application/x-zip-compressed",
+    ):
+        return ".zip"
     return ".tar"
 
 

@@ -58,6 +58,14 @@ def _safe_relative(name: str, archive: Path) -> PurePosixPath:
     return PurePosixPath(*parts)
 
 
+def _is_root(name: str) -> bool:
+    """``.`` or ``./``: the folder the archive was made of, as ``tar -C DIR .`` writes it."""
+    cleaned = name.replace("\\", "/")
+    return not cleaned.startswith("/") and not [
+        p for p in PurePosixPath(cleaned).parts if p not in ("", ".")
+    ]
+
+
 class _Budget:
     def __init__(self, limits: ArchiveLimits, archive: Path) -> None:
         self.limits = limits
@@ -109,6 +117,8 @@ def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
         try:
             for member in tf:
                 budget.count_member(member.name)
+                if member.isdir() and _is_root(member.name):
+                    continue
                 rel = _safe_relative(member.name, archive)
                 if member.issym() or member.islnk():
                     raise ArchiveError(f"{archive.name}: member {member.name!r} is a link")
@@ -141,6 +151,8 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
         try:
             for info in zf.infolist():
                 budget.count_member(info.filename)
+                if info.is_dir() and _is_root(info.filename):
+                    continue
                 rel = _safe_relative(info.filename, archive)
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import stat
+import subprocess
 import tarfile
 import zipfile
 from pathlib import Path
@@ -178,3 +179,33 @@ def test_target_must_be_empty(tiny_log: Path, tmp_path: Path) -> None:
     with pytest.raises(ArchiveError, match="not empty"):
         unpack_archive(archive, out)
     assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_an_archive_of_the_folder_itself_unpacks(tiny_log: Path, tmp_path: Path) -> None:
+    """``tar -czf log.tar.gz -C LOGDIR .``, the usual way to pack a folder, writes ``./`` and
+    ``./manifest.json``: the root entry is the folder itself, not a member without a path."""
+    archive = tmp_path / "log.tar.gz"
+    subprocess.run(["tar", "-czf", str(archive), "-C", str(tiny_log), "."], check=True)
+    with tarfile.open(archive) as tf:
+        assert tf.getnames()[0] in (".", "./")
+    root = unpack_archive(archive, tmp_path / "out")
+    assert root == tmp_path / "out"
+    assert read_log(root).frames == read_log(tiny_log).frames
+    # The same from Python's zipfile, with a "./" folder entry.
+    zipped = tmp_path / "log.zip"
+    with zipfile.ZipFile(zipped, "w") as zf:
+        zf.writestr("./", b"")
+        for path in sorted(tiny_log.rglob("*")):
+            if path.is_file():
+                zf.write(path, "./" + path.relative_to(tiny_log).as_posix())
+    assert unpack_archive(zipped, tmp_path / "out-zip") == tmp_path / "out-zip"
+
+
+def test_a_file_member_without_a_path_is_still_refused(tmp_path: Path) -> None:
+    archive = tmp_path / "x.tar"
+    with tarfile.open(archive, "w") as tf:
+        info = _info(".", tarfile.REGTYPE)
+        info.size = 1
+        tf.addfile(info, io.BytesIO(b"x"))
+    with pytest.raises(ArchiveError, match="empty path"):
+        unpack_archive(archive, tmp_path / "out")

@@ -124,3 +124,27 @@ def test_bag_upload_is_converted_then_validated(service: Service, tmp_path: Path
         assert _stored(service) == (before[0], [])
         assert c.post("/v1/drive-logs", params={"source": "bag"},
                       content=b"#ROSBAG V2.0").status_code == 422  # fmt: skip
+
+
+def test_a_gzip_body_is_named_a_tar_gz_whatever_its_content_type() -> None:
+    from service.uploads import _suffix
+
+    gz = b"\x1f\x8b\x08\x00" + b"\x00" * 12
+    assert _suffix("application/gzip", gz) == ".tar.gz"  # "gzip" ends in "zip"
+    assert _suffix("application/zip", gz) == ".tar.gz"
+    assert _suffix("application/zip", b"PK\x03\x04" + b"\x00" * 12) == ".zip"
+    assert _suffix("application/x-tar", b"manifest.json\x00") == ".tar"
+
+
+def test_a_folder_packed_with_tar_dot_uploads(
+    service: Service, log_archive: Path, tmp_path: Path
+) -> None:
+    """The usual ``tar -czf log.tar.gz -C LOGDIR .`` is accepted (it writes a ``./`` entry)."""
+    import subprocess
+
+    root = unpack_archive(log_archive, tmp_path / "log")
+    archive = tmp_path / "dot.tar.gz"
+    subprocess.run(["tar", "-czf", str(archive), "-C", str(root), "."], check=True)
+    resp = _post(service, archive.read_bytes())
+    assert resp.status_code == 201, resp.text
+    assert resp.json()["name"] == json.loads((root / "manifest.json").read_text())["name"]
