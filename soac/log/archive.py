@@ -20,6 +20,10 @@ from typing import BinaryIO
 
 ARCHIVE_SUFFIXES = (".tar", ".tar.gz", ".tgz", ".zip")
 _CHUNK = 1 << 20
+MAX_HEADER_BYTES = 1 << 20
+"""Largest GNU long-name or pax extended header read: ``tarfile`` reads such a header's whole
+declared size into memory, which the member caps do not count."""
+_SHOWN_NAME = 200
 
 
 class ArchiveError(ValueError):
@@ -47,15 +51,49 @@ def _safe_relative(name: str, archive: Path) -> PurePosixPath:
     """The member's path as a relative path that cannot leave the target folder."""
     cleaned = name.replace("\\", "/")
     if cleaned.startswith("/") or (len(cleaned) > 1 and cleaned[1] == ":"):
-        raise ArchiveError(f"{archive.name}: member {name!r} has an absolute path")
+        raise ArchiveError(f"{archive.name}: member {_shown(name)} has an absolute path")
     parts = [p for p in PurePosixPath(cleaned).parts if p not in ("", ".")]
     if any(p == ".." for p in parts):
-        raise ArchiveError(f"{archive.name}: member {name!r} escapes the archive root with '..'")
+        raise ArchiveError(
+            f"{archive.name}: member {_shown(name)} escapes the archive root with '..'"
+        )
     if not parts:
-        raise ArchiveError(f"{archive.name}: member {name!r} has an empty path")
+        raise ArchiveError(f"{archive.name}: member {_shown(name)} has an empty path")
     if any("\x00" in p for p in parts):
-        raise ArchiveError(f"{archive.name}: member {name!r} has a NUL byte in its path")
+        raise ArchiveError(f"{archive.name}: member {_shown(name)} has a NUL byte in its path")
     return PurePosixPath(*parts)
+
+
+def _shown(name: str) -> str:
+    """A member name as errors show it: bounded, so that a hostile name cannot make the
+    error itself large."""
+    return repr(name if len(name) <= _SHOWN_NAME else name[:_SHOWN_NAME] + "…")
+
+
+class _HeaderTooLarge(ArchiveError):
+    pass
+
+
+class _BoundedTarInfo(tarfile.TarInfo):
+    """A ``TarInfo`` that refuses an extended header larger than :data:`MAX_HEADER_BYTES`
+    before ``tarfile`` reads it."""
+
+    _EXTENDED = (
+        tarfile.GNUTYPE_LONGNAME,
+        tarfile.GNUTYPE_LONGLINK,
+        tarfile.XHDTYPE,
+        tarfile.XGLTYPE,
+        tarfile.SOLARIS_XHDTYPE,
+    )
+
+    def _proc_member(self, tarfile: tarfile.TarFile) -> tarfile.TarInfo:  # type: ignore[override]
+        if self.type in self._EXTENDED and self.size > MAX_HEADER_BYTES:
+            kind = "long-name" if self.type in (b"L", b"K") else "pax"
+            raise _HeaderTooLarge(
+                f"a {kind} header declares {self.size} bytes, over the "
+                f"{MAX_HEADER_BYTES}-byte cap on a tar header"
+            )
+        return super()._proc_member(tarfile)  # type: ignore[misc]
 
 
 def _is_root(name: str) -> bool:
@@ -77,7 +115,8 @@ class _Budget:
         self.members += 1
         if self.members > self.limits.max_members:
             raise ArchiveError(
-                f"{self.archive.name}: more than {self.limits.max_members} members (at {name!r})"
+                f"{self.archive.name}: more than {self.limits.max_members} members "
+                f"(at {_shown(name)})"
             )
 
     def copy(self, src: BinaryIO, dst_path: Path, name: str) -> None:
@@ -88,13 +127,13 @@ class _Budget:
                 self.total += len(chunk)
                 if written > self.limits.max_file_bytes:
                     raise ArchiveError(
-                        f"{self.archive.name}: member {name!r} unpacks to more than "
+                        f"{self.archive.name}: member {_shown(name)} unpacks to more than "
                         f"{self.limits.max_file_bytes} bytes"
                     )
                 if self.total > self.limits.max_total_bytes:
                     raise ArchiveError(
                         f"{self.archive.name}: unpacks to more than "
-                        f"{self.limits.max_total_bytes} bytes in all (at {name!r})"
+                        f"{self.limits.max_total_bytes} bytes in all (at {_shown(name)})"
                     )
                 dst.write(chunk)
 
@@ -104,13 +143,20 @@ def _target_for(dest: Path, rel: PurePosixPath, archive: Path, name: str) -> Pat
     # Belt and braces: a folder created earlier cannot be a link (we never make links),
     # but resolve anyway so that no future change can write outside `dest`.
     if not target.resolve().is_relative_to(dest.resolve()):
-        raise ArchiveError(f"{archive.name}: member {name!r} resolves outside the target")
+        raise ArchiveError(f"{archive.name}: member {_shown(name)} resolves outside the target")
     return target
 
 
 def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
     try:
-        tf = tarfile.open(archive, mode="r:*")  # noqa: SIM115 - closed by the `with` below
+        _read_tar(archive, dest, budget)
+    except _HeaderTooLarge as exc:
+        raise ArchiveError(f"{archive.name}: {exc}") from None
+
+
+def _read_tar(archive: Path, dest: Path, budget: _Budget) -> None:
+    try:
+        tf = tarfile.open(archive, mode="r:*", tarinfo=_BoundedTarInfo)  # noqa: SIM115 - closed by the `with` below
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise ArchiveError(f"{archive.name}: not a readable tar archive ({exc})") from exc
     with tf:
@@ -121,10 +167,11 @@ def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
                     continue
                 rel = _safe_relative(member.name, archive)
                 if member.issym() or member.islnk():
-                    raise ArchiveError(f"{archive.name}: member {member.name!r} is a link")
+                    raise ArchiveError(f"{archive.name}: member {_shown(member.name)} is a link")
                 if member.isdev() or member.isfifo() or not (member.isfile() or member.isdir()):
                     raise ArchiveError(
-                        f"{archive.name}: member {member.name!r} is not a regular file or folder"
+                        f"{archive.name}: member {_shown(member.name)} is not a regular file "
+                        "or folder"
                     )
                 target = _target_for(dest, rel, archive, member.name)
                 if member.isdir():
@@ -133,7 +180,7 @@ def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 src = tf.extractfile(member)
                 if src is None:
-                    raise ArchiveError(f"{archive.name}: member {member.name!r} has no data")
+                    raise ArchiveError(f"{archive.name}: member {_shown(member.name)} has no data")
                 with src:
                     budget.copy(src, target, member.name)
         except FileExistsError as exc:
@@ -156,12 +203,13 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                 rel = _safe_relative(info.filename, archive)
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):
-                    raise ArchiveError(f"{archive.name}: member {info.filename!r} is a link")
+                    raise ArchiveError(f"{archive.name}: member {_shown(info.filename)} is a link")
                 # Writers often leave the file-type bits unset (plain files then).
                 ftype = stat.S_IFMT(mode)
                 if ftype and ftype not in (stat.S_IFREG, stat.S_IFDIR):
                     raise ArchiveError(
-                        f"{archive.name}: member {info.filename!r} is not a regular file or folder"
+                        f"{archive.name}: member {_shown(info.filename)} is not a regular "
+                        "file or folder"
                     )
                 target = _target_for(dest, rel, archive, info.filename)
                 if info.is_dir():
@@ -169,7 +217,7 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                     continue
                 if info.file_size > budget.limits.max_file_bytes:
                     raise ArchiveError(
-                        f"{archive.name}: member {info.filename!r} declares {info.file_size} "
+                        f"{archive.name}: member {_shown(info.filename)} declares {info.file_size} "
                         f"bytes, over the {budget.limits.max_file_bytes}-byte cap"
                     )
                 target.parent.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import stat
 import subprocess
+import sys
 import tarfile
 import zipfile
 from pathlib import Path
@@ -209,3 +210,63 @@ def test_a_file_member_without_a_path_is_still_refused(tmp_path: Path) -> None:
         tf.addfile(info, io.BytesIO(b"x"))
     with pytest.raises(ArchiveError, match="empty path"):
         unpack_archive(archive, tmp_path / "out")
+
+
+def _long_name_bomb(path: Path, declared: int, written: int, kind: bytes = b"L") -> Path:
+    """A .tar.gz whose first header is a GNU long-name (or pax) header declaring
+    ``declared`` bytes, followed by ``written`` bytes of name: tiny compressed."""
+    import gzip
+
+    header = tarfile.TarInfo("././@LongLink")
+    header.type = kind
+    header.size = declared
+    block = header.tobuf(format=tarfile.GNU_FORMAT) if kind == b"L" else None
+    if block is None:
+        header.name = "pax_header"
+        block = header.tobuf(format=tarfile.USTAR_FORMAT)
+    with gzip.open(path, "wb", compresslevel=1) as gz:
+        gz.write(block[:512])
+        chunk = b"a" * (1 << 20)
+        for _ in range(written >> 20):
+            gz.write(chunk)
+    return path
+
+
+@pytest.mark.parametrize("kind", [b"L", b"x"])
+def test_an_oversized_extended_header_is_refused_before_it_is_read(
+    tmp_path: Path, kind: bytes
+) -> None:
+    archive = _long_name_bomb(tmp_path / "bomb.tar.gz", 300 << 20, 2 << 20, kind)
+    with pytest.raises(ArchiveError) as info:
+        unpack_archive(archive, tmp_path / "out")
+    message = str(info.value)
+    assert "bomb.tar.gz" in message and "header declares 314572800 bytes" in message
+    assert len(message) < 300
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_a_long_name_bomb_does_not_fill_memory(tmp_path: Path) -> None:
+    """The issue's archive: a few hundred KB of gzip whose long-name header declares, and
+    holds, 300 MiB. Unpacked in a process of its own, whose peak memory is then read."""
+    archive = _long_name_bomb(tmp_path / "bomb.tar.gz", 300 << 20, 300 << 20)
+    assert archive.stat().st_size < 2 << 20
+    code = (
+        "import resource, sys\n"
+        "from pathlib import Path\n"
+        "from soac.log import ArchiveError, unpack_archive\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "try:\n"
+        "    unpack_archive(Path(sys.argv[1]), Path(sys.argv[2]))\n"
+        "except ArchiveError as exc:\n"
+        "    print('refused:', str(exc)[:200])\n"
+        "after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "print('grew_kb', after - before)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(archive), str(tmp_path / "out")],
+        capture_output=True, text=True, check=True, timeout=120,
+    ).stdout  # fmt: skip
+    assert "refused:" in out and "header declares" in out, out
+    grew_mb = int(out.split("grew_kb")[1]) / 1024
+    assert grew_mb < 50, out  # reading the 300 MiB name would grow it by 300 MiB or more
