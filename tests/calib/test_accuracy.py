@@ -48,8 +48,8 @@ def errors_before_and_after(
     return before, after
 
 
-#: Each bound is the error measured on one torch thread (as the suite runs) times 1.5; the
-#: measurements are in the tests' comments. A regression past the margin fails.
+#: Each bound is the error measured on one torch thread (as the suite runs) times 1.5
+#: (benchmarks/results/2026-12-22-accuracy-test-bounds/). A regression past the margin fails.
 MARGIN = 1.5
 
 
