@@ -47,8 +47,9 @@ def is_archive(path: Path) -> bool:
     return path.is_file() and name.endswith(ARCHIVE_SUFFIXES)
 
 
-def _safe_relative(name: str, archive: Path) -> PurePosixPath:
-    """The member's path as a relative path that cannot leave the target folder."""
+def _safe_relative(name: str, archive: Path, is_dir: bool = False) -> PurePosixPath | None:
+    """The member's path as a relative path that cannot leave the target folder; ``None`` for
+    a folder entry of the root itself (``.`` or ``./``, as ``tar -C DIR .`` writes it)."""
     cleaned = name.replace("\\", "/")
     if cleaned.startswith("/") or (len(cleaned) > 1 and cleaned[1] == ":"):
         raise ArchiveError(f"{archive.name}: member {_shown(name)} has an absolute path")
@@ -58,6 +59,8 @@ def _safe_relative(name: str, archive: Path) -> PurePosixPath:
             f"{archive.name}: member {_shown(name)} escapes the archive root with '..'"
         )
     if not parts:
+        if is_dir:
+            return None
         raise ArchiveError(f"{archive.name}: member {_shown(name)} has an empty path")
     if any("\x00" in p for p in parts):
         raise ArchiveError(f"{archive.name}: member {_shown(name)} has a NUL byte in its path")
@@ -94,14 +97,6 @@ class _BoundedTarInfo(tarfile.TarInfo):
                 f"{MAX_HEADER_BYTES}-byte cap on a tar header"
             )
         return super()._proc_member(tarfile)  # type: ignore[misc]
-
-
-def _is_root(name: str) -> bool:
-    """``.`` or ``./``: the folder the archive was made of, as ``tar -C DIR .`` writes it."""
-    cleaned = name.replace("\\", "/")
-    return not cleaned.startswith("/") and not [
-        p for p in PurePosixPath(cleaned).parts if p not in ("", ".")
-    ]
 
 
 class _Budget:
@@ -163,9 +158,9 @@ def _read_tar(archive: Path, dest: Path, budget: _Budget) -> None:
         try:
             for member in tf:
                 budget.count_member(member.name)
-                if member.isdir() and _is_root(member.name):
+                rel = _safe_relative(member.name, archive, member.isdir())
+                if rel is None:
                     continue
-                rel = _safe_relative(member.name, archive)
                 if member.issym() or member.islnk():
                     raise ArchiveError(f"{archive.name}: member {_shown(member.name)} is a link")
                 if member.isdev() or member.isfifo() or not (member.isfile() or member.isdir()):
@@ -198,9 +193,9 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
         try:
             for info in zf.infolist():
                 budget.count_member(info.filename)
-                if info.is_dir() and _is_root(info.filename):
+                rel = _safe_relative(info.filename, archive, info.is_dir())
+                if rel is None:
                     continue
-                rel = _safe_relative(info.filename, archive)
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):
                     raise ArchiveError(f"{archive.name}: member {_shown(info.filename)} is a link")

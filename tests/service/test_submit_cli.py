@@ -64,15 +64,11 @@ def test_submit_without_key_fails_clearly(log_archive: Path) -> None:
 def _log_of_vehicle(log_archive: Path, vehicle_id: str, tmp_path: Path) -> Path:
     """The test log under another vehicle id, so that accepting its result changes no other
     test's vehicle."""
-    import json
-
     from soac.log.archive import pack_directory, unpack_archive
+    from tests.helpers import edit_manifest
 
     root = unpack_archive(log_archive, tmp_path / "log")
-    manifest = root / "manifest.json"
-    doc = json.loads(manifest.read_text())
-    doc["vehicle_id"] = vehicle_id
-    manifest.write_text(json.dumps(doc))
+    edit_manifest(root, lambda d: d.update(vehicle_id=vehicle_id))
     return pack_directory(root, tmp_path / "log.tar.gz")
 
 
