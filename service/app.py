@@ -14,7 +14,7 @@ from service.deps import Parts
 from service.jobs import Jobs
 from service.limits import BodyLimit
 from service.reaper import Reaper
-from service.routes import drive_logs, health, jobs, vehicles
+from service.routes import console, drive_logs, health, jobs, vehicles
 from service.settings import ServiceSettings
 from service.storage import Storage
 from service.webhooks import Deliverer
@@ -66,5 +66,6 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     )
     for r in (drive_logs.router, jobs.router, vehicles.router, health.router):
         app.include_router(r)
+    console.mount(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_json_bytes)
     return app

@@ -132,6 +132,8 @@ class JobRecord(_Record):
     """Final progress once the job ended; while it runs the worker's RQ meta holds it."""
     error: str | None = None
     previews: list[str] = Field(default_factory=list)
+    preview_frames: dict[str, list[int]] = Field(default_factory=dict)
+    """Per camera in ``previews``, the frames with a prior and a calibrated panel each."""
     accepted_at: datetime | None = None
     webhooks: list[WebhookStatus] = Field(default_factory=list)
     verdict: str | None = None

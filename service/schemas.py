@@ -206,9 +206,29 @@ class JobPage(BaseModel):
     next_offset: int | None = None
 
 
+class PreviewFrameOut(BaseModel):
+    frame: int = Field(description="index of the camera's frame in the drive log")
+    prior_url: str = Field(description="the LiDAR projected with the job's starting calibration")
+    calibrated_url: str = Field(description="the LiDAR projected with the result")
+
+
 class PreviewOut(BaseModel):
     sensor: str
-    url: str
+    url: str = Field(description="prior above result, for the middle one of ``frames``")
+    frames: list[PreviewFrameOut] = Field(default_factory=list)
+
+
+class LossPoint(BaseModel):
+    step: int
+    epoch: int
+    elapsed_s: float
+    losses: dict[str, float]
+
+
+class LossHistoryOut(BaseModel):
+    job_id: str
+    stride: int = Field(description="every stride-th training step is kept")
+    points: list[LossPoint] = Field(description="in step order; empty until training reports")
 
 
 class PreviewList(BaseModel):
@@ -216,8 +236,18 @@ class PreviewList(BaseModel):
     previews: list[PreviewOut]
 
 
+class DriftOut(BaseModel):
+    rotation_deg: float
+    translation_m: float
+    time_offset_ms: float
+
+
 class VehicleCalibrationOut(VehicleCalibration):
     current: bool = False
+    drift_from_first: dict[str, DriftOut] = Field(
+        default_factory=dict,
+        description="per sensor, how far this calibration is from the vehicle's first accepted",
+    )
 
 
 class VehicleHistory(BaseModel):

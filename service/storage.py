@@ -7,7 +7,9 @@ Layout::
     drive-logs/<id>/record.json       accepted drive log: record + unpacked ``log/``
     jobs/<id>/job.json                job record (state, attempts, errors, webhooks)
     jobs/<id>/result.json             the spec's calibration result
-    jobs/<id>/previews/<sensor>.png   LiDAR reprojection, prior vs calibrated
+    jobs/<id>/previews/<sensor>.png   LiDAR reprojection, prior above calibrated
+    jobs/<id>/previews/<sensor>/<frame>-{prior,calibrated}.png   one panel per frame
+    jobs/<id>/losses.json             the optimizer's losses over the run
     jobs/<id>/checkpoints/            one checkpoint per epoch (a retried job resumes)
     vehicles/<tenant>/<vehicle>.json  current calibration and accepted history
     uploads/                          partial uploads and unpacking (removed when done)
@@ -119,6 +121,9 @@ class Storage:
 
     def previews_dir(self, job_id: str) -> Path:
         return self.job_dir(job_id) / "previews"
+
+    def losses_path(self, job_id: str) -> Path:
+        return self.job_dir(job_id) / "losses.json"
 
     def checkpoint_dir(self, job_id: str) -> Path:
         return self.job_dir(job_id) / "checkpoints"

@@ -7,6 +7,7 @@ truth about a job; RQ's meta carries live progress (written here only).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
@@ -23,14 +24,16 @@ from service.records import JobRecord, JobState, Progress, VehicleRecord, utcnow
 from service.settings import ServiceSettings
 from service.storage import Storage, write_bytes_atomic, write_json_atomic
 from soac.calib.progress import CalibrationStopped, ProgressEvent
+from soac.evaluate import calibration_errors
 from soac.log import read_log
-from soac.log.drivelog import DriveLog
-from soac.log.schema import CameraSensor, SensorPose
 from soac.pipeline import calibrate
 from worker.lifeline import die_with_parent
+from worker.loss_history import LossHistory
+from worker.previews import write_previews
 
 log = logging.getLogger("soac.worker")
 META_EVERY_S = 0.5
+LOSSES_EVERY_S = 5.0
 STOP_POLL_S = 0.25
 
 
@@ -48,13 +51,21 @@ def _publish_state(conn: Redis, rec: JobRecord) -> None:
 
 
 class _Reporter:
-    """Progress to RQ meta and the event stream; the stop flag polled from Redis."""
+    """Progress to RQ meta and the event stream, losses to the job's history in storage;
+    the stop flag polled from Redis."""
 
-    def __init__(self, conn: Redis, job: Job | None, job_id: str) -> None:
+    def __init__(self, conn: Redis, job: Job | None, job_id: str, storage: Storage) -> None:
         self.conn = conn
         self.job = job
         self.job_id = job_id
+        self.storage = storage
         self.last: dict[str, Any] | None = None
+        path = storage.losses_path(job_id)
+        try:
+            self.losses = LossHistory.from_json(path.read_text())
+        except (OSError, ValueError):
+            self.losses = LossHistory()
+        self._losses_at = time.monotonic()
         self._meta_at = 0.0
         self._stop_at = 0.0
         self._stop = False
@@ -63,6 +74,9 @@ class _Reporter:
         data = event.as_dict()
         self.last = data
         now = time.monotonic()
+        self.losses.add(data)
+        if now - self._losses_at >= LOSSES_EVERY_S:
+            self.save_losses()
         # Progress is best-effort: a Redis restart must not cost an hour of calibration.
         try:
             jobqueue.publish(self.conn, self.job_id, "progress", data)
@@ -75,6 +89,10 @@ class _Reporter:
         except RedisError:
             log.warning("job %s: progress not published (Redis unavailable)", self.job_id)
 
+    def save_losses(self) -> None:
+        write_bytes_atomic(self.storage.losses_path(self.job_id), self.losses.to_json().encode())
+        self._losses_at = time.monotonic()
+
     def should_stop(self) -> bool:
         now = time.monotonic()
         if not self._stop and now - self._stop_at >= STOP_POLL_S:
@@ -84,33 +102,6 @@ class _Reporter:
                 log.warning("job %s: cancel flag unreadable (Redis unavailable)", self.job_id)
             self._stop_at = now
         return self._stop
-
-
-def _previews(
-    storage: Storage,
-    job_id: str,
-    drive_log: DriveLog,
-    prior: dict[str, SensorPose],
-    calibrated: dict[str, SensorPose],
-) -> list[str]:
-    from soac.preview import render_preview
-
-    if not drive_log.manifest.lidars:
-        return []
-    done = []
-    for sensor in drive_log.manifest.sensors:
-        if not isinstance(sensor, CameraSensor):
-            continue
-        try:
-            png = render_preview(
-                drive_log, sensor.id, [("prior", prior), ("calibrated", calibrated)]
-            )
-        except Exception:  # a preview must never cost the calibration
-            log.exception("preview of %s for job %s", sensor.id, job_id)
-            continue
-        write_bytes_atomic(storage.previews_dir(job_id) / f"{sensor.id}.png", png)
-        done.append(sensor.id)
-    return done
 
 
 class _Superseded(Exception):
@@ -151,7 +142,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
     if rec.state is JobState.cancelled:
         return {"state": rec.state.value}
 
-    reporter = _Reporter(conn, job, job_id)
+    reporter = _Reporter(conn, job, job_id, storage)
     try:
         # The calibration drops what its own time-offset reach leaves uncovered.
         drive_log = read_log(storage.drive_log_root(rec.drive_log_id), time_bound_s=0.0)
@@ -201,15 +192,27 @@ def run_calibration(job_id: str) -> dict[str, Any]:
     result.job_id = job_id
     result.prior_source = source
     result.drift_from_current = drift(result, current)
+    truth = drive_log.ground_truth()
+    if truth is not None:
+        result.ground_truth_error = {
+            label: {
+                sid: dataclasses.asdict(e)
+                for sid, e in calibration_errors(calib, truth, drive_log.reference).items()
+            }
+            for label, calib in (("prior", priors), ("result", result_poses(result)))
+        }
     write_json_atomic(storage.result_path(job_id), result.model_dump_json(indent=2))
-    previews = _previews(storage, job_id, drive_log, priors, result_poses(result))
+    previews = write_previews(
+        storage, job_id, drive_log, priors, result_poses(result), settings.preview_frames
+    )
 
     extra = result.model_extra or {}
 
     def succeed(r: JobRecord) -> None:
         still_mine(r)
         _end(r, JobState.succeeded, reporter, None)
-        r.previews = previews
+        r.previews = list(previews)
+        r.preview_frames = previews
         r.verdict = extra.get("verdict")
         r.sensor_verdicts = {
             sid: s.quality["verdict"] for sid, s in result.sensors.items() if "verdict" in s.quality
@@ -225,6 +228,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
 
 
 def _end(rec: JobRecord, state: JobState, reporter: _Reporter, error: str | None) -> None:
+    reporter.save_losses()
     rec.state = state
     rec.error = error
     if reporter.last is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import AsyncIterator
+from typing import Literal
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -19,6 +20,8 @@ from service.schemas import (
     JobCreate,
     JobOut,
     JobPage,
+    LossHistoryOut,
+    PreviewFrameOut,
     PreviewList,
     PreviewOut,
 )
@@ -162,10 +165,23 @@ def list_previews(
     rec = _job(p, who, job_id)
     if rec.state is not JobState.succeeded:
         raise HTTPException(409, f"job {job_id} is {rec.state.value}; no previews")
+    base = f"/v1/jobs/{job_id}/previews"
     return PreviewList(
         job_id=job_id,
         previews=[
-            PreviewOut(sensor=s, url=f"/v1/jobs/{job_id}/previews/{s}.png") for s in rec.previews
+            PreviewOut(
+                sensor=s,
+                url=f"{base}/{s}.png",
+                frames=[
+                    PreviewFrameOut(
+                        frame=k,
+                        prior_url=f"{base}/{s}/{k}/prior.png",
+                        calibrated_url=f"{base}/{s}/{k}/calibrated.png",
+                    )
+                    for k in rec.preview_frames.get(s, [])
+                ],
+            )
+            for s in rec.previews
         ],
     )
 
@@ -183,6 +199,44 @@ def get_preview(
     if sensor not in rec.previews:
         raise HTTPException(404, f"job {job_id} has no preview of sensor {sensor!r}")
     return FileResponse(p.storage.previews_dir(job_id) / f"{sensor}.png", media_type="image/png")
+
+
+@router.get(
+    "/{job_id}/previews/{sensor}/{frame}/{panel}.png",
+    response_class=FileResponse,
+    responses={**_404, 200: {"content": {"image/png": {}}}},
+    summary="One frame's preview of one calibration: the prior or the result",
+)
+def get_preview_panel(
+    job_id: str,
+    sensor: str,
+    frame: int,
+    panel: Literal["prior", "calibrated"],
+    who: str = Depends(tenant),
+    p: Parts = Depends(parts),
+) -> FileResponse:
+    rec = _job(p, who, job_id)
+    if frame not in rec.preview_frames.get(sensor, []):
+        raise HTTPException(404, f"job {job_id} has no preview of sensor {sensor!r} frame {frame}")
+    path = p.storage.previews_dir(job_id) / sensor / f"{frame}-{panel}.png"
+    return FileResponse(path, media_type="image/png")
+
+
+@router.get(
+    "/{job_id}/losses",
+    response_model=LossHistoryOut,
+    responses=_404,
+    summary="The optimizer's losses over the run (thinned), while it runs and after",
+)
+def get_losses(
+    job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)
+) -> LossHistoryOut:
+    _job(p, who, job_id)
+    try:
+        data = json.loads(p.storage.losses_path(job_id).read_text())
+    except FileNotFoundError:
+        data = {"stride": 1, "points": []}
+    return LossHistoryOut(job_id=job_id, **data)
 
 
 @router.get(

@@ -5,8 +5,16 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, HTTPException
 
 from service.deps import Parts, parts, tenant
-from service.schemas import ErrorOut, VehicleCalibrationOut, VehicleHistory, WebhookSecret
+from service.records import VehicleCalibration
+from service.schemas import (
+    DriftOut,
+    ErrorOut,
+    VehicleCalibrationOut,
+    VehicleHistory,
+    WebhookSecret,
+)
 from service.storage import NotFound
+from soac.calibration import pose_difference
 
 router = APIRouter(tags=["fleet"])
 
@@ -28,17 +36,31 @@ def vehicle_calibrations(
     if vehicle.current is None and not vehicle.history and not jobs:
         raise HTTPException(404, f"vehicle {vehicle_id!r} not found")
     current_id = vehicle.current.job_id if vehicle.current else None
+    first = vehicle.history[0] if vehicle.history else None
     return VehicleHistory(
         vehicle_id=vehicle_id,
         current=vehicle.current,
         calibrations=[
             VehicleCalibrationOut(
-                **c.model_dump(), current=(i == len(vehicle.history) - 1 and c.job_id == current_id)
+                **c.model_dump(),
+                current=(i == len(vehicle.history) - 1 and c.job_id == current_id),
+                drift_from_first=_drift(c, first),
             )
             for i, c in reversed(list(enumerate(vehicle.history)))
         ],
         jobs=jobs,
     )
+
+
+def _drift(cal: VehicleCalibration, first: VehicleCalibration | None) -> dict[str, DriftOut]:
+    if first is None:
+        return {}
+    out = {}
+    for sid, pose in cal.sensors.items():
+        if sid in first.sensors:
+            rot, trans, dt = pose_difference(pose, first.sensors[sid])
+            out[sid] = DriftOut(rotation_deg=rot, translation_m=trans, time_offset_ms=dt * 1e3)
+    return out
 
 
 @router.get(

@@ -71,6 +71,7 @@ def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
         "SOAC_JOB_RETRIES": "1",
         "SOAC_JOB_RETRY_DELAYS_S": "[0]",
         "SOAC_SSE_HEARTBEAT_S": "1",
+        "SOAC_PREVIEW_FRAMES": "2",
     }
     log_path = data_dir / "serve.log"
     with log_path.open("wb") as log:
