@@ -10,12 +10,13 @@ DEMO   ?= demo-output
 # matches the CPU wheel on a development machine's disk, so no CUDA build is pulled here.
 LOCK   := requirements-dev.lock
 
-.PHONY: setup demo test lint lock clean redis-server
+.PHONY: setup demo test lint lock clean redis-server chromium
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml $(LOCK)
 	@command -v redis-server >/dev/null || $(MAKE) redis-server
+	@command -v chromium >/dev/null || $(MAKE) chromium
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r $(LOCK)
@@ -59,5 +60,11 @@ redis-server:
 	  $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y --no-install-recommends redis-server; \
 	else echo "install redis-server (Redis 6 or newer) and run make again" >&2; exit 1; fi
 
+# The console's browser test drives Debian's Chromium through Playwright (no browser download).
+chromium:
+	@if command -v apt-get >/dev/null; then \
+	  $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y --no-install-recommends chromium; \
+	else echo "install Chromium (or set SOAC_CHROMIUM to a Chromium binary) and run make again" >&2; exit 1; fi
+
 clean:
-	rm -rf $(VENV) $(DEMO) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(DEMO) .pytest_cache .ruff_cache test-artifacts

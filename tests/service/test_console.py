@@ -164,6 +164,12 @@ def test_review_a_calibration_from_upload_to_accept(
     plot = page.get_by_role("img", name="Training losses by step")
     expect(plot.locator("polyline").first).to_be_attached()
     shot(page, "job")
+    # At tablet width the page reflows: nothing wider than the window but the tables, which
+    # scroll inside their own frames.
+    page.set_viewport_size({"width": 768, "height": 1024})
+    assert page.evaluate("document.documentElement.scrollWidth") <= 768
+    shot(page, "job-tablet")
+    page.set_viewport_size({"width": 1280, "height": 900})
 
     page.get_by_role("button", name="Accept this result").click()
     dialog = page.get_by_role("dialog")
@@ -266,11 +272,7 @@ def test_progress_is_live_and_a_running_job_can_be_cancelled(
     sign_in(page, service, service.keys["acme"])
     # The list also re-reads itself every few seconds; the job page never polls, so a bar that
     # moves there was moved by the event stream.
-    row = f"tr[data-job='{job['id']}']"
-    before = _progress(page, row)
-    page.wait_for_function(
-        f'document.querySelector("{row} progress").value > {before}', timeout=60_000
-    )
+    _moves(page, f"tr[data-job='{job['id']}']")
     page.get_by_role("link", name=job["id"]).click()
     expect(page.locator(".facts .state")).to_have_text("running")
     _moves(page, ".facts")

@@ -7,7 +7,8 @@ from typing import Any
 
 import pytest
 
-from soac.log.schema import CalibrationResult
+from soac.calibration import pose_difference
+from soac.log.schema import CalibrationResult, SensorPose
 from tests.service.conftest import TINY, Service, start_job, wait_state
 
 pytestmark = pytest.mark.slow
@@ -63,6 +64,32 @@ def test_job_runs_to_a_result_with_previews(service: Service, drive_log: dict[st
         assert png.headers["content-type"] == "image/png"
         assert png.content.startswith(b"\x89PNG\r\n\x1a\n")
         assert c.get(f"/v1/jobs/{job['id']}/previews/lidar_top.png").status_code == 404
+
+        # Each camera's frames (SOAC_PREVIEW_FRAMES=2 here), a prior and a result panel each.
+        for p in previews:
+            assert len(p["frames"]) == 2
+            assert [f["frame"] for f in p["frames"]] == sorted(f["frame"] for f in p["frames"])
+            for f in p["frames"]:
+                prior, calibrated = c.get(f["prior_url"]), c.get(f["calibrated_url"])
+                assert prior.headers["content-type"] == "image/png"
+                assert prior.content.startswith(b"\x89PNG") and prior.content != calibrated.content
+        cam = previews[0]["sensor"]
+        base = f"/v1/jobs/{job['id']}/previews/{cam}"
+        assert c.get(f"{base}/999/prior.png").status_code == 404
+        assert c.get(f"{base}/{previews[0]['frames'][0]['frame']}/truth.png").status_code == 422
+
+        # The log has ground truth: the result says how far prior and result are from it.
+        gt_error = c.get(done["result_url"]).json()["ground_truth_error"]
+        assert set(gt_error) == {"prior", "result"}
+        for label in ("prior", "result"):
+            assert set(gt_error[label]) == {"cam_front_left", "cam_front_right", "lidar_top"}
+        # The priors were perturbed by 5 degrees: the prior's error says so.
+        assert all(e["rotation_deg"] > 1.0 for e in gt_error["prior"].values())
+
+        losses = c.get(f"/v1/jobs/{job['id']}/losses").json()
+        steps = [pt["step"] for pt in losses["points"]]
+        assert steps and steps == sorted(set(steps)) and steps[-1] == TINY["epochs"] * 3
+        assert all(pt["losses"] for pt in losses["points"])
 
         listed = c.get("/v1/jobs", params={"state": "succeeded", "vehicle_id": "synth-0002"})
         assert job["id"] in [j["id"] for j in listed.json()["items"]]
@@ -135,6 +162,18 @@ def test_accepted_result_becomes_the_vehicles_start_and_drift_is_reported(
         assert [h["job_id"] for h in history["calibrations"][:2]] == [second["id"], first["id"]]
         assert [h["current"] for h in history["calibrations"][:2]] == [True, False]
         assert {first["id"], second["id"]} <= set(history["jobs"])
+        # Each accepted calibration's drift from the vehicle's first one, per sensor.
+        oldest = history["calibrations"][-1]
+        assert all(d["rotation_deg"] == 0 for d in oldest["drift_from_first"].values())
+        for cal in history["calibrations"][:2]:
+            for sid, d in cal["drift_from_first"].items():
+                rot, trans, dt = pose_difference(
+                    SensorPose.model_validate(cal["sensors"][sid]),
+                    SensorPose.model_validate(oldest["sensors"][sid]),
+                )
+                assert d["rotation_deg"] == pytest.approx(rot, abs=1e-9)
+                assert d["translation_m"] == pytest.approx(trans, abs=1e-9)
+                assert d["time_offset_ms"] == pytest.approx(dt * 1e3, abs=1e-9)
 
 
 def test_request_priors_win_over_the_vehicle(service: Service, drive_log: dict[str, Any]) -> None:
