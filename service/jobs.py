@@ -11,8 +11,9 @@ from dataclasses import dataclass
 from redis import Redis
 from rq.job import Job, JobStatus
 
-from service import fleet, webhooks
+from service import endings, fleet, webhooks
 from service import queue as jobqueue
+from service.config_bounds import ConfigBoundError, check_overrides
 from service.records import (
     DriveLogRecord,
     JobRecord,
@@ -77,9 +78,13 @@ class Jobs:
             callback_url=str(body.callback_url) if body.callback_url else None,
         )
         try:
-            request.calib_config()
+            config = request.calib_config()
         except ConfigError as exc:
             raise JobRequestError("config", str(exc)) from exc
+        try:
+            check_overrides(body.config, config, self.settings.max_job_steps)
+        except ConfigBoundError as exc:
+            raise JobRequestError(exc.field, str(exc).split(": ", 1)[1]) from exc
         return request, log_rec
 
     def create(
@@ -159,14 +164,7 @@ class Jobs:
             if latest is not None:
                 exc = latest.exc_string or ""
                 reason = exc.strip().splitlines()[-1] if exc.strip() else reason
-
-            def fail(r: JobRecord) -> None:
-                if not r.state.terminal:
-                    r.state = JobState.failed
-                    r.error = r.error or reason
-                    r.finished_at = utcnow()
-
-            rec = self.storage.update_job(rec.id, fail)
+            rec = endings.fail_lost(self.conn, self.storage, rec.id, reason) or rec
         return rec
 
     def present(self, rec: JobRecord, base: str = "") -> JobOut:
@@ -230,7 +228,7 @@ class Jobs:
             raise
         if rec.state is JobState.cancelled:
             jobqueue.drop_queued(self.conn, job_id)
-            jobqueue.publish(self.conn, job_id, "state", {"state": "cancelled", "attempt": 0})
+            endings.announce(self.conn, self.storage, rec)
         return rec
 
     # -- accept --------------------------------------------------------------------------

@@ -22,6 +22,8 @@ from rq.serializers import JSONSerializer
 TASK = "worker.tasks.run_calibration"
 EVENTS_MAXLEN = 20_000
 EVENTS_TTL_S = 7 * 24 * 3600
+FAILURE_TTL_S = 7 * 24 * 3600
+"""How long RQ keeps a failed job (its exception is what a lost job's record reports)."""
 
 
 def cancel_key(job_id: str) -> str:
@@ -84,7 +86,7 @@ def enqueue(
         job_timeout=timeout_s,
         # Results and failures live in storage; RQ's copies only need to outlast polling.
         result_ttl=24 * 3600,
-        failure_ttl=7 * 24 * 3600,
+        failure_ttl=FAILURE_TTL_S,
         retry=retry,
         description=f"calibrate {job_id}",
     )

@@ -7,6 +7,9 @@ in every API process, looks every few seconds for started jobs whose worker has 
 heartbeat or is gone, expires just those registry entries and lets RQ's own abandoned-job
 handling run: a retry when retries are left (the next attempt resumes from the job's last
 checkpoint), otherwise a failure. Failures are then written to the job record and announced.
+
+It also reads the recent part of RQ's failed registry: a work horse that died while its
+worker lived is failed there by the worker, but never written to the job's record.
 """
 
 from __future__ import annotations
@@ -14,20 +17,26 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from datetime import UTC, datetime
 
 from redis import Redis
 from rq.job import Job, JobStatus
-from rq.registry import StartedJobRegistry
+from rq.registry import FailedJobRegistry, StartedJobRegistry
 from rq.worker import Worker
 
+from service import endings
 from service import queue as jobqueue
-from service import webhooks
-from service.records import JobRecord, JobState, utcnow
+from service.records import JobRecord, JobState
 from service.settings import ServiceSettings
 from service.storage import NotFound, Storage
 
 log = logging.getLogger("soac.reaper")
+LOST = "worker lost: it stopped responding mid-job and no retries are left"
+LOST_HORSE = "the work horse died (killed, out of memory or crashed) and no retries are left"
+FAILED_WINDOW_S = 600.0
+"""How far back RQ's failed registry is read on each pass: a failure is settled within
+seconds, so a pass need not read a week of them."""
 
 
 def stale_after_s(settings: ServiceSettings) -> float:
@@ -78,39 +87,51 @@ def reap(conn: Redis, storage: Storage, settings: ServiceSettings) -> list[str]:
 
 def _settle(conn: Redis, storage: Storage, job_id: str) -> None:
     job = jobqueue.fetch(conn, job_id)
-    failed = job is None or jobqueue.rq_status(job, refresh=True) == JobStatus.FAILED
-    message = "worker lost: it stopped responding mid-job and no retries are left"
-    ended = changed = False
+    if job is None or jobqueue.rq_status(job, refresh=True) == JobStatus.FAILED:
+        endings.fail_lost(conn, storage, job_id, LOST)
+        return
+    changed = False
 
-    def change(r: JobRecord) -> None:
-        nonlocal ended, changed
-        if r.state.terminal:
-            return
-        changed = True
-        if failed:
-            r.state = JobState.failed
-            r.error = message
-            r.finished_at = utcnow()
-            ended = True
-        else:
+    def requeue(r: JobRecord) -> None:
+        nonlocal changed
+        if not r.state.terminal:
             r.state = JobState.queued
             r.error = "worker lost; retrying from the last checkpoint"
+            changed = True
 
     try:
-        rec = storage.update_job(job_id, change)
+        rec = storage.update_job(job_id, requeue)
     except NotFound:
         return
-    if not changed:
-        return
-    jobqueue.publish(
-        conn,
-        job_id,
-        "state",
-        {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
-    )
-    # Only the reaper that ended the job announces it: several API processes may reap at once.
-    if ended:
-        webhooks.schedule(conn, storage, rec, "job.failed")
+    if changed:
+        endings.announce(conn, storage, rec)
+
+
+def settle_failed(conn: Redis, storage: Storage, settings: ServiceSettings) -> list[str]:
+    """Record the recent failures RQ knows of and the job records do not: a work horse that
+    died (out of memory, a segfault, a CUDA abort, the hard timeout) with no retries left,
+    whose worker lived on to move the job to RQ's failed registry. Their ids."""
+    q = jobqueue.queue(conn, settings.queue_name)
+    registry = FailedJobRegistry(queue=q)
+    # A failed entry's score is its expiry, the failure's time plus the failure TTL.
+    since = time.time() + jobqueue.FAILURE_TTL_S - FAILED_WINDOW_S
+    settled = []
+    for entry in conn.zrangebyscore(registry.key, since, "+inf"):
+        job_id = registry.parse_job_id(entry.decode() if isinstance(entry, bytes) else entry)
+        try:
+            if storage.job(job_id).state.terminal:
+                continue
+        except (NotFound, ValueError):
+            continue
+        job = jobqueue.fetch(conn, job_id)
+        reason = LOST_HORSE
+        latest = job.latest_result() if job is not None else None
+        if latest is not None and (latest.exc_string or "").strip():
+            reason = latest.exc_string.strip().splitlines()[-1]
+        if endings.fail_lost(conn, storage, job_id, reason) is not None:
+            log.warning("job %s: failed outside its worker's reach (%s)", job_id, reason)
+            settled.append(job_id)
+    return settled
 
 
 class Reaper:
@@ -124,6 +145,7 @@ class Reaper:
         while not stop.is_set():
             try:
                 await asyncio.to_thread(reap, self.conn, self.storage, self.settings)
+                await asyncio.to_thread(settle_failed, self.conn, self.storage, self.settings)
             except Exception:  # a Redis restart must not end the loop
                 log.exception("reaper")
             with contextlib.suppress(TimeoutError):

@@ -1,4 +1,4 @@
-"""Webhooks on job success and failure, signed per the Standard Webhooks scheme.
+"""Webhooks on a job's ending (success, failure, cancel), signed per the Standard Webhooks scheme.
 
 Each delivery carries ``webhook-id`` (the same on every retry), ``webhook-timestamp`` (unix
 seconds of the attempt) and ``webhook-signature: v1,<base64 HMAC-SHA256>`` over
@@ -17,7 +17,6 @@ import hashlib
 import hmac
 import json
 import logging
-import secrets
 import time
 from typing import Any
 from urllib.parse import urlsplit
@@ -99,13 +98,36 @@ def event_body(record: JobRecord, event: str, base_url: str = "") -> bytes:
     return json.dumps(payload, separators=(",", ":")).encode()
 
 
+def delivery_id_of(record: JobRecord, event: str) -> str:
+    """One id per job and event: a second ``schedule`` of the same ending is a no-op, so
+    every path that may see an ending (worker, reaper, a reader) can announce it safely."""
+    digest = hashlib.sha256(f"{record.tenant}:{record.id}:{event}".encode()).hexdigest()
+    return "msg_" + digest[:24]
+
+
 def schedule(conn: Redis, storage: Storage, record: JobRecord, event: str) -> str | None:
-    """Queue the webhook of ``event`` (``job.succeeded`` or ``job.failed``) for ``record``."""
+    """Queue the webhook of ``event`` (``job.succeeded``, ``job.failed`` or
+    ``job.cancelled``) for ``record``, once; its delivery id, ``None`` without a URL."""
     url = record.request.callback_url
     if not url:
         return None
-    delivery_id = "msg_" + secrets.token_hex(12)
-    body = event_body(record, event)
+    delivery_id = delivery_id_of(record, event)
+    pending = True
+
+    def add(rec: JobRecord) -> None:
+        nonlocal pending
+        known = next((w for w in rec.webhooks if w.delivery_id == delivery_id), None)
+        if known is None:
+            rec.webhooks.append(WebhookStatus(delivery_id=delivery_id, event=event, url=url))
+        else:
+            pending = not (known.delivered or known.gave_up)
+
+    # The record lists the delivery first, as the outbox: a delivery listed as pending that
+    # Redis does not hold (a crash in between) is pushed again by the next schedule. A
+    # receiver sees the same webhook-id either way, which Standard Webhooks deduplicates on.
+    storage.update_job(record.id, add)
+    if not pending or conn.exists(delivery_key(delivery_id)):
+        return delivery_id
     conn.hset(
         delivery_key(delivery_id),
         mapping={
@@ -113,16 +135,11 @@ def schedule(conn: Redis, storage: Storage, record: JobRecord, event: str) -> st
             "tenant": record.tenant,
             "url": url,
             "event": event,
-            "body": body,
+            "body": event_body(record, event),
             "attempts": 0,
         },
     )
     conn.zadd(DUE_KEY, {delivery_id: time.time()})
-
-    def add(rec: JobRecord) -> None:
-        rec.webhooks.append(WebhookStatus(delivery_id=delivery_id, event=event, url=url))
-
-    storage.update_job(record.id, add)
     return delivery_id
 
 

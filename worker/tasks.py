@@ -17,8 +17,8 @@ from redis import Redis, RedisError
 from rq import get_current_job
 from rq.job import Job
 
+from service import endings
 from service import queue as jobqueue
-from service import webhooks
 from service.fleet import drift, result_poses, starting_priors
 from service.records import JobRecord, JobState, Progress, VehicleRecord, utcnow
 from service.settings import ServiceSettings
@@ -39,15 +39,6 @@ STOP_POLL_S = 0.25
 
 class _Skip(Exception):
     """The job ended (cancelled) before this attempt began."""
-
-
-def _publish_state(conn: Redis, rec: JobRecord) -> None:
-    jobqueue.publish(
-        conn,
-        rec.id,
-        "state",
-        {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
-    )
 
 
 class _Reporter:
@@ -138,7 +129,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         if r.state.terminal or r.attempts != attempt:
             raise _Superseded
 
-    _publish_state(conn, rec)
+    endings.announce(conn, storage, rec)
     if rec.state is JobState.cancelled:
         return {"state": rec.state.value}
 
@@ -162,7 +153,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         )
     except CalibrationStopped:
         rec = storage.update_job(job_id, lambda r: _end(r, JobState.cancelled, reporter, None))
-        _publish_state(conn, rec)
+        endings.announce(conn, storage, rec)
         return {"state": rec.state.value}
     except BaseException as exc:
         retrying = bool(job is not None and job.should_retry)
@@ -177,9 +168,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
             rec = storage.update_job(job_id, end)
         except _Superseded:
             raise exc from None
-        _publish_state(conn, rec)
-        if not retrying:
-            webhooks.schedule(conn, storage, rec, "job.failed")
+        endings.announce(conn, storage, rec)
         raise
 
     try:
@@ -222,8 +211,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         rec = storage.update_job(job_id, succeed)
     except _Superseded:
         return {"state": "superseded"}
-    _publish_state(conn, rec)
-    webhooks.schedule(conn, storage, rec, "job.succeeded")
+    endings.announce(conn, storage, rec)
     return {"state": rec.state.value}
 
 

@@ -2,22 +2,35 @@
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
 import pytest
 
 from tests.service.conftest import LONG, Service, start_job, wait_state, wait_until_stepping
+from tests.service.test_webhooks import Receiver
 
 pytestmark = pytest.mark.slow
 
 
 def test_cancel_running_then_queued(service: Service, drive_log: dict[str, Any]) -> None:
+    receiver = Receiver(fail_first=0)
+    try:
+        _cancel_running_then_queued(service, drive_log, receiver)
+    finally:
+        receiver.close()
+
+
+def _cancel_running_then_queued(
+    service: Service, drive_log: dict[str, Any], receiver: Receiver
+) -> None:
+    hook = {"callback_url": receiver.url}
     with service.client() as c:
-        running = start_job(c, drive_log["id"], config=LONG)
+        running = start_job(c, drive_log["id"], config=LONG, **hook)
         wait_until_stepping(c, running["id"])
         # The only worker is busy, so this one waits in the queue.
-        queued = start_job(c, drive_log["id"], config=LONG)
+        queued = start_job(c, drive_log["id"], config=LONG, **hook)
         assert c.get(f"/v1/jobs/{queued['id']}").json()["queue_position"] == 0
 
         resp = c.post(f"/v1/jobs/{queued['id']}:cancel")
@@ -47,3 +60,16 @@ def test_cancel_running_then_queued(service: Service, drive_log: dict[str, Any])
         assert c.post(f"/v1/jobs/{after['id']}:cancel").status_code == 409
         assert c.get(f"/v1/jobs/{running['id']}/result").status_code == 409
         assert c.post(f"/v1/jobs/{running['id']}:accept").status_code == 409
+
+    # Both endings were webhooked, once each: the queued one by the API, the running one by
+    # its worker.
+    deadline = time.monotonic() + 30
+    while len(receiver.deliveries) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1)
+    sent = sorted((p["data"]["job_id"], p["type"]) for p in map(_payload, receiver.deliveries))
+    assert sent == sorted([(queued["id"], "job.cancelled"), (running["id"], "job.cancelled")])
+
+
+def _payload(delivery: tuple[dict[str, str], bytes, float]) -> dict[str, Any]:
+    return dict(json.loads(delivery[1]))

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import json
+import os
+import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 from soac.client import SoacClient
 from tests.service.cluster import Cluster, alive, wait_for
 from tests.service.conftest import TINY, upload
+from tests.service.test_webhooks import Receiver
 
 pytestmark = pytest.mark.slow
 
@@ -167,3 +172,63 @@ def test_clients_ride_out_an_api_restart(cluster: Cluster, log_id: str) -> None:
     waiter.join(200)
     assert got.get("state") == "succeeded", got
     assert _ends(cluster, job) == ["succeeded"]
+
+
+@pytest.fixture
+def lone_cluster(tmp_path: Path) -> Iterator[Cluster]:
+    """No retries, webhooks to this machine allowed."""
+    extra = {**FAST_FAULTS, "SOAC_JOB_RETRIES": "0", "SOAC_WEBHOOK_ALLOWED_HOSTS": '["127.0.0.1"]',
+             "SOAC_WEBHOOK_BACKOFF_S": "0.3"}  # fmt: skip
+    c = Cluster(tmp_path / "cluster", extra)
+    try:
+        yield c.start(workers=1)
+    finally:
+        c.stop()
+
+
+def _metric(c: Cluster, state: str) -> float:
+    text = httpx.get(f"{c.url}/metrics").text
+    line = next(x for x in text.splitlines() if x.startswith(f'soac_jobs{{state="{state}"}}'))
+    return float(line.split()[-1])
+
+
+def test_a_horse_killed_with_no_retries_left_ends_the_job_without_anyone_reading_it(
+    lone_cluster: Cluster, log_archive: Path
+) -> None:
+    c = lone_cluster
+    receiver = Receiver(fail_first=0)
+    try:
+        with c.client() as http:
+            log = upload(http, log_archive)
+            resp = http.post(
+                "/v1/jobs",
+                json={"drive_log_id": log["id"], "preset": "paper", "config": LONG,
+                      "callback_url": receiver.url},
+            )  # fmt: skip
+            assert resp.status_code == 202, resp.text
+            job = resp.json()["id"]
+        # From here on nobody reads the job: its events, its webhook and the metrics must
+        # show the ending by themselves (a read would reconcile the record).
+        wait_for(lambda: any(e == "progress" for e, _ in c.events(job)), 90, "progress")
+        (horse,) = wait_for(c.horses, 30, "the work horse")
+        os.kill(horse, signal.SIGKILL)  # the kernel's OOM killer, or a segfault
+        killed = time.monotonic()
+        assert c.end_events(job, wait_s=30) == ["failed"]
+        wait_for(lambda: receiver.deliveries, 30, "the job.failed webhook")
+        assert time.monotonic() - killed < 30
+        assert _metric(c, "failed") == 1 and _metric(c, "running") == 0
+        (headers, body, _), *more = receiver.deliveries
+        payload = json.loads(body)
+        assert payload["type"] == "job.failed" and payload["data"]["job_id"] == job
+        assert "work horse" in payload["data"]["error"] or "killed" in payload["data"]["error"]
+        # Reading the job now finds it ended and changes nothing: one ending, one webhook.
+        with c.client() as http:
+            got = http.get(f"/v1/jobs/{job}").json()
+        assert got["state"] == "failed" and got["error"] == payload["data"]["error"]
+        time.sleep(2)
+        assert c.end_events(job) == ["failed"]
+        assert not more and len(receiver.deliveries) == 1
+        assert [w["event"] for w in got["webhooks"]] == ["job.failed"]
+        assert headers["webhook-id"] == got["webhooks"][0]["delivery_id"]
+    finally:
+        receiver.close()

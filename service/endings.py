@@ -1,0 +1,51 @@
+"""A job's ending, recorded and announced once, whoever notices it first.
+
+An ending that the worker could not write (a work horse killed by the kernel, a segfault, the
+hard timeout, a lost machine) is noticed by the reaper, by a reader of the job, or by its event
+stream. Each of them calls :func:`fail_lost`; the one whose record update changes the state
+publishes the state event, and the webhook's id is fixed per job and event, so however many
+notice it, the ending is published and webhooked once.
+"""
+
+from __future__ import annotations
+
+from redis import Redis
+
+from service import queue as jobqueue
+from service import webhooks
+from service.records import JobRecord, JobState, utcnow
+from service.storage import NotFound, Storage
+
+
+def fail_lost(conn: Redis, storage: Storage, job_id: str, reason: str) -> JobRecord | None:
+    """Fail a job that is not already ended; ``None`` if it has no record."""
+    changed = False
+
+    def fail(r: JobRecord) -> None:
+        nonlocal changed
+        if r.state.terminal:
+            return
+        r.state = JobState.failed
+        r.error = reason
+        r.finished_at = utcnow()
+        changed = True
+
+    try:
+        rec = storage.update_job(job_id, fail)
+    except NotFound:
+        return None
+    if changed:
+        announce(conn, storage, rec)
+    return rec
+
+
+def announce(conn: Redis, storage: Storage, rec: JobRecord) -> None:
+    """The state event of ``rec``'s current state and, for an ending, its webhook."""
+    jobqueue.publish(
+        conn,
+        rec.id,
+        "state",
+        {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
+    )
+    if rec.state.terminal:
+        webhooks.schedule(conn, storage, rec, f"job.{rec.state.value}")
