@@ -108,8 +108,10 @@ class JobRequestRecord(_Record):
 
     def calib_config(self) -> CalibConfig:
         """The optimizer's configuration: the preset with the overrides and the method
-        (raises :class:`soac.calib.config.ConfigError` naming the bad field)."""
-        return make_config(self.preset, {**self.config, "method": self.method})
+        (raises :class:`soac.calib.config.ConfigError` naming the bad field). The device is
+        left to the worker, whatever a request asked."""
+        overrides = {k: v for k, v in self.config.items() if k != "device"}
+        return make_config(self.preset, {**overrides, "method": self.method})
 
 
 class JobRecord(_Record):

@@ -67,6 +67,9 @@ class ServiceSettings(BaseSettings):
     worker_heartbeat_s: int = Field(10, gt=0)
     """How often a worker proves it is alive; ``/readyz`` counts live workers, and a
     running job whose worker missed two beats is treated as abandoned."""
+    max_job_steps: int = Field(24_000, gt=0)
+    """Most optimizer steps (``epochs`` x ``steps_per_epoch``) a job may ask for; four times
+    the largest preset's. Every other sizing field is bounded by ``service.config_bounds``."""
     preview_frames: int = Field(3, ge=1, le=20)
     """Frames per camera rendered as previews (spread over the log), prior and result each."""
     reaper_interval_s: float = Field(3.0, gt=0)

@@ -32,7 +32,7 @@ UNPACK_CAP = 32 << 20
 #: Two epochs of three steps with the smallest fields: a job takes about a second.
 TINY: dict[str, Any] = dict(TINY_OVERRIDES)
 #: The same fields for many epochs: a job that runs until cancelled.
-LONG: dict[str, Any] = {**TINY, "epochs": 400, "steps_per_epoch": 5}
+LONG: dict[str, Any] = {**TINY, "epochs": 80, "steps_per_epoch": 25}
 
 
 @dataclass

@@ -9,7 +9,7 @@ import pytest
 
 from soac.calibration import pose_difference
 from soac.log.schema import CalibrationResult, SensorPose
-from tests.service.conftest import TINY, Service, start_job, wait_state
+from tests.service.conftest import LONG, TINY, Service, start_job, wait_state
 
 pytestmark = pytest.mark.slow
 
@@ -198,6 +198,22 @@ def test_bad_job_requests_name_the_field(service: Service, drive_log: dict[str, 
             ({"drive_log_id": drive_log["id"], "config": {"no_such": 1}}, "no_such"),
             ({"drive_log_id": drive_log["id"], "method": "magic"}, "method"),
             ({"drive_log_id": drive_log["id"], "callback_url": "ftp://x"}, "callback_url"),
+            # Sizes a job may not ask for, and the device, which is the worker's to choose.
+            ({"drive_log_id": drive_log["id"], "config": {"epochs": 81}}, "config.epochs"),
+            ({"drive_log_id": drive_log["id"], "config": {"lidar_rays": 10**7}}, "lidar_rays"),
+            (
+                {"drive_log_id": drive_log["id"], "config": {"resolutions": [16, 32, 99999]}},
+                "config.resolutions",
+            ),
+            (
+                {"drive_log_id": drive_log["id"], "config": {"resolutions": [16] * 11}},
+                "config.resolutions",
+            ),
+            (
+                {"drive_log_id": drive_log["id"], "config": {"epochs": 80, "steps_per_epoch": 999}},
+                "SOAC_MAX_JOB_STEPS",
+            ),
+            ({"drive_log_id": drive_log["id"], "config": {"device": "cuda:0"}}, "config.device"),
         ]
         for body, field in cases:
             resp = c.post("/v1/jobs", json=body)
@@ -234,7 +250,7 @@ def test_a_drive_log_in_use_is_not_deleted(service: Service, log_archive) -> Non
 
     with service.client() as c:
         log = upload(c, log_archive)
-        job = start_job(c, log["id"], config={**TINY, "epochs": 500})
+        job = start_job(c, log["id"], config=LONG)
         busy = c.delete(f"/v1/drive-logs/{log['id']}")
         assert busy.status_code == 409 and job["id"] in busy.json()["detail"]
         assert c.get(f"/v1/drive-logs/{log['id']}").status_code == 200

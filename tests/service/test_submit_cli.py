@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from soac.client import ServiceError, SoacClient
-from tests.service.conftest import TINY, Service
+from tests.service.conftest import LONG, TINY, Service
 
 pytestmark = pytest.mark.slow
 
@@ -94,7 +94,7 @@ def test_client_accepts_cancels_and_reads_the_vehicles_history(
         assert history["current"]["override"] == "checked the overlay by hand"
         assert job["id"] in history["jobs"]
 
-        long = c.submit(log["id"], preset="paper", config={**TINY, "epochs": 500})
+        long = c.submit(log["id"], preset="paper", config=LONG)
         asked = c.cancel(long["id"])
         assert asked["cancel_requested"] or asked["state"] == "cancelled"
         assert c.wait(long["id"], timeout_s=120)["state"] == "cancelled"
