@@ -79,6 +79,16 @@ def _check_id(value: str, what: str) -> str:
     return value
 
 
+def _vehicle_file(vehicle_id: str) -> str:
+    """The file of a vehicle: the drive-log format allows ``.`` and ``..`` as vehicle ids, so
+    a leading dot is written ``%2E`` (``%`` is never in an id, so no two ids share a file)."""
+    if not ID_PATTERN.match(vehicle_id):
+        raise NotFound(f"vehicle {vehicle_id!r} not found")
+    if vehicle_id.startswith("."):
+        vehicle_id = "%2E" + vehicle_id[1:]
+    return f"{vehicle_id}.json"
+
+
 class Storage:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
@@ -129,12 +139,7 @@ class Storage:
         return self.job_dir(job_id) / "checkpoints"
 
     def vehicle_path(self, tenant: str, vehicle_id: str) -> Path:
-        return (
-            self.root
-            / "vehicles"
-            / _check_id(tenant, "tenant")
-            / f"{_check_id(vehicle_id, 'vehicle')}.json"
-        )
+        return self.root / "vehicles" / _check_id(tenant, "tenant") / _vehicle_file(vehicle_id)
 
     def tenant_path(self, tenant: str) -> Path:
         return self.root / "tenants" / f"{_check_id(tenant, 'tenant')}.json"

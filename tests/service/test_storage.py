@@ -77,3 +77,19 @@ def test_keys_are_stored_hashed_and_resolve_to_their_tenant(tmp_path: Path) -> N
     assert st.tenant("acme").webhook_secret.startswith("whsec_")
     with pytest.raises(ValueError, match="tenant"):
         create_key(st, "../evil")
+
+
+@pytest.mark.parametrize("vehicle_id", [".", "..", "...", ".hidden"])
+def test_every_vehicle_id_the_format_allows_is_stored_inside_its_tenant(
+    tmp_path: Path, vehicle_id: str
+) -> None:
+    st = Storage(tmp_path)
+    st.update_vehicle("acme", vehicle_id, lambda v: v.history.clear())
+    folder = tmp_path / "vehicles" / "acme"
+    assert [p.parent for p in folder.iterdir() if p.suffix == ".json"] == [folder]
+    assert st.vehicle("acme", vehicle_id).vehicle_id == vehicle_id
+    # Distinct ids keep distinct files: "." and ".." are not one vehicle.
+    other = "." if vehicle_id != "." else ".."
+    assert st.vehicle_path("acme", other) != st.vehicle_path("acme", vehicle_id)
+    with pytest.raises(NotFound):
+        st.vehicle_path("acme", "../acme")
