@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse
 
 from service.deps import Parts, parts, tenant
 from service.metrics import count_upload
+from service.multipart import MultipartError, file_part, is_multipart
 from service.records import JobState
 from service.schemas import DriveLogOut, DriveLogPage, ErrorOut
 from service.storage import NotFound
@@ -29,15 +30,25 @@ _ARCHIVE_BODY = {
     "requestBody": {
         "required": True,
         "description": "a drive log of the spec's format as .tar, .tar.gz or .zip, sent as the "
-        "raw body (curl --data-binary @log.tar.gz -H 'Content-Type: application/gzip')",
+        "raw body (curl --data-binary @log.tar.gz -H 'Content-Type: application/gzip') or as "
+        "the part named file of a multipart form (curl -F file=@log.tar.gz)",
         "content": {
-            media: {"schema": {"type": "string", "format": "binary"}}
-            for media in (
-                "application/gzip",
-                "application/x-tar",
-                "application/zip",
-                "application/octet-stream",
-            )
+            **{
+                media: {"schema": {"type": "string", "format": "binary"}}
+                for media in (
+                    "application/gzip",
+                    "application/x-tar",
+                    "application/zip",
+                    "application/octet-stream",
+                )
+            },
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {"file": {"type": "string", "format": "binary"}},
+                    "required": ["file"],
+                }
+            },
         },
     }
 }
@@ -89,12 +100,21 @@ async def upload(
             {"detail": f"Content-Length {declared} exceeds the upload limit of {limit} bytes"},
             status_code=413,
         )
+    content_type = request.headers.get("content-type")
+    body = request.stream()
+    if is_multipart(content_type):
+        # The file part's type is sniffed from its bytes, as a raw body's is.
+        body, content_type = file_part(body, content_type or ""), None
     try:
-        staged = await stage_upload(
-            p.storage, request.stream(), request.headers.get("content-type"), limit
-        )
+        staged = await stage_upload(p.storage, body, content_type, limit)
     except UploadTooLarge as exc:
         return JSONResponse({"detail": str(exc)}, status_code=413, headers={"Connection": "close"})
+    except MultipartError as exc:
+        return JSONResponse(
+            {"detail": str(exc),
+             "problems": [{"where": "body", "message": str(exc), "severity": "error"}]},
+            status_code=422,
+        )  # fmt: skip
     limits = ArchiveLimits(
         max_total_bytes=p.settings.max_unpacked_bytes,
         max_members=p.settings.max_archive_members,

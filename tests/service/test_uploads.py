@@ -148,3 +148,75 @@ def test_a_folder_packed_with_tar_dot_uploads(
     resp = _post(service, archive.read_bytes())
     assert resp.status_code == 201, resp.text
     assert resp.json()["name"] == json.loads((root / "manifest.json").read_text())["name"]
+
+
+def test_a_multipart_form_upload_is_accepted(service: Service, log_archive: Path) -> None:
+    """``curl -F file=@log.tar.gz``: the way most clients and browsers send a file."""
+    with service.client() as c:
+        resp = c.post(
+            "/v1/drive-logs",
+            data={"note": "from a form"},  # another field beside the file is allowed
+            files={"file": ("log.tar.gz", log_archive.read_bytes(), "application/octet-stream")},
+        )
+    assert resp.status_code == 201, resp.text
+    assert resp.json()["vehicle_id"] == "synth-0002"
+    # The stored log is the archive's, byte for byte.
+    assert resp.json()["size_bytes"] == log_archive.stat().st_size
+
+
+def _multipart(parts: list[tuple[str, bytes]], boundary: str = "b0undary") -> tuple[bytes, str]:
+    body = b"".join(
+        f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"; filename="x"\r\n'
+        f"Content-Type: application/octet-stream\r\n\r\n".encode()
+        + data
+        + b"\r\n"
+        for name, data in parts
+    )
+    return body + f"--{boundary}--\r\n".encode(), f"multipart/form-data; boundary={boundary}"
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("no file part", "no part named 'file'"),
+        ("two file parts", "more than one part named 'file'"),
+        ("no boundary", "without a boundary"),
+        ("cut short", "before its closing boundary"),
+        ("huge other field", "exceed"),
+        ("header bomb", "multipart"),
+    ],
+)
+def test_bad_multipart_bodies_are_422_and_keep_nothing(
+    service: Service, log_archive: Path, case: str, message: str
+) -> None:
+    data = log_archive.read_bytes()
+    body, ctype = {
+        "no file part": lambda: _multipart([("archive", b"a log was meant to be here")]),
+        "two file parts": lambda: _multipart([("file", data), ("file", data)]),
+        "no boundary": lambda: (_multipart([("file", data)])[0], "multipart/form-data"),
+        "cut short": lambda: (_multipart([("file", data)])[0][:-40], _multipart([])[1]),
+        "huge other field": lambda: _multipart([("note", b"x" * (1 << 20)), ("file", data)]),
+        "header bomb": lambda: (
+            b"--b0undary\r\nX-Junk: " + b"a" * (1 << 20) + b"\r\n\r\n" + data,
+            "multipart/form-data; boundary=b0undary",
+        ),
+    }[case]()
+    before = _stored(service)
+    resp = _post(service, body, ctype)
+    assert resp.status_code == 422, (case, resp.text)
+    assert message in resp.json()["detail"], (case, resp.text)
+    assert len(resp.content) < 4096
+    assert _stored(service) == (before[0], [])
+
+
+def test_an_oversized_multipart_file_is_413(service: Service) -> None:
+    body, ctype = _multipart([("file", b"\x1f\x8b" + b"\0" * (UPLOAD_CAP + 10))])
+
+    def chunks() -> Iterator[bytes]:  # streamed, so only the count while reading can stop it
+        for i in range(0, len(body), 1 << 20):
+            yield body[i : i + (1 << 20)]
+
+    before = _stored(service)
+    resp = _post(service, chunks(), ctype)
+    assert resp.status_code == 413
+    assert _stored(service) == (before[0], [])
