@@ -65,8 +65,8 @@ def small_archive(root: Path) -> tuple[Path, bytes]:
 
 @contextlib.contextmanager
 def serve(root: Path, workers: int) -> Iterator[Served]:
-    """``soac serve --workers N`` on a free port; ready when ``/readyz`` (with workers) or
-    ``/healthz`` (without) answers 200."""
+    """``soac serve --workers N`` on a free port; ready when ``/readyz`` answers 200 and
+    counts the N workers alive."""
     redis = RedisServer(root / "redis").start()
     data = root / "data"
     key = create_key(Storage(data), "bench")
@@ -81,7 +81,7 @@ def serve(root: Path, workers: int) -> Iterator[Served]:
     )
     served = Served(f"http://127.0.0.1:{port}", key, proc)
     try:
-        wait_ready(served.url, proc, path="/readyz" if workers else "/healthz")
+        wait_ready(served.url, proc, workers=workers)
         yield served
     finally:
         proc.send_signal(signal.SIGTERM)

@@ -42,6 +42,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             settings=settings,
             storage=storage,
             conn=conn,
+            probe=jobqueue.probe(url),
             keys=KeyRing(storage.keys_file),
             jobs=Jobs(settings, storage, conn),
         )
@@ -56,6 +57,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             await delivery
             await reaper
             await app.state.aconn.aclose()
+            app.state.parts.probe.close()
             conn.close()
 
     app = FastAPI(

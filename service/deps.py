@@ -21,6 +21,8 @@ class Parts:
     settings: ServiceSettings
     storage: Storage
     conn: Redis
+    probe: Redis
+    """Fails fast where ``conn`` retries: for the health checks."""
     keys: KeyRing
     jobs: Jobs
 

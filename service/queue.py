@@ -13,7 +13,7 @@ from typing import Any
 from redis import Redis
 from redis import asyncio as aredis
 from redis.asyncio.retry import Retry as AsyncRetry
-from redis.backoff import ExponentialBackoff
+from redis.backoff import ExponentialBackoff, NoBackoff
 from redis.retry import Retry as RedisRetry
 from rq import Queue, Retry, Worker
 from rq.job import Job, JobStatus
@@ -45,6 +45,14 @@ def connect(url: str) -> Redis:
     """
     return Redis.from_url(
         url, health_check_interval=30, retry=RedisRetry(ExponentialBackoff(cap=4.0, base=0.1), 12)
+    )
+
+
+def probe(url: str) -> Redis:
+    """A connection that answers at once or fails: for readiness checks, which must not sit
+    through :func:`connect`'s half minute of retries while Redis is down."""
+    return Redis.from_url(
+        url, socket_connect_timeout=2.0, socket_timeout=2.0, retry=RedisRetry(NoBackoff(), 0)
     )
 
 

@@ -127,7 +127,7 @@ def settle_failed(conn: Redis, storage: Storage, settings: ServiceSettings) -> l
         reason = LOST_HORSE
         latest = job.latest_result() if job is not None else None
         if latest is not None and (latest.exc_string or "").strip():
-            reason = latest.exc_string.strip().splitlines()[-1]
+            reason += f" ({latest.exc_string.strip().splitlines()[-1]})"
         if endings.fail_lost(conn, storage, job_id, reason) is not None:
             log.warning("job %s: failed outside its worker's reach (%s)", job_id, reason)
             settled.append(job_id)

@@ -103,10 +103,10 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
 
 
 def wait_ready(
-    url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0, path: str = "/readyz"
+    url: str, proc: subprocess.Popen[bytes], timeout_s: float = 120.0, workers: int = 1
 ) -> None:
-    """Block until ``GET url/readyz`` answers 200 (Redis up, a worker alive); ``/healthz``
-    for an API whose workers come later."""
+    """Block until ``GET url/readyz`` answers 200 (Redis and storage usable) and it counts at
+    least ``workers`` live workers (0 for an API whose workers come later)."""
     import httpx
 
     deadline = time.monotonic() + timeout_s
@@ -114,9 +114,11 @@ def wait_ready(
         if proc.poll() is not None:
             raise RuntimeError(f"soac serve exited with status {proc.returncode}")
         try:
-            if httpx.get(f"{url}{path}", timeout=2.0).status_code == 200:
+            resp = httpx.get(f"{url}/readyz", timeout=2.0)
+            alive = int(resp.json().get("checks", {}).get("workers", "0").split()[0])
+            if resp.status_code == 200 and alive >= workers:
                 return
-        except httpx.HTTPError:
+        except (httpx.HTTPError, ValueError, AttributeError):
             pass
         time.sleep(0.2)
     raise RuntimeError(f"service at {url} not ready after {timeout_s:.0f} s")

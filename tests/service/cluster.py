@@ -86,9 +86,8 @@ class Cluster:
         self.api = subprocess.Popen(
             [*cmd, "--port", str(self.port)], env=self.env(), stdout=log, stderr=subprocess.STDOUT
         )
-        # /readyz also wants a live worker, and workers may come later: /healthz it is.
         try:
-            wait_ready(self.url, self.api, 90.0, path="/healthz")
+            wait_ready(self.url, self.api, 90.0, workers=0)
         except RuntimeError as exc:
             raise RuntimeError(f"{exc}; see {self.root}/api.log") from exc
 

@@ -220,7 +220,8 @@ def test_a_horse_killed_with_no_retries_left_ends_the_job_without_anyone_reading
         (headers, body, _), *more = receiver.deliveries
         payload = json.loads(body)
         assert payload["type"] == "job.failed" and payload["data"]["job_id"] == job
-        assert "work horse" in payload["data"]["error"] or "killed" in payload["data"]["error"]
+        error = payload["data"]["error"]
+        assert "work horse died" in error and "signal 9" in error, error
         # Reading the job now finds it ended and changes nothing: one ending, one webhook.
         with c.client() as http:
             got = http.get(f"/v1/jobs/{job}").json()
@@ -232,3 +233,20 @@ def test_a_horse_killed_with_no_retries_left_ends_the_job_without_anyone_reading
         assert headers["webhook-id"] == got["webhooks"][0]["delivery_id"]
     finally:
         receiver.close()
+
+
+def test_readiness_follows_redis_not_the_workers(cluster: Cluster) -> None:
+    ready = httpx.get(f"{cluster.url}/readyz")
+    assert ready.status_code == 200 and ready.json()["checks"]["workers"] == "0 alive"
+    cluster.redis.stop()
+    try:
+        ready = httpx.get(f"{cluster.url}/readyz", timeout=30)
+        assert ready.status_code == 503
+        assert ready.json()["checks"]["redis"].startswith("unreachable")
+        # Liveness is the process's alone: an orchestrator must not restart the API for it.
+        live = httpx.get(f"{cluster.url}/healthz", timeout=30)
+        assert live.status_code == 200
+        assert live.json()["checks"]["workers"].startswith("unknown")
+    finally:
+        cluster.redis.start()
+    wait_for(lambda: httpx.get(f"{cluster.url}/readyz", timeout=30).status_code == 200, 60, "ready")

@@ -36,6 +36,8 @@ def test_every_route_hides_another_tenants_things(
         "drive_log_id": drive_log["id"],
         "vehicle_id": "synth-0002",
         "sensor": "cam_front",
+        "frame": "0",
+        "panel": "prior",
     }
     routes = _routes(service)
     assert len(routes) >= 12

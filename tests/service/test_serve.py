@@ -45,8 +45,9 @@ def test_the_setting_wins() -> None:
 @pytest.mark.slow
 def test_serve_starts_its_own_redis_and_is_not_ready_without_workers(tmp_path: Path) -> None:
     """Without SOAC_REDIS_URL, ``soac serve`` runs a private redis-server with its data
-    under the data directory (AOF on, noeviction); with no worker alive /readyz answers 503
-    while /healthz answers 200; on SIGTERM the private server stops too."""
+    under the data directory (AOF on, noeviction); with no worker alive the API is still
+    ready (workers are not its dependency) and says so in /readyz and /healthz; on SIGTERM
+    the private server stops too."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SOAC_")}
     data = tmp_path / "data"
@@ -59,11 +60,12 @@ def test_serve_starts_its_own_redis_and_is_not_ready_without_workers(tmp_path: P
         )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(url, proc, 90.0, path="/healthz")
+        wait_ready(url, proc, 90.0, workers=0)
         ready = httpx.get(f"{url}/readyz", timeout=10)
-        assert ready.status_code == 503
+        assert ready.status_code == 200, ready.text
         checks = ready.json()["checks"]
-        assert checks["redis"] == "ok" and checks["workers"] == "0 alive"
+        assert checks == {"redis": "ok", "workers": "0 alive", "storage": "ok"}
+        assert httpx.get(f"{url}/healthz").json()["checks"]["workers"] == "0 alive"
         said = re.search(r"private redis-server on (redis://\S+)", log_path.read_text())
         assert said, log_path.read_text()
         conn = Redis.from_url(said.group(1))
