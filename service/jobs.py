@@ -25,6 +25,7 @@ from service.records import (
 from service.schemas import JobCreate, JobOut
 from service.settings import ServiceSettings
 from service.storage import NotFound, Storage
+from service.webhook_targets import TargetRefused, check_scheme_and_literal
 from soac.calib.config import ConfigError
 from soac.log.schema import CalibrationResult, Manifest
 
@@ -69,6 +70,11 @@ class Jobs:
                 f"host {body.callback_url.host!r} is not on the webhook allow-list ({allowed}; "
                 "SOAC_WEBHOOK_ALLOWED_HOSTS)",
             )
+        if body.callback_url is not None:
+            try:
+                check_scheme_and_literal(str(body.callback_url), self.settings)
+            except TargetRefused as exc:
+                raise JobRequestError("callback_url", str(exc)) from exc
         request = JobRequestRecord(
             drive_log_id=body.drive_log_id,
             method=body.method,

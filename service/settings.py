@@ -56,6 +56,12 @@ class ServiceSettings(BaseSettings):
     """Hosts a job's ``callback_url`` may name: exact names, or ``*.example.com`` for a
     domain's subdomains. Empty: no webhooks. An allow-list, because the API would otherwise
     send requests wherever a caller asks (internal addresses included)."""
+    webhook_allow_http: bool = False
+    """Let webhooks go over plain http (a test rig, a receiver on a trusted network)."""
+    webhook_allow_private_addresses: bool = False
+    """Let webhooks reach loopback, private, link-local and other non-public addresses,
+    which are refused after resolving the host otherwise (metadata services, the API's own
+    machine)."""
     max_json_bytes: int = Field(1 << 20, gt=0)
     """Largest request body of every route but the drive-log upload (413 beyond)."""
     webhook_timeout_s: float = Field(10.0, gt=0)

@@ -27,6 +27,7 @@ from redis import Redis
 from service.records import JobRecord, WebhookStatus, utcnow
 from service.settings import ServiceSettings
 from service.storage import NotFound, Storage
+from service.webhook_targets import TargetRefused, check_target
 
 log = logging.getLogger("soac.webhooks")
 
@@ -143,6 +144,17 @@ def schedule(conn: Redis, storage: Storage, record: JobRecord, event: str) -> st
     return delivery_id
 
 
+async def _refusal(url: str, settings: ServiceSettings) -> tuple[str, bool] | None:
+    """Why ``url`` may not be sent to now, and whether that is final; ``None`` if it may."""
+    try:
+        await check_target(url, settings)
+    except TargetRefused as exc:
+        return str(exc), True
+    except OSError as exc:
+        return f"cannot resolve the host ({exc})", False
+    return None
+
+
 def backoff_s(settings: ServiceSettings, attempts: int) -> float:
     return min(settings.webhook_backoff_max_s, settings.webhook_backoff_s * 2 ** (attempts - 1))
 
@@ -192,6 +204,10 @@ class Deliverer:
             # The list may have shrunk since the job was accepted.
             error = "host no longer on the webhook allow-list"
             attempts = self.settings.webhook_max_attempts
+        elif (refused := await _refusal(url, self.settings)) is not None:
+            error, final = refused
+            if final:
+                attempts = self.settings.webhook_max_attempts
         else:
             ts = int(time.time())
             headers = {

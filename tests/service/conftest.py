@@ -68,6 +68,9 @@ def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
         "SOAC_MAX_ARCHIVE_MEMBERS": "2000",
         "SOAC_WEBHOOK_BACKOFF_S": "0.3",
         "SOAC_WEBHOOK_ALLOWED_HOSTS": '["127.0.0.1"]',
+        # The tests' receivers are plain-http servers on this machine.
+        "SOAC_WEBHOOK_ALLOW_HTTP": "true",
+        "SOAC_WEBHOOK_ALLOW_PRIVATE_ADDRESSES": "true",
         "SOAC_JOB_RETRIES": "1",
         "SOAC_JOB_RETRY_DELAYS_S": "[0]",
         "SOAC_SSE_HEARTBEAT_S": "1",

@@ -178,7 +178,8 @@ def test_clients_ride_out_an_api_restart(cluster: Cluster, log_id: str) -> None:
 def lone_cluster(tmp_path: Path) -> Iterator[Cluster]:
     """No retries, webhooks to this machine allowed."""
     extra = {**FAST_FAULTS, "SOAC_JOB_RETRIES": "0", "SOAC_WEBHOOK_ALLOWED_HOSTS": '["127.0.0.1"]',
-             "SOAC_WEBHOOK_BACKOFF_S": "0.3"}  # fmt: skip
+             "SOAC_WEBHOOK_BACKOFF_S": "0.3", "SOAC_WEBHOOK_ALLOW_HTTP": "true",
+             "SOAC_WEBHOOK_ALLOW_PRIVATE_ADDRESSES": "true"}  # fmt: skip
     c = Cluster(tmp_path / "cluster", extra)
     try:
         yield c.start(workers=1)

@@ -61,7 +61,14 @@ def _job(storage: Storage, url: str, job_id: str) -> JobRecord:
 
 
 def _settings(tmp_path: Path, **kw: object) -> ServiceSettings:
-    base = {"data_dir": tmp_path, "webhook_backoff_s": 0.01, "webhook_allowed_hosts": ["127.0.0.1"]}
+    base = {
+        "data_dir": tmp_path,
+        "webhook_backoff_s": 0.01,
+        "webhook_allowed_hosts": ["127.0.0.1"],
+        # The receiver is a plain-http server on this machine.
+        "webhook_allow_http": True,
+        "webhook_allow_private_addresses": True,
+    }
     return ServiceSettings(**{**base, **kw})  # type: ignore[arg-type]
 
 
@@ -139,3 +146,54 @@ def test_a_delivery_whose_sender_died_comes_due_again(
     secret = storage.tenant("acme").webhook_secret
     payload = Webhook(secret).verify(body, headers)
     assert payload["data"]["job_id"] == rec.id and headers["webhook-id"] == delivery
+
+
+def test_a_receiver_on_a_private_address_is_refused_at_delivery(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    """The job was accepted; the name resolves to this machine when the delivery is sent."""
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_private")
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    strict = _settings(tmp_path, webhook_allow_private_addresses=False)
+    d = webhooks.Deliverer(strict, conn, storage)
+    _send(d, delivery)
+    status = storage.job(rec.id).webhooks[0]
+    assert status.gave_up and not status.delivered and status.last_status is None
+    assert "not a public address" in (status.last_error or "")
+    assert receiver.deliveries == []
+
+
+def test_an_ending_scheduled_twice_is_delivered_once(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_twice")
+    first = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    again = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert first == again
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    assert first is not None
+    _send(d, first)
+    # After delivery a third notice of the same ending sends nothing either.
+    assert webhooks.schedule(conn, storage, rec, "job.succeeded") == first
+    assert not conn.exists(webhooks.delivery_key(first))
+    assert len(receiver.deliveries) == 1
+    assert [w.event for w in storage.job(rec.id).webhooks] == ["job.succeeded"]
+
+
+def test_a_listed_delivery_that_redis_lost_is_pushed_again(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    """A crash between the record's update and Redis's: the next notice sends it."""
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_lost")
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+    assert webhooks.schedule(conn, storage, rec, "job.failed") == delivery
+    _send(webhooks.Deliverer(_settings(tmp_path), conn, storage), delivery)
+    assert len(receiver.deliveries) == 1
+    assert receiver.deliveries[0][0]["webhook-id"] == delivery
