@@ -7,6 +7,8 @@ tensors, numbers and strings, and loading it never runs code.
 from __future__ import annotations
 
 import hashlib
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -25,9 +27,24 @@ def save_checkpoint(directory: Path, state: dict[str, Any]) -> Path:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / CHECKPOINT_NAME
-    tmp = directory / f".{CHECKPOINT_NAME}.tmp"
-    torch.save(state, tmp)
-    tmp.replace(path)
+    # A unique temporary name (two writers never share one), flushed to disk before the
+    # rename and the folder after it, so a power cut leaves the old checkpoint or the new.
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{CHECKPOINT_NAME}.", dir=directory)
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(state, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
     return path
 
 
