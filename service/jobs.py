@@ -237,6 +237,18 @@ class Jobs:
             endings.announce(self.conn, self.storage, rec)
         return rec
 
+    def delete(self, rec: JobRecord) -> None:
+        """Delete an ended job (tenant checked by the caller) and what Redis holds of it. An
+        accepted result stays in its vehicle's history, which keeps the poses themselves."""
+        job_id = rec.id
+
+        def ended(r: JobRecord) -> None:
+            if not r.state.terminal:
+                raise Conflict(f"job {job_id} is {r.state.value}; cancel it before deleting it")
+
+        self.storage.delete_job(job_id, ended)
+        jobqueue.forget(self.conn, job_id)
+
     # -- accept --------------------------------------------------------------------------
     def accept(self, rec: JobRecord, override: str | None = None) -> JobRecord:
         """Make ``rec``'s result its vehicle's current calibration (tenant checked by the

@@ -153,6 +153,14 @@ def publish(conn: Redis, job_id: str, event: str, data: dict[str, Any]) -> str:
     return entry_id.decode() if isinstance(entry_id, bytes) else str(entry_id)
 
 
+def forget(conn: Redis, job_id: str) -> None:
+    """Drop what Redis holds of an ended job: its events, cancel flag and RQ job."""
+    conn.delete(events_key(job_id), cancel_key(job_id))
+    job = fetch(conn, job_id)
+    if job is not None:
+        job.delete(remove_from_queue=True)
+
+
 def live_workers(conn: Redis, name: str, stale_after_s: float = 120.0) -> list[Worker]:
     """Workers of the queue whose last heartbeat is recent: a worker that was killed stays
     registered until its TTL runs out, and must not count as alive meanwhile."""

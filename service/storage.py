@@ -5,7 +5,8 @@ Layout::
     keys.json                         API keys (hashes only)
     tenants/<tenant>.json             tenant record (webhook signing secret)
     drive-logs/<id>/record.json       accepted drive log: record + unpacked ``log/``
-    jobs/<id>/job.json                job record (state, attempts, errors, webhooks)
+    jobs/<id>/job.json                job record (state, attempts, errors, webhooks); the
+                                      folder goes with DELETE /v1/jobs/{id}
     jobs/<id>/result.json             the spec's calibration result
     jobs/<id>/previews/<sensor>.png   LiDAR reprojection, prior above calibrated
     jobs/<id>/previews/<sensor>/<frame>-{prior,calibrated}.png   one panel per frame
@@ -189,6 +190,17 @@ class Storage:
         if tenant is not None and rec.tenant != tenant:
             raise NotFound(f"job {job_id!r} not found")
         return rec
+
+    def delete_job(self, job_id: str, check: Callable[[JobRecord], None]) -> None:
+        """Remove a job's record, result, previews, losses and checkpoints; ``check`` sees
+        the record under its lock first and may raise to keep it."""
+        folder = self.job_dir(job_id)
+        path = folder / "job.json"
+        with locked(path):
+            check(self._read(path, JobRecord, f"job {job_id!r}"))
+            # The record goes first: a half-deleted job is never listed or served.
+            path.unlink()
+        shutil.rmtree(folder, ignore_errors=True)
 
     def update_job(self, job_id: str, change: Callable[[JobRecord], None]) -> JobRecord:
         path = self.job_dir(job_id) / "job.json"

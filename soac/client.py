@@ -131,6 +131,12 @@ class SoacClient:
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self._json(self.http.post(f"/v1/jobs/{job_id}:cancel"))
 
+    def delete_job(self, job_id: str) -> None:
+        """Delete an ended job and its files (:class:`ServiceError` 409 while it runs)."""
+        resp = self.http.delete(f"/v1/jobs/{job_id}")
+        if resp.status_code != 204:
+            self._json(resp)
+
     def accept(self, job_id: str, override: str | None = None) -> dict[str, Any]:
         """Make the job's result its vehicle's current calibration. An ``unreliable`` result
         is refused (:class:`ServiceError` 409) unless ``override`` says why it is accepted

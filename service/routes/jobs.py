@@ -116,6 +116,22 @@ def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
     return JSONResponse(out.model_dump(mode="json"), status_code=code)
 
 
+@router.delete(
+    "/{job_id}",
+    status_code=204,
+    responses={**_404, **_409},
+    summary="Delete an ended job: its record, result, previews, losses and checkpoints",
+)
+def delete_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> Response:
+    try:
+        p.jobs.delete(_job(p, who, job_id))
+    except Conflict as exc:
+        raise HTTPException(409, str(exc)) from exc
+    except NotFound as exc:  # deleted by another request meanwhile
+        raise HTTPException(404, str(exc)) from exc
+    return Response(status_code=204)
+
+
 @router.post(
     "/{job_id}:accept",
     response_model=JobOut,

@@ -259,3 +259,30 @@ def test_a_drive_log_in_use_is_not_deleted(service: Service, log_archive) -> Non
         assert wait_state(c, job["id"], ("cancelled",), timeout_s=60)["state"] == "cancelled"
         # Once no queued or running job uses it, it goes.
         assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 204
+
+
+def test_an_ended_job_can_be_deleted_with_its_files(
+    service: Service, drive_log: dict[str, Any]
+) -> None:
+    with service.client() as c:
+        running = start_job(c, drive_log["id"], config=LONG)
+        refused = c.delete(f"/v1/jobs/{running['id']}")
+        assert refused.status_code == 409 and "cancel it" in refused.text
+        c.post(f"/v1/jobs/{running['id']}:cancel")
+        wait_state(c, running["id"], ("cancelled",), timeout_s=60)
+
+        done = wait_state(c, start_job(c, drive_log["id"])["id"], ("succeeded", "failed"))
+        assert done["state"] == "succeeded"
+        folder = service.storage.job_dir(done["id"])
+        assert (folder / "result.json").is_file()
+        assert service.redis.exists(f"soac:events:{done['id']}")
+
+        assert c.delete(f"/v1/jobs/{done['id']}").status_code == 204
+        assert not folder.exists()
+        assert not service.redis.exists(f"soac:events:{done['id']}")
+        for path in ("", "/result", "/previews", "/losses", "/events"):
+            assert c.get(f"/v1/jobs/{done['id']}{path}").status_code == 404, path
+        assert c.delete(f"/v1/jobs/{done['id']}").status_code == 404
+        listed = [j["id"] for j in c.get("/v1/jobs", params={"limit": 500}).json()["items"]]
+        assert done["id"] not in listed
+        assert c.delete(f"/v1/jobs/{running['id']}").status_code == 204
