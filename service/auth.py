@@ -60,6 +60,20 @@ def create_key(storage: Storage, tenant: str) -> str:
     return key
 
 
+def revoke_key(storage: Storage, key_id: str) -> ApiKeyRecord:
+    """Remove the key ``key_id`` (the part after ``soac_`` that ``soac keys list`` shows);
+    the API refuses it as soon as it sees ``keys.json`` change."""
+    path = storage.keys_file
+    with locked(path):
+        keys = read_keys(path)
+        gone = [k for k in keys if k.key_id == key_id]
+        if not gone:
+            raise KeyError(f"no API key with id {key_id!r}")
+        kept = [k for k in keys if k.key_id != key_id]
+        write_json_atomic(path, json.dumps(_KEYS.dump_python(kept, mode="json"), indent=2))
+    return gone[0]
+
+
 class KeyRing:
     """The stored keys, re-read when ``keys.json`` changes (keys made while serving work)."""
 

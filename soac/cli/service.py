@@ -70,6 +70,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     k.add_argument("tenant")
     k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
     k.set_defaults(func=cmd_keys_create)
+    k = ksub.add_parser("list", help="list the API keys: id, tenant, created (no secrets)")
+    k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
+    k.set_defaults(func=cmd_keys_list)
+    k = ksub.add_parser("revoke", help="revoke the API key KEY_ID (refused from then on)")
+    k.add_argument("key_id", help="the id after soac_ in the key, as `soac keys list` shows")
+    k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
+    k.set_defaults(func=cmd_keys_revoke)
     k = ksub.add_parser("webhook-secret", help="print TENANT's webhook signing secret")
     k.add_argument("tenant")
     k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
@@ -122,6 +129,29 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from exc
     err_console.print(f"API key for tenant {args.tenant} (shown once; only its hash is kept):")
     print(key)
+    return 0
+
+
+def cmd_keys_list(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from service.auth import read_keys
+
+    table = Table("key id", "tenant", "created")
+    for k in read_keys(_storage(args).keys_file):
+        table.add_row(k.key_id, k.tenant, k.created_at.isoformat(timespec="seconds"))
+    console.print(table)
+    return 0
+
+
+def cmd_keys_revoke(args: argparse.Namespace) -> int:
+    from service.auth import revoke_key
+
+    try:
+        gone = revoke_key(_storage(args), args.key_id)
+    except KeyError as exc:
+        raise CommandError(str(exc.args[0])) from exc
+    err_console.print(f"revoked key {gone.key_id} of tenant {gone.tenant}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""``soac keys create`` and ``soac keys webhook-secret`` as an operator runs them."""
+"""``soac keys create``, ``list``, ``revoke`` and ``webhook-secret`` as an operator runs them."""
 
 from __future__ import annotations
 
@@ -57,3 +57,27 @@ def test_bad_tenants_are_refused_clearly(
     assert "no spaces" in capsys.readouterr().err
     assert main(["keys", "webhook-secret", "nobody", "--data-dir", str(tmp_path)]) == 1
     assert "create a key for it first" in capsys.readouterr().err
+
+
+def test_list_shows_ids_not_secrets_and_revoke_refuses_the_key_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    first = _create(capsys, "fleet-a", tmp_path)
+    second = _create(capsys, "fleet-a", tmp_path)
+    ring = KeyRing(Storage(tmp_path).keys_file)
+    assert ring.tenant_of(first) == "fleet-a"  # loaded before the revoke, as a server's is
+    first_id = first.split("_")[1]
+
+    assert main(["keys", "list", "--data-dir", str(tmp_path)]) == 0
+    listed = capsys.readouterr().out
+    assert first_id in listed and second.split("_")[1] in listed and "fleet-a" in listed
+    assert first.split("_", 2)[2] not in listed and second.split("_", 2)[2] not in listed
+
+    assert main(["keys", "revoke", first_id, "--data-dir", str(tmp_path)]) == 0
+    assert f"revoked key {first_id} of tenant fleet-a" in capsys.readouterr().err
+    with pytest.raises(AuthError):
+        ring.tenant_of(first)
+    assert ring.tenant_of(second) == "fleet-a"
+
+    assert main(["keys", "revoke", first_id, "--data-dir", str(tmp_path)]) != 0
+    assert f"no API key with id '{first_id}'" in capsys.readouterr().err
