@@ -12,7 +12,7 @@ from __future__ import annotations
 from redis import Redis
 
 from service import queue as jobqueue
-from service import webhooks
+from service import tenant_limits, webhooks
 from service.records import JobRecord, JobState, utcnow
 from service.storage import NotFound, Storage
 
@@ -48,4 +48,5 @@ def announce(conn: Redis, storage: Storage, rec: JobRecord) -> None:
         {"state": rec.state.value, "error": rec.error, "attempt": rec.attempts},
     )
     if rec.state.terminal:
+        tenant_limits.job_ended(conn, rec.tenant, rec.id)
         webhooks.schedule(conn, storage, rec, f"job.{rec.state.value}")

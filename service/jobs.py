@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from redis import Redis
 from rq.job import Job, JobStatus
 
-from service import endings, fleet, webhooks
+from service import endings, fleet, tenant_limits, webhooks
 from service import queue as jobqueue
 from service.config_bounds import ConfigBoundError, check_overrides
 from service.records import (
@@ -129,7 +129,14 @@ class Jobs:
             vehicle_id=log_rec.vehicle_id,
             request=request,
         )
-        self.storage.create_job(record)
+        tenant_limits.admit_job(
+            self.conn, self.storage, tenant, job_id, self.settings.max_active_jobs_per_tenant
+        )
+        try:
+            self.storage.create_job(record)
+        except BaseException:
+            tenant_limits.job_ended(self.conn, tenant, job_id)
+            raise
         jobqueue.publish(self.conn, job_id, "state", {"state": "queued", "attempt": 0})
         jobqueue.enqueue(
             self.conn,

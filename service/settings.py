@@ -73,6 +73,10 @@ class ServiceSettings(BaseSettings):
     worker_heartbeat_s: int = Field(10, gt=0)
     """How often a worker proves it is alive; ``/readyz`` counts live workers, and a
     running job whose worker missed two beats is treated as abandoned."""
+    max_active_jobs_per_tenant: int = Field(20, ge=1)
+    """Jobs one tenant may have queued or running at once (429 beyond, with Retry-After)."""
+    max_concurrent_uploads_per_tenant: int = Field(4, ge=1)
+    """Uploads one tenant may have in flight at once (429 beyond, with Retry-After)."""
     max_job_steps: int = Field(24_000, gt=0)
     """Most optimizer steps (``epochs`` x ``steps_per_epoch``) a job may ask for; four times
     the largest preset's. Every other sizing field is bounded by ``service.config_bounds``."""

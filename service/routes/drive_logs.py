@@ -14,6 +14,7 @@ from service.multipart import MultipartError, file_part, is_multipart
 from service.records import JobState
 from service.schemas import DriveLogOut, DriveLogPage, ErrorOut
 from service.storage import NotFound
+from service.tenant_limits import TooMany, give_upload_slot, take_upload_slot
 from service.uploads import (
     BagOptions,
     UploadRejected,
@@ -60,6 +61,7 @@ _ARCHIVE_BODY = {
     response_model=DriveLogOut,
     responses={
         413: {"model": ErrorOut, "description": "archive larger than the upload limit"},
+        429: {"model": ErrorOut, "description": "the tenant's concurrent-upload limit"},
         422: {"model": ErrorOut, "description": "not a valid drive log; every problem listed"},
     },
     openapi_extra=_ARCHIVE_BODY,
@@ -100,6 +102,25 @@ async def upload(
             {"detail": f"Content-Length {declared} exceeds the upload limit of {limit} bytes"},
             status_code=413,
         )
+    cap = p.settings.max_concurrent_uploads_per_tenant
+    try:
+        await run_in_threadpool(take_upload_slot, p.conn, who, cap)
+    except TooMany as exc:
+        return JSONResponse(
+            {"detail": str(exc)},
+            status_code=429,
+            headers={"Retry-After": str(exc.retry_after_s), "Connection": "close"},
+        )
+    try:
+        return await _upload(request, response, bag, who, p)
+    finally:
+        await run_in_threadpool(give_upload_slot, p.conn, who)
+
+
+async def _upload(
+    request: Request, response: Response, bag: BagOptions | None, who: str, p: Parts
+) -> DriveLogOut | JSONResponse:
+    limit = p.settings.max_upload_bytes
     content_type = request.headers.get("content-type")
     body = request.stream()
     if is_multipart(content_type):

@@ -26,6 +26,7 @@ from service.schemas import (
     PreviewOut,
 )
 from service.storage import NotFound
+from service.tenant_limits import TooMany
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 _404 = {404: {"model": ErrorOut}}
@@ -45,6 +46,7 @@ def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
     response_model=JobOut,
     # 422 is FastAPI's validation-error shape, for the body's own checks and for ours
     # (unknown drive log or sensor, a bad config field, a callback host not allowed).
+    responses={429: {"model": ErrorOut, "description": "the tenant's active-job limit"}},
     summary="Start a calibration job",
 )
 def create_job(
@@ -58,6 +60,8 @@ def create_job(
 ) -> JobOut:
     try:
         rec, _ = p.jobs.create(who, body, idempotency_key)
+    except TooMany as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": str(exc.retry_after_s)}) from exc
     except JobRequestError as exc:
         raise HTTPException(
             422,
