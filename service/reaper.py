@@ -34,6 +34,10 @@ from service.storage import NotFound, Storage
 log = logging.getLogger("soac.reaper")
 LOST = "worker lost: it stopped responding mid-job and no retries are left"
 LOST_HORSE = "the work horse died (killed, out of memory or crashed) and no retries are left"
+SWEEP_EVERY_S = 600.0
+STAGING_MAX_AGE_S = 24 * 3600.0
+"""A staging folder untouched this long belongs to an upload that will never finish (the
+upload limit and proxies end any real one far sooner)."""
 FAILED_WINDOW_S = 600.0
 """How far back RQ's failed registry is read on each pass: a failure is settled within
 seconds, so a pass need not read a week of them."""
@@ -142,7 +146,12 @@ class Reaper:
 
     async def run(self, stop: asyncio.Event) -> None:
         poll_s = self.settings.reaper_interval_s
+        swept_at = 0.0
         while not stop.is_set():
+            if time.monotonic() - swept_at >= SWEEP_EVERY_S:
+                swept_at = time.monotonic()
+                with contextlib.suppress(OSError):
+                    await asyncio.to_thread(self.storage.sweep_uploads, STAGING_MAX_AGE_S)
             try:
                 await asyncio.to_thread(reap, self.conn, self.storage, self.settings)
                 await asyncio.to_thread(settle_failed, self.conn, self.storage, self.settings)

@@ -27,6 +27,7 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TypeVar
@@ -144,6 +145,20 @@ class Storage:
 
     def tenant_path(self, tenant: str) -> Path:
         return self.root / "tenants" / f"{_check_id(tenant, 'tenant')}.json"
+
+    def sweep_uploads(self, older_than_s: float) -> list[Path]:
+        """Remove staging folders left by uploads that never finished (an API killed
+        mid-upload): those untouched for ``older_than_s``. Returns what was removed."""
+        cutoff = time.time() - older_than_s
+        gone = []
+        for folder in self.uploads_dir.iterdir():
+            try:
+                if folder.stat().st_mtime < cutoff:
+                    shutil.rmtree(folder, ignore_errors=True)
+                    gone.append(folder)
+            except FileNotFoundError:
+                continue
+        return gone
 
     # -- drive logs ----------------------------------------------------------------------
     def save_drive_log(self, record: DriveLogRecord, unpacked_root: Path) -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -93,3 +95,16 @@ def test_every_vehicle_id_the_format_allows_is_stored_inside_its_tenant(
     assert st.vehicle_path("acme", other) != st.vehicle_path("acme", vehicle_id)
     with pytest.raises(NotFound):
         st.vehicle_path("acme", "../acme")
+
+
+def test_staging_left_by_unfinished_uploads_is_swept(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    old = st.uploads_dir / "upload-old"
+    fresh = st.uploads_dir / "upload-fresh"
+    for folder in (old, fresh):
+        folder.mkdir()
+        (folder / "archive.part").write_bytes(b"x" * 10)
+    day_ago = time.time() - 2 * 24 * 3600
+    os.utime(old, (day_ago, day_ago))
+    assert st.sweep_uploads(24 * 3600) == [old]
+    assert not old.exists() and (fresh / "archive.part").exists()
