@@ -2,8 +2,10 @@
 # docker compose -f docker/compose.yaml up --build
 name: soac
 
+# Redis takes a password (SOAC_REDIS_PASSWORD, required): whoever reaches the queue could
+# otherwise enqueue code for the workers to run.
 x-soac-env: &soac-env
-  SOAC_REDIS_URL: redis://redis:6379/0
+  SOAC_REDIS_URL: redis://:${SOAC_REDIS_PASSWORD:?set SOAC_REDIS_PASSWORD}@redis:6379/0
   SOAC_DATA_DIR: /data
 
 services:
@@ -11,11 +13,14 @@ services:
     image: redis:7.2-alpine
     # Jobs must survive a restart (AOF) and must never be evicted under memory pressure.
     command: ["redis-server", "--appendonly", "yes", "--appendfsync", "always",
-              "--maxmemory-policy", "noeviction", "--save", ""]
+              "--maxmemory-policy", "noeviction", "--save", "",
+              "--requirepass", "${SOAC_REDIS_PASSWORD:?set SOAC_REDIS_PASSWORD}"]
+    environment:
+      SOAC_REDIS_PASSWORD: ${SOAC_REDIS_PASSWORD:?set SOAC_REDIS_PASSWORD}
     volumes:
       - redis-data:/data
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=$$SOAC_REDIS_PASSWORD redis-cli ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10

@@ -1,8 +1,18 @@
-"""A private ``redis-server`` for ``soac serve`` (and the tests): AOF on, ``noeviction``."""
+"""A private ``redis-server`` for ``soac serve`` (and the tests): AOF on, ``noeviction``,
+a password.
+
+Whoever reaches a job queue's Redis can enqueue a function for the workers to run, or forge
+cancel flags and webhooks; even on 127.0.0.1 other users of the machine reach it. The
+password is made once per data folder and kept there (``password``, mode 0600), so a
+restarted server keeps its URL; the URL carries it, and only :attr:`RedisServer.public_url`
+is ever printed.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -27,10 +37,19 @@ class RedisServer:
         self.data_dir = Path(data_dir)
         self.port = port or free_port()
         self.proc: subprocess.Popen[bytes] | None = None
+        self.password = _password(self.data_dir)
 
     @property
     def url(self) -> str:
+        return f"redis://:{self.password}@127.0.0.1:{self.port}/0"
+
+    @property
+    def public_url(self) -> str:
+        """The URL without its password: for logs."""
         return f"redis://127.0.0.1:{self.port}/0"
+
+    def _client(self, **kw: object) -> Redis:
+        return Redis(host="127.0.0.1", port=self.port, password=self.password, **kw)  # type: ignore[arg-type]
 
     def start(self, timeout_s: float = 15.0) -> RedisServer:
         exe = shutil.which("redis-server")
@@ -53,11 +72,12 @@ class RedisServer:
             "--maxmemory-policy", "noeviction",
             "--save", "",
             "--protected-mode", "yes",
+            "--requirepass", self.password,
             "--logfile", str((self.data_dir / "redis.log").resolve()),
         ]  # fmt: skip
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         deadline = time.monotonic() + timeout_s
-        conn = Redis(host="127.0.0.1", port=self.port)
+        conn = self._client()
         while True:
             if self.proc.poll() is not None:
                 err = self.proc.stderr.read().decode() if self.proc.stderr else ""
@@ -79,9 +99,7 @@ class RedisServer:
         # No retries: redis-py would take the closed connection for a fault and retry with
         # backoff against the stopped server, 4.8 s before the wait below could begin.
         with contextlib.suppress(Exception):
-            Redis(host="127.0.0.1", port=self.port, retry=Retry(NoBackoff(), 0)).shutdown(
-                nosave=False
-            )
+            self._client(retry=Retry(NoBackoff(), 0)).shutdown(nosave=False)
         try:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
@@ -93,6 +111,20 @@ class RedisServer:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+
+
+def _password(data_dir: Path) -> str:
+    path = data_dir / "password"
+    try:
+        return path.read_text().strip()
+    except FileNotFoundError:
+        pass
+    data_dir.mkdir(parents=True, exist_ok=True)
+    secret = secrets.token_urlsafe(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secret)
+    return secret
 
 
 def check_policy(conn: Redis) -> list[str]:

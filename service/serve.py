@@ -54,7 +54,7 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
     if not settings.redis_url:
         redis = RedisServer(settings.data_dir / "redis").start()
         settings = settings.model_copy(update={"redis_url": redis.url})
-        say(f"private redis-server on {redis.url} (data in {redis.data_dir})")
+        say(f"private redis-server on {redis.public_url} (data and password in {redis.data_dir})")
     for warning in check_policy(jobqueue.connect(settings.redis_url_or_fail())):
         say(f"warning: {warning}")
     env = {

@@ -81,6 +81,7 @@ def test_compose_file_keeps_its_promises() -> None:
     redis_cmd = " ".join(services["redis"]["command"])
     assert "--appendonly yes" in redis_cmd
     assert "--maxmemory-policy noeviction" in redis_cmd
+    assert "--requirepass ${SOAC_REDIS_PASSWORD" in redis_cmd
     workers = [name for name in services if name.startswith("worker")]
     assert workers
     gpus = []
@@ -89,7 +90,8 @@ def test_compose_file_keeps_its_promises() -> None:
         devices = svc["deploy"]["resources"]["reservations"]["devices"]
         assert devices[0]["capabilities"] == ["gpu"]
         gpus += devices[0]["device_ids"]
-        assert svc["environment"]["SOAC_REDIS_URL"] == "redis://redis:6379/0"
+        url = svc["environment"]["SOAC_REDIS_URL"]
+        assert url.startswith("redis://:${SOAC_REDIS_PASSWORD") and url.endswith("@redis:6379/0")
         assert "soac-data:/data" in svc["volumes"]
     assert len(gpus) == len(set(gpus)), "two workers reserve the same GPU"
     assert "soac-data:/data" in services["api"]["volumes"]

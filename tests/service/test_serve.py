@@ -13,6 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 from redis import Redis
+from redis.exceptions import AuthenticationError as RedisAuthError
 from redis.exceptions import ConnectionError as RedisConnectionError
 
 from service.redis_server import free_port
@@ -68,7 +69,13 @@ def test_serve_starts_its_own_redis_and_is_not_ready_without_workers(tmp_path: P
         assert httpx.get(f"{url}/healthz").json()["checks"]["workers"] == "0 alive"
         said = re.search(r"private redis-server on (redis://\S+)", log_path.read_text())
         assert said, log_path.read_text()
-        conn = Redis.from_url(said.group(1))
+        # It wants its password, which the log never shows; it lies in the data folder.
+        with pytest.raises(RedisAuthError):
+            Redis.from_url(said.group(1)).ping()
+        password = (data / "redis" / "password").read_text()
+        assert password not in log_path.read_text()
+        assert (data / "redis" / "password").stat().st_mode & 0o077 == 0
+        conn = Redis.from_url(said.group(1), password=password)
         assert conn.config_get("appendonly")["appendonly"] == "yes"
         assert conn.config_get("maxmemory-policy")["maxmemory-policy"] == "noeviction"
         assert Path(conn.config_get("dir")["dir"]).resolve() == (data / "redis").resolve()
@@ -77,4 +84,4 @@ def test_serve_starts_its_own_redis_and_is_not_ready_without_workers(tmp_path: P
         proc.wait(60)
     assert proc.returncode in (0, 128 + signal.SIGTERM), log_path.read_text()
     with pytest.raises(RedisConnectionError):
-        Redis.from_url(said.group(1), socket_connect_timeout=2).ping()
+        Redis.from_url(said.group(1), password=password, socket_connect_timeout=2).ping()
