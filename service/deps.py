@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -10,10 +11,17 @@ from redis import Redis
 
 from service.auth import AuthError, KeyRing
 from service.jobs import Jobs
+from service.schemas import ErrorOut
 from service.settings import ServiceSettings
 from service.storage import Storage
 
 _bearer = HTTPBearer(auto_error=False, description="an API key from `soac keys create`")
+
+
+UNAUTHORIZED: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut, "description": "no API key, or one the service does not know"}
+}
+"""Every route that needs a key answers this without one."""
 
 
 @dataclass

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from service.deps import Parts, parts, tenant
+from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.metrics import count_upload
 from service.multipart import MultipartError, file_part, is_multipart
 from service.records import JobState
@@ -25,7 +25,7 @@ from service.uploads import (
 from soac.log import ArchiveLimits
 from soac.log.validate import DEFAULT_TIME_BOUND_S
 
-router = APIRouter(prefix="/v1/drive-logs", tags=["drive logs"])
+router = APIRouter(prefix="/v1/drive-logs", tags=["drive logs"], responses=UNAUTHORIZED)
 
 _ARCHIVE_BODY = {
     "requestBody": {

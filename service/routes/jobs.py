@@ -11,7 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from service import queue as jobqueue
-from service.deps import Parts, parts, tenant
+from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError
 from service.records import JobState
 from service.schemas import (
@@ -27,10 +27,12 @@ from service.schemas import (
 )
 from service.storage import NotFound
 from service.tenant_limits import TooMany
+from soac.log.schema import CalibrationResult
 
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=UNAUTHORIZED)
 _404 = {404: {"model": ErrorOut}}
 _409 = {409: {"model": ErrorOut, "description": "not possible in the job's state"}}
+_413 = {413: {"model": ErrorOut, "description": "a body over SOAC_MAX_JSON_BYTES"}}
 
 
 def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
@@ -46,7 +48,7 @@ def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
     response_model=JobOut,
     # 422 is FastAPI's validation-error shape, for the body's own checks and for ours
     # (unknown drive log or sensor, a bad config field, a callback host not allowed).
-    responses={429: {"model": ErrorOut, "description": "the tenant's active-job limit"}},
+    responses={**_413, 429: {"model": ErrorOut, "description": "the tenant's active-job limit"}},
     summary="Start a calibration job",
 )
 def create_job(
@@ -107,7 +109,12 @@ def get_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) 
 @router.post(
     "/{job_id}:cancel",
     response_model=JobOut,
-    responses={**_404, **_409, 202: {"model": JobOut, "description": "running: stop requested"}},
+    responses={
+        **_404,
+        **_409,
+        **_413,
+        202: {"model": JobOut, "description": "running: stop requested"},
+    },
     summary="Cancel a queued or running job",
 )
 def cancel_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JSONResponse:
@@ -139,7 +146,7 @@ def delete_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
 @router.post(
     "/{job_id}:accept",
     response_model=JobOut,
-    responses={**_404, **_409},
+    responses={**_404, **_409, **_413},
     summary="Make a succeeded job's result its vehicle's current calibration",
 )
 def accept_job(
@@ -162,7 +169,11 @@ def accept_job(
     responses={
         **_404,
         **_409,
-        200: {"description": "the spec's calibration result (soac.calibration-result v1)"},
+        200: {
+            "model": CalibrationResult,
+            "description": "the spec's calibration result (soac.calibration-result v1), with "
+            "the service's fields: job_id, prior_source, drift_from_current, ground_truth_error",
+        },
     },
     summary="The calibration result",
 )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException
 
-from service.deps import Parts, parts, tenant
+from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.records import VehicleCalibration
 from service.schemas import (
     DriftOut,
@@ -16,7 +16,7 @@ from service.schemas import (
 from service.storage import NotFound
 from soac.calibration import pose_difference
 
-router = APIRouter(tags=["fleet"])
+router = APIRouter(tags=["fleet"], responses=UNAUTHORIZED)
 
 
 @router.get(

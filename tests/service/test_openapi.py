@@ -26,3 +26,23 @@ def test_export_writes_what_the_app_serves(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     assert doc["info"]["title"] == "SOAC calibration service"
     assert "/v1/jobs/{job_id}/result" in doc["paths"]
+
+
+def test_every_status_a_route_answers_is_documented() -> None:
+    doc = document()
+    public = {"/healthz", "/readyz", "/metrics"}
+    for path, ops in doc["paths"].items():
+        for method, op in ops.items():
+            codes = set(op["responses"])
+            if path not in public:
+                assert "401" in codes, (method, path)
+            if method == "post" and path != "/v1/drive-logs":
+                assert "413" in codes, (method, path)  # the JSON body cap
+    assert "429" in doc["paths"]["/v1/jobs"]["post"]["responses"]
+    assert "429" in doc["paths"]["/v1/drive-logs"]["post"]["responses"]
+    result = doc["paths"]["/v1/jobs/{job_id}/result"]["get"]["responses"]["200"]
+    assert result["content"]["application/json"]["schema"] == {
+        "$ref": "#/components/schemas/CalibrationResult"
+    }
+    upload = doc["paths"]["/v1/drive-logs"]["post"]["requestBody"]["content"]
+    assert "multipart/form-data" in upload
