@@ -98,6 +98,8 @@ class BagOptions:
     odometry: str | None = None
     world_frame: str | None = None
     base_frame: str | None = None
+    deskew: bool = True
+    """Deskew clouds that carry per-point times (``soac convert bag --no-deskew`` unsets)."""
 
 
 def _bag_path(staged: Staged, limits: ArchiveLimits) -> Path:
@@ -129,6 +131,7 @@ def _convert_bag(staged: Staged, options: BagOptions, limits: ArchiveLimits) -> 
         convert_bag(
             source, out, options.reference_camera, options.cameras, options.lidars,
             options.odometry, options.base_frame, options.world_frame, name="uploaded-bag",
+            deskew=options.deskew,
         )  # fmt: skip
     except ConvertError as exc:
         raise UploadRejected(str(exc), [Problem("recording", str(exc))]) from exc

@@ -81,6 +81,7 @@ async def upload(
     odometry: str | None = Query(None, description="bag: nav_msgs/Odometry topic"),
     world_frame: str | None = Query(None, description="bag, with /tf: the fixed frame"),
     base_frame: str | None = Query(None, description="bag, with /tf: the moving frame"),
+    deskew: bool = Query(True, description="bag: deskew clouds that carry per-point times"),
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogOut | JSONResponse:
@@ -94,7 +95,7 @@ async def upload(
                 status_code=422,
             )  # fmt: skip
         bag = BagOptions(reference_camera, tuple(camera), tuple(lidar), odometry, world_frame,
-                         base_frame)  # fmt: skip
+                         base_frame, deskew)  # fmt: skip
     limit = p.settings.max_upload_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:

@@ -62,6 +62,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--world-frame", help="with /tf instead of --odometry: the fixed frame")
     b.add_argument("--base-frame", help="with /tf: the moving frame (e.g. base_link)")
     b.add_argument("--name", help="drive-log name (default: the file name)")
+    b.add_argument(
+        "--no-deskew",
+        action="store_true",
+        help="keep clouds as recorded (default: deskew those with per-point times)",
+    )
     b.set_defaults(func=cmd_bag)
 
 
@@ -120,6 +125,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
         out, dropped = convert_bag(
             args.path, args.out, args.reference_camera, tuple(args.camera), tuple(args.lidar),
             args.odometry, args.base_frame, args.world_frame, args.name,
+            deskew=not args.no_deskew,
         )  # fmt: skip
     except ConvertError as exc:
         raise CommandError(str(exc)) from exc

@@ -6,14 +6,17 @@ an MCAP file of another profile (``ros1msg`` schemas, or JSON messages) is read 
 ``CompressedImage`` (JPEG, PNG), the first ``CameraInfo`` of each camera (K, size and the
 first five ``plumb_bob`` / ``rational_polynomial`` coefficients as the spec's ``opencv``
 distortion), ``PointCloud2`` (fields by name, offset and datatype, either endianness,
-``x, y, z`` and ``intensity`` when present), ``/tf_static`` for the extrinsics and
+``x, y, z`` and ``intensity`` when present, and a per-point time field when there is one:
+see :func:`point_times`), ``/tf_static`` for the extrinsics and
 ``nav_msgs/Odometry`` or ``/tf`` for the trajectory. Times are ``header.stamp``.
 
 Conventions resolved: camera frames are the images' ``header.frame_id`` (ROS optical frames
 are OpenCV's x right, y down, z forward); ``T_ref_s`` chains ``/tf_static`` through the
 frames' common ancestor; the trajectory is ``T_world_base(t) · T_base_ref`` where ``base``
 is the odometry's ``child_frame_id`` (or ``--base-frame`` with ``/tf``). Messages of other
-topics are skipped.
+topics are skipped. A cloud with per-point times is deskewed to its stamp along the
+trajectory (``soac.convert.deskew``); ``deskew=False`` keeps every cloud as recorded, as does
+a cloud without such a field (drivers that compensate motion themselves write none).
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from soac.convert.common import (
     trajectory,
     transform,
 )
+from soac.convert.deskew import deskew_sweep
+from soac.geometry.trajectory import Trajectory
 from soac.log.writer import LogWriter
 
 _PC2_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -164,16 +169,62 @@ def decode_points(msg: Any, where: str) -> np.ndarray:
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets,
                       "itemsize": msg.point_step})  # fmt: skip
     n = msg.width * msg.height
-    buf = bytes(msg.data)
-    if msg.height > 1 and msg.row_step != msg.width * msg.point_step:
-        buf = b"".join(buf[r * msg.row_step : r * msg.row_step + msg.width * msg.point_step]
-                       for r in range(msg.height))  # fmt: skip
-    arr = np.frombuffer(buf, dtype=dtype, count=n)
+    arr = np.frombuffer(_rows(msg), dtype=dtype, count=n)
     out = np.zeros((n, 4), dtype=np.float32)
     for i, name in enumerate(("x", "y", "z", "intensity")):
         if name in names:
             out[:, i] = arr[name].astype(np.float32)
     return out[np.isfinite(out[:, :3]).all(axis=1)]
+
+
+TIME_FIELDS = ("time", "t", "timestamp", "time_stamp", "offset_time")
+"""Per-point time fields of common drivers, tried in this order: Velodyne (``time``, float
+seconds from the stamp), Ouster (``t``, uint32 ns from the scan's start, which the driver
+stamps), Hesai (``timestamp``, float64 Unix seconds), Livox (``offset_time``, uint32 ns)."""
+ABSOLUTE_AFTER_S = 1e8
+"""Times above this many seconds are absolute (Unix) stamps, not offsets from the stamp."""
+
+
+def point_times(msg: Any, stamp_us: int, where: str) -> np.ndarray | None:
+    """Each kept point's firing time relative to the cloud's stamp, seconds; ``None`` when
+    the cloud has no per-point time field. Floating-point fields are seconds, integer ones
+    nanoseconds; values past ``ABSOLUTE_AFTER_S`` are absolute and have the stamp taken off.
+    The points are those :func:`decode_points` keeps (finite x, y, z), in its order."""
+    fields = {f.name: f for f in msg.fields}
+    name = next((n for n in TIME_FIELDS if n in fields), None)
+    if name is None:
+        return None
+    f = fields[name]
+    if f.datatype not in _PC2_TYPES:
+        raise ConvertError(f"{where}: field {name} has unknown datatype {f.datatype}")
+    order = ">" if msg.is_bigendian else "<"
+    xyz = [fields[c] for c in ("x", "y", "z")]
+    dtype = np.dtype({
+        "names": ["x", "y", "z", "time"],
+        "formats": [order + _PC2_TYPES[g.datatype] for g in xyz] + [order + _PC2_TYPES[f.datatype]],
+        "offsets": [g.offset for g in xyz] + [f.offset],
+        "itemsize": msg.point_step,
+    })  # fmt: skip
+    arr = np.frombuffer(_rows(msg), dtype=dtype, count=msg.width * msg.height)
+    finite = np.isfinite(np.stack([arr[c].astype(np.float64) for c in "xyz"], axis=1)).all(axis=1)
+    raw = arr["time"][finite].astype(np.float64)
+    seconds = raw if _PC2_TYPES[f.datatype].startswith("f") else raw * 1e-9
+    if seconds.size and float(np.median(seconds)) > ABSOLUTE_AFTER_S:
+        seconds = seconds - stamp_us * 1e-6
+    if seconds.size and float(np.max(np.abs(seconds))) > 1.0:
+        raise ConvertError(
+            f"{where}: per-point field {name!r} spans {float(np.ptp(seconds)):.3g} s around the "
+            "stamp, not one sweep; convert with deskew off (--no-deskew)"
+        )
+    return seconds
+
+
+def _rows(msg: Any) -> bytes:
+    buf = bytes(msg.data)
+    if msg.height > 1 and msg.row_step != msg.width * msg.point_step:
+        buf = b"".join(buf[r * msg.row_step : r * msg.row_step + msg.width * msg.point_step]
+                       for r in range(msg.height))  # fmt: skip
+    return buf
 
 
 def _tf_matrix(tr: Any) -> np.ndarray:
@@ -229,6 +280,7 @@ def convert_bag(
     base_frame: str | None = None,
     world_frame: str | None = None,
     name: str | None = None,
+    deskew: bool = True,
 ) -> tuple[Path, Dropped]:
     """``reference_camera`` and ``cameras`` are image topics; ``lidars`` PointCloud2 topics;
     the trajectory comes from ``odometry`` (a nav_msgs/Odometry topic) or, without it, from
@@ -319,7 +371,8 @@ def convert_bag(
 
     manifest = make_manifest(name or path.stem, None, specs[0].id, specs, lspecs)
     writer = LogWriter(out, manifest)
-    writer.set_trajectory(trajectory(traj_t, traj_T))
+    samples = trajectory(traj_t, traj_T)
+    writer.set_trajectory(samples)
     dropped = Dropped()
     for topic, spec in zip(cams, specs, strict=True):
         last = None
@@ -333,12 +386,25 @@ def convert_bag(
                 continue
             writer.add_camera_frame(spec.id, t_us, img)
             last = t_us
+    traj = Trajectory(samples.t_us, samples.translations, samples.quats_wxyz)
     for topic, spec in zip(lidars, lspecs, strict=True):
         last = None
+        timed = 0
         for t_us, msg in sorted(clouds[topic], key=lambda r: r[0]):
             if t_us == last:
                 dropped.add(spec.id, "same stamp twice")
                 continue
-            writer.add_lidar_frame(spec.id, t_us, decode_points(msg, topic))
+            points = decode_points(msg, topic)
+            dt = point_times(msg, t_us, topic) if deskew else None
+            if dt is not None:
+                points = deskew_sweep(points, dt, traj, float(traj.time_s(t_us)), spec.T_ref_s)
+                timed += 1
+            writer.add_lidar_frame(spec.id, t_us, points)
             last = t_us
+        if not deskew:
+            dropped.note(f"{spec.id}: clouds kept as recorded (--no-deskew)")
+        elif timed:
+            dropped.note(f"{spec.id}: {timed} clouds deskewed to their stamps by per-point time")
+        else:
+            dropped.note(f"{spec.id}: no per-point time field; clouds kept as recorded")
     return writer.close(), dropped

@@ -75,9 +75,19 @@ class _Msgs:
         return self.store.serialize_cdr(msg, msgtype)
 
 
-def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
+MARKER_FIRED_S = -0.04
+"""With ``point_times``: the marker is fired 40 ms before its cloud's stamp (24 cm of the
+car's motion at its 6 m/s, and 0.3° of its turn), and measured in the LiDAR frame of that
+moment."""
+
+
+def write_bag(
+    path: Path, kind: str = "ros2", seed: int = 0, point_times: bool = False
+) -> BagFixture:
     """``kind``: ``ros2`` (sqlite3 folder), ``ros2-mcap`` (MCAP storage), ``ros1`` or
-    ``ros1-mcap`` (an MCAP file of the ros1 profile, written with the mcap library)."""
+    ``ros1-mcap`` (an MCAP file of the ros1 profile, written with the mcap library).
+    ``point_times``: the clouds carry Velodyne's ``time`` field (float32 seconds from the
+    stamp), as a raw, unskewed sweep does."""
     rng = np.random.default_rng(seed)
     ros1 = kind in ("ros1", "ros1-mcap")
     m = _Msgs(ros1)
@@ -168,24 +178,34 @@ def write_bag(path: Path, kind: str = "ros2", seed: int = 0) -> BagFixture:
                  pf(name="z", offset=8, datatype=7, count=1),
                  pf(name="ring", offset=12, datatype=4, count=1),
                  pf(name="intensity", offset=16, datatype=7, count=1)]  # fmt: skip
-    dtype = np.dtype({"names": ["x", "y", "z", "ring", "intensity"],
-                      "formats": ["<f4", "<f4", "<f4", "<u2", "<f4"],
-                      "offsets": [0, 4, 8, 12, 16], "itemsize": 20})  # fmt: skip
+    names, formats, offsets, step = ["x", "y", "z", "ring", "intensity"], \
+        ["<f4", "<f4", "<f4", "<u2", "<f4"], [0, 4, 8, 12, 16], 20  # fmt: skip
+    if point_times:
+        fields_pc.append(pf(name="time", offset=20, datatype=7, count=1))
+        names, formats, offsets, step = [*names, "time"], [*formats, "<f4"], [*offsets, 20], 24
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
     for k in range(0, 1_200_001, 50_000):
         t_us = t0 + k
         pts = random_points(rng)
+        fired = rng.uniform(-0.05, 0.05, len(pts)) if point_times else np.zeros(len(pts))
         if t_us == marker_t:
+            # Where the marker lies at the camera's frame time, seen from where the LiDAR
+            # was when it fired.
             T_o_b = vehicle_pose_at(k * 1e-6)
             p_world = T_o_b @ T_base_mount @ T_mount_left @ np.array([7 * x, 7 * y, 7.0, 1.0])
-            p_l = np.linalg.inv(T_o_b @ T_base_lidar) @ p_world
+            dt = MARKER_FIRED_S if point_times else 0.0
+            p_l = np.linalg.inv(vehicle_pose_at(k * 1e-6 + dt) @ T_base_lidar) @ p_world
             pts = np.vstack([pts, np.append(p_l[:3], MARKER).astype(np.float32)])
+            fired = np.append(fired, dt)
         rec = np.zeros(len(pts), dtype=dtype)
         for i, c in enumerate(("x", "y", "z")):
             rec[c] = pts[:, i]
         rec["intensity"] = pts[:, 3]
+        if point_times:
+            rec["time"] = fired
         cloud = g["sensor_msgs/msg/PointCloud2"](
             header=m.header(t_us, "lidar_link"), height=1, width=len(pts), fields=fields_pc,
-            is_bigendian=False, point_step=20, row_step=20 * len(pts),
+            is_bigendian=False, point_step=step, row_step=step * len(pts),
             data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=True,
         )  # fmt: skip
         put("/lidar/points", "sensor_msgs/msg/PointCloud2", t_us, cloud)

@@ -92,3 +92,63 @@ def test_point_cloud_fields_offsets_and_endianness() -> None:
     with pytest.raises(ConvertError, match="no field"):
         decode_points(Msg(fields=fields[:2], is_bigendian=False, point_step=28, row_step=56,
                          width=2, height=1, data=b"\0" * 56), "/cloud")  # fmt: skip
+
+
+def _marker_uv(out: Path, fx: object) -> np.ndarray:
+    log = read_log(out)
+    k = [f.t_us for f in log.frames["cam_left"]].index(fx.marker_t_us)  # type: ignore[attr-defined]
+    proj = project_lidar(log, log.ground_truth(), "cam_left", k)
+    hit = np.isclose(proj.intensity, MARKER)
+    assert hit.sum() == 1
+    return proj.uv[hit][0]
+
+
+def test_clouds_with_point_times_are_deskewed_to_their_stamps(tmp_path: Path) -> None:
+    """A raw sweep: every point fired within 50 ms of the stamp, with Velodyne's ``time``."""
+    fx = write_bag(tmp_path / "rec", "ros2", point_times=True)
+    common = ("/cam_front/image_raw",)
+    kw = {"cameras": ("/cam_left/image_raw/compressed",), "lidars": ("/lidar/points",),
+          "odometry": "/odom"}  # fmt: skip
+    out, dropped = convert_bag(fx.path, tmp_path / "log", *common, **kw)  # type: ignore[arg-type]
+    assert any("deskewed to their stamps by per-point time" in n for n in dropped.lines())
+    assert _marker_uv(out, fx) == pytest.approx(fx.marker_uv, abs=1e-2)
+    # Kept raw, the marker is where the LiDAR saw it 40 ms earlier: pixels off.
+    raw, kept = convert_bag(fx.path, tmp_path / "raw", *common, **kw, deskew=False)  # type: ignore[arg-type]
+    assert any("--no-deskew" in n for n in kept.lines())
+    assert np.abs(_marker_uv(raw, fx) - np.asarray(fx.marker_uv)).max() > 1.0
+
+
+def test_point_times_by_driver_convention() -> None:
+    from types import SimpleNamespace as Msg
+
+    from soac.convert.bag import point_times
+
+    stamp_us = 1_700_000_000_000_000
+    xyz = np.array([[1.0, 2.0, 3.0], [np.nan, 0.0, 0.0], [4.0, 5.0, 6.0]])
+
+    def cloud(datatype: int, fmt: str, values: list[float], name: str = "time") -> Msg:
+        dt = np.dtype({"names": ["x", "y", "z", "tt"], "formats": ["<f4", "<f4", "<f4", fmt],
+                       "offsets": [0, 4, 8, 12], "itemsize": 24})  # fmt: skip
+        rec = np.zeros(3, dt)
+        rec["x"], rec["y"], rec["z"], rec["tt"] = *xyz.T, values
+        fields = [Msg(name=c, offset=4 * i, datatype=7) for i, c in enumerate("xyz")]
+        fields.append(Msg(name=name, offset=12, datatype=datatype))
+        return Msg(fields=fields, is_bigendian=False, point_step=24, row_step=72, width=3,
+                   height=1, data=rec.tobytes())  # fmt: skip
+
+    # Velodyne: float32 seconds from the stamp; the NaN point is dropped as decode_points does.
+    got = point_times(cloud(7, "<f4", [-0.05, 0.0, 0.02]), stamp_us, "/v")
+    assert got == pytest.approx([-0.05, 0.02], abs=1e-7)
+    # Ouster: uint32 nanoseconds.
+    got = point_times(cloud(6, "<u4", [0, 0, 30_000_000], name="t"), stamp_us, "/o")
+    assert got == pytest.approx([0.0, 0.03])
+    # Hesai: float64 Unix seconds.
+    absolute = [stamp_us * 1e-6 - 0.01, 0.0, stamp_us * 1e-6 + 0.04]
+    got = point_times(cloud(8, "<f8", absolute, name="timestamp"), stamp_us, "/h")
+    assert got == pytest.approx([-0.01, 0.04], abs=1e-6)
+    # No such field: nothing to deskew with.
+    plain = cloud(7, "<f4", [0, 0, 0], name="ring")
+    assert point_times(plain, stamp_us, "/p") is None
+    # Times that are not one sweep's are refused, not applied.
+    with pytest.raises(ConvertError, match="not one sweep"):
+        point_times(cloud(7, "<f4", [0.0, 0.0, 5.0]), stamp_us, "/v")
