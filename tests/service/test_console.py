@@ -203,7 +203,18 @@ def test_messages_for_what_goes_wrong(
 ) -> None:
     sign_in(page, service, service.keys["acme"])
     page.get_by_role("link", name="Upload").click()
-    page.set_input_files("#archive", str(bad_archive(tmp_path)))
+    # Dropped on the page, as a reviewer drags a file from their desktop.
+    data = list(bad_archive(tmp_path).read_bytes())
+    dropped = page.evaluate_handle(
+        """bytes => {
+            const d = new DataTransfer();
+            const type = {type: "application/gzip"};
+            d.items.add(new File([new Uint8Array(bytes)], "bad.tar.gz", type));
+            return d;
+        }""",
+        data,
+    )
+    page.locator(".dropzone").dispatch_event("drop", {"dataTransfer": dropped})
     alert = page.get_by_role("alert")
     expect(alert).to_contain_text("bad.tar.gz was not accepted")
     expect(alert.locator("li").first).to_be_visible()
