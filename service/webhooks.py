@@ -4,8 +4,8 @@ Each delivery carries ``webhook-id`` (the same on every retry), ``webhook-timest
 seconds of the attempt) and ``webhook-signature: v1,<base64 HMAC-SHA256>`` over
 ``"{id}.{timestamp}.{body}"`` with the tenant's ``whsec_`` secret. The worker schedules a
 delivery in Redis; the API's delivery loop sends due ones and reschedules failures with a
-doubling back-off. A delivery is leased while in flight, so one whose sender died comes due
-again instead of being lost.
+doubling back-off, several at once with a bound per receiver. A delivery is leased while in
+flight, so one whose sender died comes due again instead of being lost.
 """
 
 from __future__ import annotations
@@ -33,6 +33,12 @@ log = logging.getLogger("soac.webhooks")
 
 DUE_KEY = "soac:webhooks:due"
 LEASE_S = 120.0
+MAX_IN_FLIGHT = 32
+"""Deliveries one API process sends at once."""
+PER_RECEIVER = 4
+"""Deliveries sent at once to one receiver (scheme, host and port)."""
+BUSY_DEFER_S = 1.0
+"""How long a due delivery to a busy receiver steps aside for others' webhooks."""
 # Claim a due delivery by pushing its due time past the lease, atomically across API replicas.
 _CLAIM = """
 local score = redis.call('ZSCORE', KEYS[1], ARGV[1])
@@ -42,6 +48,11 @@ if score and tonumber(score) <= tonumber(ARGV[2]) then
 end
 return 0
 """
+
+
+def _receiver(url: str) -> str:
+    parts = urlsplit(url)
+    return f"{parts.scheme}://{parts.netloc}"
 
 
 def delivery_key(delivery_id: str) -> str:
@@ -169,7 +180,7 @@ class Deliverer:
         self._claim = conn.register_script(_CLAIM)
 
     def _due(self, now: float) -> list[str]:
-        ids = self.conn.zrangebyscore(DUE_KEY, "-inf", now, start=0, num=16)
+        ids = self.conn.zrangebyscore(DUE_KEY, "-inf", now, start=0, num=2 * MAX_IN_FLIGHT)
         return [i.decode() if isinstance(i, bytes) else i for i in ids]
 
     def _record(self, job_id: str, delivery_id: str, **changes: Any) -> None:
@@ -257,18 +268,59 @@ class Deliverer:
             pipe.execute()
 
     async def run(self, stop: asyncio.Event, poll_s: float = 0.25) -> None:
+        """Send due deliveries concurrently: at most ``MAX_IN_FLIGHT`` at once and
+        ``PER_RECEIVER`` to one receiver (scheme, host and port), so a slow receiver holds
+        back only its own webhooks. A delivery is claimed only when it can start at once,
+        so none waits out its lease unsent."""
         timeout = httpx.Timeout(self.settings.webhook_timeout_s)
+        busy: dict[str, int] = {}
+        tasks: dict[str, asyncio.Task[None]] = {}
+
+        def done(delivery_id: str, receiver: str) -> None:
+            tasks.pop(delivery_id, None)
+            busy[receiver] -= 1
+            if not busy[receiver]:
+                del busy[receiver]
+
         async with httpx.AsyncClient(timeout=timeout, follow_redirects=False) as client:
             while not stop.is_set():
                 try:
                     now = time.time()
                     for delivery_id in await asyncio.to_thread(self._due, now):
+                        if len(tasks) >= MAX_IN_FLIGHT:
+                            break
+                        if delivery_id in tasks:
+                            continue
+                        url = await asyncio.to_thread(
+                            self.conn.hget, delivery_key(delivery_id), "url"
+                        )
+                        receiver = _receiver(url.decode() if url else "")
+                        if busy.get(receiver, 0) >= PER_RECEIVER:
+                            # Out of the way of other receivers' webhooks for a moment.
+                            await asyncio.to_thread(self._defer, delivery_id, now + BUSY_DEFER_S)
+                            continue
                         claimed = await asyncio.to_thread(
                             self._claim, keys=[DUE_KEY], args=[delivery_id, now, now + LEASE_S]
                         )
-                        if claimed:
-                            await self.send_one(client, delivery_id)
+                        if not claimed:
+                            continue
+                        busy[receiver] = busy.get(receiver, 0) + 1
+                        task = asyncio.create_task(self._send_logged(client, delivery_id))
+                        task.add_done_callback(lambda _t, d=delivery_id, r=receiver: done(d, r))
+                        tasks[delivery_id] = task
                 except Exception:  # a Redis hiccup must not end the loop
                     log.exception("webhook delivery loop")
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), timeout=poll_s)
+            # What is in flight finishes (each within the webhook timeout); nothing new starts.
+            if tasks:
+                await asyncio.gather(*tasks.values(), return_exceptions=True)
+
+    def _defer(self, delivery_id: str, due: float) -> None:
+        self.conn.zadd(DUE_KEY, {delivery_id: due}, xx=True, gt=True)
+
+    async def _send_logged(self, client: httpx.AsyncClient, delivery_id: str) -> None:
+        try:
+            await self.send_one(client, delivery_id)
+        except Exception:  # one delivery's failure must not pass silently or end others
+            log.exception("webhook %s", delivery_id)
