@@ -44,7 +44,9 @@ def test_the_setting_wins() -> None:
 
 
 @pytest.mark.slow
-def test_serve_starts_its_own_redis_with_a_password_and_is_ready_without_workers(tmp_path: Path) -> None:
+def test_serve_starts_its_own_redis_with_a_password_and_is_ready_without_workers(
+    tmp_path: Path,
+) -> None:
     """Without SOAC_REDIS_URL, ``soac serve`` runs a private redis-server with its data
     under the data directory (AOF on, noeviction); with no worker alive the API is still
     ready (workers are not its dependency) and says so in /readyz and /healthz; on SIGTERM

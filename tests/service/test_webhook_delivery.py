@@ -5,7 +5,6 @@ delivery whose sender died holding its lease."""
 from __future__ import annotations
 
 import asyncio
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -200,54 +199,10 @@ def test_a_listed_delivery_that_redis_lost_is_pushed_again(
     assert receiver.deliveries[0][0]["webhook-id"] == delivery
 
 
-class SlowReceiver:
-    """Takes ``delay_s`` to answer each delivery; counts how many it holds at once."""
-
-    def __init__(self, delay_s: float) -> None:
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
-        from service.redis_server import free_port
-
-        self.delay_s = delay_s
-        self.done = 0
-        self.now = self.most = 0
-        lock = threading.Lock()
-        me = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:
-                self.rfile.read(int(self.headers["Content-Length"]))
-                with lock:
-                    me.now += 1
-                    me.most = max(me.most, me.now)
-                time.sleep(me.delay_s)
-                with lock:
-                    me.now -= 1
-                    me.done += 1
-                self.send_response(204)
-                self.send_header("Content-Length", "0")
-                self.end_headers()
-
-            def log_message(self, *args: object) -> None:
-                pass
-
-        self.port = free_port()
-        self.server = ThreadingHTTPServer(("127.0.0.1", self.port), Handler)
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/slow"
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
-
-
 def test_a_slow_receiver_holds_back_only_its_own_webhooks(
     tmp_path: Path, conn: Redis, receiver: Receiver
 ) -> None:
-    slow = SlowReceiver(delay_s=1.0)
+    slow = Receiver(fail_first=0, delay_s=1.0)
     storage = Storage(tmp_path)
     try:
         for i in range(8):
@@ -260,7 +215,7 @@ def test_a_slow_receiver_holds_back_only_its_own_webhooks(
             stop = asyncio.Event()
             loop = asyncio.create_task(d.run(stop, poll_s=0.05))
             t0 = time.monotonic()
-            while slow.done < 8 and time.monotonic() - t0 < 20:
+            while len(slow.deliveries) < 8 and time.monotonic() - t0 < 20:
                 if receiver.deliveries and not fast_at:
                     fast_at.append(time.monotonic() - t0)
                 await asyncio.sleep(0.02)
@@ -271,7 +226,7 @@ def test_a_slow_receiver_holds_back_only_its_own_webhooks(
         took = asyncio.run(go())
     finally:
         slow.close()
-    assert slow.done == 8
+    assert len(slow.deliveries) == 8
     # The other receiver's webhook went at once, not after eight slow ones (8 s serially).
     assert fast_at and fast_at[0] < 1.0, fast_at
     # The slow receiver got several at once, never more than its bound.

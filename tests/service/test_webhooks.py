@@ -21,21 +21,31 @@ pytestmark = pytest.mark.slow
 
 
 class Receiver:
-    """Answers 503 to the first ``fail_first`` deliveries, then 204; keeps all of them."""
+    """Answers 503 to the first ``fail_first`` deliveries, then 204, each after ``delay_s``;
+    keeps all of them, and the most it held at once."""
 
-    def __init__(self, fail_first: int) -> None:
+    def __init__(self, fail_first: int, delay_s: float = 0.0) -> None:
         self.fail_first = fail_first
+        self.delay_s = delay_s
         self.deliveries: list[tuple[dict[str, str], bytes, float]] = []
+        self.open = self.most = 0
+        lock = threading.Lock()
         receiver = self
 
         class Handler(BaseHTTPRequestHandler):
             def do_POST(self) -> None:
                 body = self.rfile.read(int(self.headers["Content-Length"]))
-                receiver.deliveries.append(
-                    ({k.lower(): v for k, v in self.headers.items()}, body, time.time())
-                )
-                code = 503 if len(receiver.deliveries) <= receiver.fail_first else 204
-                self.send_response(code)
+                with lock:
+                    receiver.open += 1
+                    receiver.most = max(receiver.most, receiver.open)
+                time.sleep(receiver.delay_s)
+                with lock:
+                    receiver.open -= 1
+                    receiver.deliveries.append(
+                        ({k.lower(): v for k, v in self.headers.items()}, body, time.time())
+                    )
+                    failing = len(receiver.deliveries) <= receiver.fail_first
+                self.send_response(503 if failing else 204)
                 self.send_header("Content-Length", "0")
                 self.end_headers()
 
