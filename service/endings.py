@@ -10,11 +10,20 @@ notice it, the ending is published and webhooked once.
 from __future__ import annotations
 
 from redis import Redis
+from rq.job import Job
 
 from service import queue as jobqueue
 from service import tenant_limits, webhooks
 from service.records import JobRecord, JobState, utcnow
 from service.storage import NotFound, Storage
+
+
+def rq_failure(job: Job | None) -> str | None:
+    """The last line of the exception RQ recorded for a failed job, if any (for a horse that
+    died: ``Work-horse terminated unexpectedly; waitpid returned 9 (signal 9)``)."""
+    latest = job.latest_result() if job is not None else None
+    text = (latest.exc_string or "").strip() if latest is not None else ""
+    return text.splitlines()[-1] if text else None
 
 
 def fail_lost(conn: Redis, storage: Storage, job_id: str, reason: str) -> JobRecord | None:

@@ -172,11 +172,7 @@ class Jobs:
             job = jobqueue.fetch(self.conn, rec.id)
         status = jobqueue.rq_status(job, refresh=False)
         if status == JobStatus.FAILED:
-            reason = "the worker stopped without finishing the job"
-            latest = job.latest_result() if job is not None else None
-            if latest is not None:
-                exc = latest.exc_string or ""
-                reason = exc.strip().splitlines()[-1] if exc.strip() else reason
+            reason = endings.rq_failure(job) or "the worker stopped without finishing the job"
             rec = endings.fail_lost(self.conn, self.storage, rec.id, reason) or rec
         return rec
 

@@ -127,11 +127,8 @@ def settle_failed(conn: Redis, storage: Storage, settings: ServiceSettings) -> l
                 continue
         except (NotFound, ValueError):
             continue
-        job = jobqueue.fetch(conn, job_id)
-        reason = LOST_HORSE
-        latest = job.latest_result() if job is not None else None
-        if latest is not None and (latest.exc_string or "").strip():
-            reason += f" ({latest.exc_string.strip().splitlines()[-1]})"
+        detail = endings.rq_failure(jobqueue.fetch(conn, job_id))
+        reason = f"{LOST_HORSE} ({detail})" if detail else LOST_HORSE
         if endings.fail_lost(conn, storage, job_id, reason) is not None:
             log.warning("job %s: failed outside its worker's reach (%s)", job_id, reason)
             settled.append(job_id)
