@@ -17,7 +17,7 @@ from pathlib import Path
 
 from pydantic import TypeAdapter
 
-from service.records import ApiKeyRecord, TenantRecord
+from service.records import ApiKeyRecord, TenantRecord, utcnow
 from service.storage import Storage, locked, write_json_atomic
 
 TENANT_PATTERN = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
@@ -34,6 +34,19 @@ def _hash(key: str) -> str:
 
 def new_webhook_secret() -> str:
     return "whsec_" + base64.b64encode(secrets.token_bytes(32)).decode()
+
+
+def rotate_webhook_secret(storage: Storage, tenant: str) -> TenantRecord:
+    """A new signing secret for ``tenant``; the old one keeps signing beside it for the
+    overlap (``SOAC_WEBHOOK_ROTATION_OVERLAP_S``), as Standard Webhooks allows several
+    signatures in one header."""
+
+    def rotate(rec: TenantRecord) -> None:
+        rec.previous_webhook_secret = rec.webhook_secret
+        rec.webhook_secret = new_webhook_secret()
+        rec.rotated_at = utcnow()
+
+    return storage.update_tenant(tenant, rotate)
 
 
 def read_keys(path: Path) -> list[ApiKeyRecord]:

@@ -168,6 +168,10 @@ class TenantRecord(_Record):
     tenant: str
     webhook_secret: str
     """``whsec_`` + base64 key of the Standard Webhooks signature."""
+    previous_webhook_secret: str | None = None
+    """The secret before the last rotation: deliveries are signed with it too for
+    ``SOAC_WEBHOOK_ROTATION_OVERLAP_S`` after ``rotated_at``, so receivers can switch over."""
+    rotated_at: datetime | None = None
     created_at: datetime = Field(default_factory=utcnow)
 
 

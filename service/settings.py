@@ -56,6 +56,8 @@ class ServiceSettings(BaseSettings):
     """Hosts a job's ``callback_url`` may name: exact names, or ``*.example.com`` for a
     domain's subdomains. Empty: no webhooks. An allow-list, because the API would otherwise
     send requests wherever a caller asks (internal addresses included)."""
+    webhook_rotation_overlap_s: int = Field(24 * 3600, ge=0)
+    """How long after a rotation deliveries carry the old secret's signature beside the new."""
     webhook_allow_http: bool = False
     """Let webhooks go over plain http (a test rig, a receiver on a trusted network)."""
     webhook_allow_private_addresses: bool = False

@@ -256,6 +256,14 @@ class Storage:
     def tenant(self, tenant: str) -> TenantRecord:
         return self._read(self.tenant_path(tenant), TenantRecord, f"tenant {tenant!r}")
 
+    def update_tenant(self, tenant: str, change: Callable[[TenantRecord], None]) -> TenantRecord:
+        path = self.tenant_path(tenant)
+        with locked(path):
+            rec = self._read(path, TenantRecord, f"tenant {tenant!r}")
+            change(rec)
+            self._write(path, rec)
+            return rec
+
     def ensure_tenant(self, tenant: str, make: Callable[[], TenantRecord]) -> TenantRecord:
         path = self.tenant_path(tenant)
         with locked(path):

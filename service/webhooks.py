@@ -24,7 +24,7 @@ from urllib.parse import urlsplit
 import httpx
 from redis import Redis
 
-from service.records import JobRecord, WebhookStatus, utcnow
+from service.records import JobRecord, TenantRecord, WebhookStatus, utcnow
 from service.settings import ServiceSettings
 from service.storage import NotFound, Storage
 from service.webhook_targets import TargetRefused, check_target
@@ -80,6 +80,17 @@ def verify(secret: str, headers: dict[str, str], body: bytes, tolerance_s: float
         return False
     expected = sign(secret, msg_id, ts, body)
     return any(hmac.compare_digest(expected, g) for g in given)
+
+
+def signing_secrets(tenant: TenantRecord, overlap_s: float) -> list[str]:
+    """The secrets a delivery is signed with now: the tenant's, and for ``overlap_s`` after
+    a rotation the one before it too."""
+    out = [tenant.webhook_secret]
+    rotated = tenant.rotated_at
+    recent = rotated is not None and (utcnow() - rotated).total_seconds() < overlap_s
+    if tenant.previous_webhook_secret and recent:
+        out.append(tenant.previous_webhook_secret)
+    return out
 
 
 def host_allowed(url: str, allowed: list[str]) -> bool:
@@ -204,9 +215,11 @@ class Deliverer:
         body: bytes = d["body"]
         attempts = int(d["attempts"]) + 1
         try:
-            secret = (await asyncio.to_thread(self.storage.tenant, tenant)).webhook_secret
+            record = await asyncio.to_thread(self.storage.tenant, tenant)
+            keys = signing_secrets(record, self.settings.webhook_rotation_overlap_s)
         except NotFound:
-            secret = None
+            keys = []
+        secret = keys[0] if keys else None
         status: int | None = None
         error: str | None = None
         if secret is None:
@@ -225,7 +238,7 @@ class Deliverer:
                 "content-type": "application/json",
                 "webhook-id": delivery_id,
                 "webhook-timestamp": str(ts),
-                "webhook-signature": sign(secret, delivery_id, ts, body),
+                "webhook-signature": " ".join(sign(k, delivery_id, ts, body) for k in keys),
                 "user-agent": "soac-webhooks/1",
             }
             try:

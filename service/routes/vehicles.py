@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException
 
+from service import auth
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.records import VehicleCalibration
 from service.schemas import (
@@ -71,3 +72,15 @@ def _drift(cal: VehicleCalibration, first: VehicleCalibration | None) -> dict[st
 )
 def webhook_secret(who: str = Depends(tenant), p: Parts = Depends(parts)) -> WebhookSecret:
     return WebhookSecret(tenant=who, secret=p.storage.tenant(who).webhook_secret)
+
+
+@router.post(
+    "/v1/webhook-secret:rotate",
+    response_model=WebhookSecret,
+    responses={413: {"model": ErrorOut, "description": "a body over SOAC_MAX_JSON_BYTES"}},
+    tags=["webhooks"],
+    summary="A new signing key; the old one signs beside it for SOAC_WEBHOOK_ROTATION_OVERLAP_S",
+)
+def rotate_webhook_secret(who: str = Depends(tenant), p: Parts = Depends(parts)) -> WebhookSecret:
+    rec = auth.rotate_webhook_secret(p.storage, who)
+    return WebhookSecret(tenant=who, secret=rec.webhook_secret)

@@ -77,6 +77,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     k.add_argument("key_id", help="the id after soac_ in the key, as `soac keys list` shows")
     k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
     k.set_defaults(func=cmd_keys_revoke)
+    k = ksub.add_parser(
+        "rotate-webhook-secret",
+        help="give TENANT a new webhook signing secret (the old one signs beside it for a day)",
+    )
+    k.add_argument("tenant")
+    k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
+    k.set_defaults(func=cmd_rotate_webhook_secret)
     k = ksub.add_parser("webhook-secret", help="print TENANT's webhook signing secret")
     k.add_argument("tenant")
     k.add_argument("--data-dir", type=Path, help="storage root (SOAC_DATA_DIR)")
@@ -152,6 +159,22 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
     except KeyError as exc:
         raise CommandError(str(exc.args[0])) from exc
     err_console.print(f"revoked key {gone.key_id} of tenant {gone.tenant}")
+    return 0
+
+
+def cmd_rotate_webhook_secret(args: argparse.Namespace) -> int:
+    from service.auth import rotate_webhook_secret
+    from service.storage import NotFound
+
+    try:
+        rec = rotate_webhook_secret(_storage(args), args.tenant)
+    except NotFound as exc:
+        raise CommandError(f"{exc}: create a key for it first") from exc
+    hours = _settings(args).webhook_rotation_overlap_s / 3600
+    err_console.print(
+        f"new webhook secret of {args.tenant}; the old one also signs for {hours:g} h more:"
+    )
+    print(rec.webhook_secret)
     return 0
 
 

@@ -81,3 +81,17 @@ def test_list_shows_ids_not_secrets_and_revoke_refuses_the_key_at_once(
 
     assert main(["keys", "revoke", first_id, "--data-dir", str(tmp_path)]) != 0
     assert f"no API key with id '{first_id}'" in capsys.readouterr().err
+
+
+def test_rotate_webhook_secret_prints_the_new_one_and_keeps_the_old_beside_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _create(capsys, "fleet-a", tmp_path)
+    old = Storage(tmp_path).tenant("fleet-a").webhook_secret
+    assert main(["keys", "rotate-webhook-secret", "fleet-a", "--data-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    new = out.out.strip()
+    assert new.startswith("whsec_") and new != old and "24 h" in out.err
+    rec = Storage(tmp_path).tenant("fleet-a")
+    assert rec.webhook_secret == new and rec.previous_webhook_secret == old
+    assert main(["keys", "rotate-webhook-secret", "nobody", "--data-dir", str(tmp_path)]) != 0

@@ -12,10 +12,10 @@ from pathlib import Path
 import httpx
 import pytest
 from redis import Redis
-from standardwebhooks.webhooks import Webhook
+from standardwebhooks.webhooks import Webhook, WebhookVerificationError
 
 from service import webhooks
-from service.auth import create_key
+from service.auth import create_key, rotate_webhook_secret
 from service.records import JobRecord, JobRequestRecord, JobState
 from service.redis_server import RedisServer
 from service.settings import ServiceSettings
@@ -232,3 +232,31 @@ def test_a_slow_receiver_holds_back_only_its_own_webhooks(
     # The slow receiver got several at once, never more than its bound.
     assert 2 <= slow.most <= webhooks.PER_RECEIVER
     assert took < 8 * slow.delay_s / 2
+
+
+def test_after_a_rotation_both_secrets_verify_until_the_overlap_ends(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_rotated")
+    old = storage.tenant("acme").webhook_secret
+    new = rotate_webhook_secret(storage, "acme").webhook_secret
+    assert new != old and storage.tenant("acme").previous_webhook_secret == old
+
+    first = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert first is not None
+    _send(webhooks.Deliverer(_settings(tmp_path), conn, storage), first)
+    headers, body, _ = receiver.deliveries[-1]
+    assert len(headers["webhook-signature"].split()) == 2
+    for secret in (old, new):  # a receiver on either secret accepts it
+        Webhook(secret).verify(body, headers)
+
+    # Past the overlap only the new secret signs.
+    later = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert later is not None
+    ended = _settings(tmp_path, webhook_rotation_overlap_s=0)
+    _send(webhooks.Deliverer(ended, conn, storage), later)
+    headers, body, _ = receiver.deliveries[-1]
+    Webhook(new).verify(body, headers)
+    with pytest.raises(WebhookVerificationError):
+        Webhook(old).verify(body, headers)

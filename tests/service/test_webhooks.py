@@ -156,3 +156,16 @@ def test_failure_webhook(service: Service, drive_log: dict[str, Any], log_archiv
 def c_secret(service: Service) -> str:
     with service.client() as c:
         return c.get("/v1/webhook-secret").json()["secret"]
+
+
+def test_a_tenant_rotates_its_webhook_secret(service: Service) -> None:
+    with service.client("other") as c:
+        old = c.get("/v1/webhook-secret").json()["secret"]
+        resp = c.post("/v1/webhook-secret:rotate")
+        assert resp.status_code == 200, resp.text
+        new = resp.json()["secret"]
+        assert new.startswith("whsec_") and new != old
+        assert c.get("/v1/webhook-secret").json()["secret"] == new
+    # The other tenant's secret is untouched.
+    with service.client() as c:
+        assert c.get("/v1/webhook-secret").json()["secret"] not in (old, new)
