@@ -158,7 +158,7 @@ def run_calibration(job_id: str) -> dict[str, Any]:
     except BaseException as exc:
         retrying = bool(job is not None and job.should_retry)
         state = JobState.queued if retrying else JobState.failed
-        message = f"{type(exc).__name__}: {exc}"
+        message = _public_error(exc, storage, rec.drive_log_id)
 
         def end(r: JobRecord) -> None:
             still_mine(r)
@@ -213,6 +213,16 @@ def run_calibration(job_id: str) -> dict[str, Any]:
         return {"state": "superseded"}
     endings.announce(conn, storage, rec)
     return {"state": rec.state.value}
+
+
+def _public_error(exc: BaseException, storage: Storage, log_id: str) -> str:
+    """The error as the tenant reads it: the service's own paths named for what they are, so
+    no message shows where or how the storage is laid out."""
+    text = f"{type(exc).__name__}: {exc}"
+    text = text.replace(str(storage.drive_log_root(log_id)), f"drive log {log_id}")
+    return text.replace(str(storage.root.resolve()), "<storage>").replace(
+        str(storage.root), "<storage>"
+    )
 
 
 def _end(rec: JobRecord, state: JobState, reporter: _Reporter, error: str | None) -> None:

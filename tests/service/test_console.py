@@ -227,6 +227,9 @@ def test_messages_for_what_goes_wrong(
         job = start_job(c, log["id"])
         failed = wait_state(c, job["id"], ("succeeded", "failed"))
     assert failed["state"] == "failed"
+    # The tenant reads what went wrong, not where the service keeps its files.
+    assert "drive log " + log["id"] in failed["error"]
+    assert str(service.data_dir) not in failed["error"]
     page.goto(f"{service.url}/console/#/jobs/{job['id']}")
     expect(page.get_by_role("alert")).to_contain_text("The job failed.")
     expect(page.get_by_role("alert")).to_contain_text(failed["error"][:40])
