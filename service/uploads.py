@@ -6,6 +6,7 @@ staging folder under ``uploads/`` that is removed whatever happens.
 
 from __future__ import annotations
 
+import hashlib
 import secrets
 import shutil
 import tempfile
@@ -40,6 +41,8 @@ class Staged:
     folder: Path
     archive: Path
     size: int
+    sha256: str
+    """Of the bytes received (for an upload's Idempotency-Key)."""
 
     def discard(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
@@ -71,6 +74,7 @@ async def stage_upload(
     part = folder / "archive.part"
     size = 0
     head = b""
+    digest = hashlib.sha256()
     try:
         with part.open("wb") as fh:
             async for chunk in chunks:
@@ -79,10 +83,11 @@ async def stage_upload(
                     raise UploadTooLarge(limit)
                 if len(head) < 16:
                     head += chunk[:16]
+                digest.update(chunk)
                 fh.write(chunk)
         archive = folder / f"archive{_suffix(content_type, head)}"
         part.rename(archive)
-        return Staged(folder, archive, size)
+        return Staged(folder, archive, size, digest.hexdigest())
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
@@ -138,6 +143,10 @@ def _convert_bag(staged: Staged, options: BagOptions, limits: ArchiveLimits) -> 
     return out
 
 
+def new_log_id() -> str:
+    return "log_" + secrets.token_hex(8)
+
+
 def accept_upload(
     storage: Storage,
     staged: Staged,
@@ -145,9 +154,10 @@ def accept_upload(
     limits: ArchiveLimits,
     time_bound_s: float,
     bag: BagOptions | None = None,
+    log_id: str | None = None,
 ) -> DriveLogRecord:
     """Unpack (or, for a recording, convert) and validate a staged upload; on success the
-    log moves into storage."""
+    log moves into storage, as ``log_id`` when given (one an Idempotency-Key reserved)."""
     try:
         if staged.size == 0:
             raise UploadRejected("empty upload", [Problem("body", "no archive was sent")])
@@ -166,7 +176,7 @@ def accept_upload(
         log = report.log
         s = summarize(log)
         record = DriveLogRecord(
-            id="log_" + secrets.token_hex(8),
+            id=log_id or new_log_id(),
             tenant=tenant,
             name=log.name,
             vehicle_id=log.manifest.vehicle_id,

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
+import time
 from typing import Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
+from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.metrics import count_upload
 from service.multipart import MultipartError, file_part, is_multipart
@@ -20,6 +24,7 @@ from service.uploads import (
     UploadRejected,
     UploadTooLarge,
     accept_upload,
+    new_log_id,
     stage_upload,
 )
 from soac.log import ArchiveLimits
@@ -61,6 +66,10 @@ _ARCHIVE_BODY = {
     response_model=DriveLogOut,
     responses={
         413: {"model": ErrorOut, "description": "archive larger than the upload limit"},
+        409: {
+            "model": ErrorOut,
+            "description": "the Idempotency-Key's first upload is still being validated",
+        },
         429: {"model": ErrorOut, "description": "the tenant's concurrent-upload limit"},
         422: {"model": ErrorOut, "description": "not a valid drive log; every problem listed"},
     },
@@ -82,6 +91,9 @@ async def upload(
     world_frame: str | None = Query(None, description="bag, with /tf: the fixed frame"),
     base_frame: str | None = Query(None, description="bag, with /tf: the moving frame"),
     deskew: bool = Query(True, description="bag: deskew clouds that carry per-point times"),
+    idempotency_key: str | None = Header(
+        None, max_length=255, description="same key and upload: the log the first one stored"
+    ),
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogOut | JSONResponse:
@@ -113,13 +125,18 @@ async def upload(
             headers={"Retry-After": str(exc.retry_after_s), "Connection": "close"},
         )
     try:
-        return await _upload(request, response, bag, who, p)
+        return await _upload(request, response, bag, idempotency_key, who, p)
     finally:
         await run_in_threadpool(give_upload_slot, p.conn, who)
 
 
 async def _upload(
-    request: Request, response: Response, bag: BagOptions | None, who: str, p: Parts
+    request: Request,
+    response: Response,
+    bag: BagOptions | None,
+    key: str | None,
+    who: str,
+    p: Parts,
 ) -> DriveLogOut | JSONResponse:
     limit = p.settings.max_upload_bytes
     content_type = request.headers.get("content-type")
@@ -142,17 +159,69 @@ async def _upload(
         max_members=p.settings.max_archive_members,
         max_file_bytes=min(p.settings.max_unpacked_bytes, 4 << 30),
     )
+    log_id = new_log_id()
+    if key is not None:
+        options = dataclasses.asdict(bag) if bag is not None else None
+        digest = idem.request_digest(staged.sha256, options)
+        try:
+            earlier = await run_in_threadpool(
+                idem.claim, p.conn, who, key, digest, log_id, p.settings.idempotency_ttl_s
+            )
+        except idem.KeyReused as exc:
+            staged.discard()
+            return JSONResponse(
+                {"detail": str(exc),
+                 "problems": [{"where": "Idempotency-Key", "message": str(exc),
+                               "severity": "error"}]},
+                status_code=422,
+            )  # fmt: skip
+        if earlier is not None:
+            staged.discard()
+            return await _replay(p, who, earlier, response)
     try:
         record = await run_in_threadpool(
-            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S, bag
+            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S, bag, log_id
         )
     except UploadRejected as exc:
+        if key is not None:
+            await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
         return JSONResponse(
             {"detail": str(exc), "problems": [pr.as_dict() for pr in exc.problems]},
             status_code=422,
         )
+    except BaseException:
+        if key is not None:
+            await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
+        raise
     await run_in_threadpool(count_upload, p.conn, record.size_bytes)
     response.headers["Location"] = f"/v1/drive-logs/{record.id}"
+    return DriveLogOut.model_validate(record.model_dump())
+
+
+REPLAY_WAIT_S = 30.0
+"""How long a retry waits for its first attempt, still validating, to store the log."""
+
+
+async def _replay(
+    p: Parts, who: str, log_id: str, response: Response
+) -> DriveLogOut | JSONResponse:
+    """The answer of the first upload with this key: its stored log, once it is there."""
+    deadline = time.monotonic() + REPLAY_WAIT_S
+    while True:
+        try:
+            record = await run_in_threadpool(p.storage.drive_log, log_id, who)
+            break
+        except NotFound:
+            if time.monotonic() > deadline:
+                return JSONResponse(
+                    {"detail": "an upload with this Idempotency-Key is still being validated; "
+                               "retry later"},
+                    status_code=409,
+                    headers={"Retry-After": "10"},
+                )  # fmt: skip
+            await asyncio.sleep(0.25)
+    response.headers["Location"] = f"/v1/drive-logs/{record.id}"
+    response.headers["Idempotent-Replayed"] = "true"
     return DriveLogOut.model_validate(record.model_dump())
 
 

@@ -51,3 +51,42 @@ def test_same_key_same_job_other_body_422(
         assert len(service.storage.jobs("acme")) == before + 2
         for job_id in (first.json()["id"], plain.json()["id"]):
             assert wait_state(c, job_id, ("succeeded", "failed"))["state"] == "succeeded"
+
+
+def _post_log(c: Any, body: bytes, key: str) -> Any:
+    headers = {"Content-Type": "application/gzip", "Idempotency-Key": key}
+    return c.post("/v1/drive-logs", content=body, headers=headers)
+
+
+def test_an_upload_retried_with_its_key_is_stored_once(
+    service: Service, log_archive: Path, tmp_path: Path
+) -> None:
+    body = log_archive.read_bytes()
+    logs_before = {r.id for r in service.storage.drive_logs("acme")}
+    with service.client() as c:
+        first = _post_log(c, body, "upload-7")
+        again = _post_log(c, body, "upload-7")
+        assert first.status_code == again.status_code == 201, again.text
+        assert again.json() == first.json()
+        assert again.headers["idempotent-replayed"] == "true"
+        # Another body under the same key is refused and stores nothing.
+        other = _post_log(c, body + b"\0" * 1024, "upload-7")
+        assert other.status_code == 422 and "Idempotency-Key" in other.text
+        # The key is the tenant's: another tenant's same key is its own upload.
+        with service.client("other") as o:
+            theirs = _post_log(o, body, "upload-7")
+        assert theirs.status_code == 201 and theirs.json()["id"] != first.json()["id"]
+    added = {r.id for r in service.storage.drive_logs("acme")} - logs_before
+    assert added == {first.json()["id"]}
+    assert list((service.data_dir / "uploads").iterdir()) == []
+
+
+def test_a_refused_upload_frees_its_key_for_the_corrected_one(
+    service: Service, log_archive: Path
+) -> None:
+    with service.client() as c:
+        bad = _post_log(c, b"not an archive" * 50, "upload-8")
+        assert bad.status_code == 422
+        good = _post_log(c, log_archive.read_bytes(), "upload-8")
+        assert good.status_code == 201, good.text
+        assert "idempotent-replayed" not in good.headers
