@@ -1,11 +1,12 @@
 """Load on one machine: pollers and uploads together, then one 2 GB upload's memory.
 
-    .venv/bin/python benchmarks/load.py [--pollers 50] [--uploaders 4] [--seconds 60]
-                                        [--big-gb 2] [--no-big]
+    .venv/bin/python benchmarks/load.py [--pollers 50] [--rate-hz 0] [--uploaders 4]
+                                        [--seconds 60] [--big-gb 2] [--no-big]
 
 Starts a private redis-server and ``soac serve --workers 0`` in a temporary directory, then
 
-1. for ``--seconds``: ``--pollers`` clients poll ``GET /v1/jobs/{id}`` and ``--uploaders``
+1. for ``--seconds``: ``--pollers`` clients poll ``GET /v1/jobs/{id}`` (each at most
+   ``--rate-hz`` times a second; 0: back to back) and ``--uploaders``
    clients post a small valid drive log (and delete it) in a loop; prints per kind the
    request count, errors (non-2xx or transport failures), median and 99th percentile;
 2. streams one ``--big-gb`` archive (the small log plus an unnamed padding member, which the
@@ -44,7 +45,13 @@ def rss_bytes(pid: int) -> int:
 
 
 async def mixed_load(
-    srv: Served, job_id: str, archive: bytes, pollers: int, uploaders: int, seconds: float
+    srv: Served,
+    job_id: str,
+    archive: bytes,
+    pollers: int,
+    uploaders: int,
+    seconds: float,
+    rate_hz: float = 0.0,
 ) -> dict[str, dict[str, float]]:
     stats: dict[str, list[float]] = {"poll": [], "upload": []}
     errors = {"poll": 0, "upload": 0}
@@ -58,7 +65,11 @@ async def mixed_load(
         stop = time.monotonic() + seconds
 
         async def poller() -> None:
+            period = 1.0 / rate_hz if rate_hz > 0 else 0.0
+            next_at = time.monotonic()
             while time.monotonic() < stop:
+                if period:
+                    next_at += period
                 t0 = time.perf_counter()
                 try:
                     r = await c.get(f"/v1/jobs/{job_id}")
@@ -67,6 +78,8 @@ async def mixed_load(
                 except httpx.HTTPError as exc:
                     failed("poll", type(exc).__name__)
                 stats["poll"].append(time.perf_counter() - t0)
+                if period:
+                    await asyncio.sleep(max(0.0, next_at - time.monotonic()))
 
         async def uploader() -> None:
             while time.monotonic() < stop:
@@ -91,6 +104,7 @@ async def mixed_load(
             "requests": len(ms),
             "errors": errors[kind],
             "error_kinds": kinds[kind],
+            "rate_per_s": len(ms) / seconds,
             "median_ms": statistics.median(ms) if ms else float("nan"),
             "p99_ms": percentile(ms, 99) if ms else float("nan"),
         }
@@ -117,6 +131,7 @@ def stream(path: Path, chunk: int = 1 << 20) -> Iterator[bytes]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pollers", type=int, default=50)
+    ap.add_argument("--rate-hz", type=float, default=0.0, help="polls per second per poller")
     ap.add_argument("--uploaders", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--big-gb", type=float, default=2.0)
@@ -130,12 +145,12 @@ def main() -> int:
                          headers={"Content-Type": "application/gzip"}).json()  # fmt: skip
             # No worker runs, so the job stays queued: polls read a live, queued job.
             job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
-            res = asyncio.run(
-                mixed_load(srv, job["id"], archive, args.pollers, args.uploaders, args.seconds)
-            )  # fmt: skip
+            load = (args.pollers, args.uploaders, args.seconds, args.rate_hz)
+            res = asyncio.run(mixed_load(srv, job["id"], archive, *load))
             for kind, r in res.items():
                 print(
-                    f"{kind}: {r['requests']} requests in {args.seconds:.0f} s, "
+                    f"{kind}: {r['requests']} requests in {args.seconds:.0f} s "
+                    f"({r['rate_per_s']:.0f}/s), "
                     f"{r['errors']} errors {r['error_kinds'] or ''}, "
                     f"median {r['median_ms']:.1f} ms, "
                     f"p99 {r['p99_ms']:.1f} ms"
