@@ -81,8 +81,13 @@ class _Reporter:
             log.warning("job %s: progress not published (Redis unavailable)", self.job_id)
 
     def save_losses(self) -> None:
-        write_bytes_atomic(self.storage.losses_path(self.job_id), self.losses.to_json().encode())
+        # Best-effort, as progress is: a full disk must not cost the calibration or its ending.
         self._losses_at = time.monotonic()
+        try:
+            path = self.storage.losses_path(self.job_id)
+            write_bytes_atomic(path, self.losses.to_json().encode())
+        except OSError:
+            log.warning("job %s: loss history not written", self.job_id, exc_info=True)
 
     def should_stop(self) -> bool:
         now = time.monotonic()
