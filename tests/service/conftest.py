@@ -52,6 +52,14 @@ class Service:
     def storage(self) -> Storage:
         return Storage(self.data_dir)
 
+    def new_tenant(self, name: str) -> httpx.Client:
+        """A client of a tenant made for one test: what it stores cannot show up in the
+        tests that hold ``other`` to seeing nothing (the running API reads new keys)."""
+        key = create_key(self.storage, name)
+        return httpx.Client(
+            base_url=self.url, headers={"Authorization": f"Bearer {key}"}, timeout=60.0
+        )
+
 
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[Service]:

@@ -34,7 +34,7 @@ def test_same_key_same_job_other_body_422(
 
         # Another tenant's identical key is its own: with its own copy of the log (acme's is
         # not theirs to use) the same key starts a job of theirs instead of colliding.
-        with service.client("other") as o:
+        with service.new_tenant("idem-jobs") as o:
             assert o.post("/v1/jobs", json=body).status_code == 422  # acme's log
             their_log = upload(o, log_archive)
             theirs = o.post(
@@ -73,7 +73,7 @@ def test_an_upload_retried_with_its_key_is_stored_once(
         other = _post_log(c, body + b"\0" * 1024, "upload-7")
         assert other.status_code == 422 and "Idempotency-Key" in other.text
         # The key is the tenant's: another tenant's same key is its own upload.
-        with service.client("other") as o:
+        with service.new_tenant("idem-uploads") as o:
             theirs = _post_log(o, body, "upload-7")
         assert theirs.status_code == 201 and theirs.json()["id"] != first.json()["id"]
     added = {r.id for r in service.storage.drive_logs("acme")} - logs_before
