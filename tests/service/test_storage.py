@@ -5,13 +5,21 @@ from __future__ import annotations
 import os
 import threading
 import time
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
 
 from service.auth import AuthError, KeyRing, create_key, read_keys
-from service.records import JobRecord, JobRequestRecord, JobState
-from service.storage import NotFound, Storage
+from service.records import (
+    DriveLogRecord,
+    JobRecord,
+    JobRequestRecord,
+    JobState,
+    LogSummaryOut,
+    TenantRecord,
+)
+from service.storage import NotFound, Storage, locked, write_bytes_atomic, write_json_atomic
 
 
 def _job(job_id: str, tenant: str = "acme") -> JobRecord:
@@ -108,3 +116,221 @@ def test_staging_left_by_unfinished_uploads_is_swept(tmp_path: Path) -> None:
     os.utime(old, (day_ago, day_ago))
     assert st.sweep_uploads(24 * 3600) == [old]
     assert not old.exists() and (fresh / "archive.part").exists()
+
+
+def _log_record(log_id: str, tenant: str = "acme", minutes: int = 0) -> DriveLogRecord:
+    summary = LogSummaryOut(
+        sensors=[],
+        duration_s=1.0,
+        trajectory_span_s=1.0,
+        trajectory_poses=2,
+        coverage=1.0,
+        distance_m=1.0,
+        mean_speed_mps=1.0,
+        speed_variation=0.0,
+        heading_change_deg=0.0,
+        has_ground_truth=False,
+    )
+    return DriveLogRecord(
+        id=log_id,
+        tenant=tenant,
+        name="drive",
+        vehicle_id="veh-1",
+        reference_sensor="cam",
+        size_bytes=10,
+        created_at=datetime(2026, 1, 1, tzinfo=UTC) + timedelta(minutes=minutes),
+        summary=summary,
+    )
+
+
+def _unpacked(tmp_path: Path, name: str) -> Path:
+    root = tmp_path / "staging" / name
+    root.mkdir(parents=True)
+    (root / "manifest.json").write_text("{}")
+    return root
+
+
+def test_the_layout_is_made_on_start(tmp_path: Path) -> None:
+    st = Storage(tmp_path / "data")
+    for sub in ("drive-logs", "jobs", "vehicles", "tenants", "uploads"):
+        assert (tmp_path / "data" / sub).is_dir()
+    assert st.keys_file == tmp_path / "data" / "keys.json"
+    assert st.uploads_dir == tmp_path / "data" / "uploads"
+    assert st.drive_log_root("log_1") == tmp_path / "data" / "drive-logs" / "log_1" / "log"
+    job = tmp_path / "data" / "jobs" / "job_1"
+    assert st.result_path("job_1") == job / "result.json"
+    assert st.previews_dir("job_1") == job / "previews"
+    assert st.losses_path("job_1") == job / "losses.json"
+    assert st.checkpoint_dir("job_1") == job / "checkpoints"
+    assert st.tenant_path("acme") == tmp_path / "data" / "tenants" / "acme.json"
+    assert (
+        st.vehicle_path("acme", "veh-1") == tmp_path / "data" / "vehicles" / "acme" / "veh-1.json"
+    )
+
+
+def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path) -> None:
+    st = Storage(tmp_path / "data")
+    st.save_drive_log(_log_record("log_a", minutes=0), _unpacked(tmp_path, "a"))
+    st.save_drive_log(_log_record("log_b", minutes=5), _unpacked(tmp_path, "b"))
+    st.save_drive_log(_log_record("log_c", tenant="beta"), _unpacked(tmp_path, "c"))
+    assert (st.drive_log_root("log_a") / "manifest.json").read_text() == "{}"
+    assert not (tmp_path / "staging" / "a").exists()
+    assert st.drive_log("log_a").id == "log_a"
+    assert st.drive_log("log_a", "acme").tenant == "acme"
+    with pytest.raises(NotFound, match="drive log 'log_a' not found"):
+        st.drive_log("log_a", "beta")
+    with pytest.raises(NotFound, match="drive log 'log_z' not found"):
+        st.drive_log("log_z")
+    assert [r.id for r in st.drive_logs("acme")] == ["log_b", "log_a"]
+    assert [r.id for r in st.drive_logs("beta")] == ["log_c"]
+    with pytest.raises(FileExistsError):
+        st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "again"))
+
+
+def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> None:
+    st = Storage(tmp_path / "data")
+    st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "a"))
+    (tmp_path / "data" / "drive-logs" / "log_half").mkdir()  # no record.json yet
+    bad = tmp_path / "data" / "drive-logs" / "log_bad"
+    bad.mkdir()
+    (bad / "record.json").write_text("{not json")
+    assert [r.id for r in st.drive_logs("acme")] == ["log_a"]
+
+
+def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path) -> None:
+    st = Storage(tmp_path / "data")
+    st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "a"))
+    st.save_drive_log(_log_record("log_b"), _unpacked(tmp_path, "b"))
+    st.delete_drive_log("log_a")
+    assert not st.drive_log_dir("log_a").exists()
+    assert [r.id for r in st.drive_logs("acme")] == ["log_b"]
+    st.delete_drive_log("log_a")  # deleting twice is not an error
+
+
+def test_jobs_are_listed_newest_first_per_tenant(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    base = datetime(2026, 1, 1, tzinfo=UTC)
+    for i, (job_id, tenant) in enumerate([("job_a", "acme"), ("job_b", "beta"), ("job_c", "acme")]):
+        rec = _job(job_id, tenant)
+        rec.created_at = base + timedelta(minutes=i)
+        st.create_job(rec)
+    (tmp_path / "jobs" / "job_bad").mkdir()
+    (tmp_path / "jobs" / "job_bad" / "job.json").write_text("[]")
+    assert [j.id for j in st.jobs("acme")] == ["job_c", "job_a"]
+    assert [j.id for j in st.jobs()] == ["job_c", "job_b", "job_a"]
+    with pytest.raises(NotFound, match="job 'job_z' not found"):
+        st.job("job_z")
+    with pytest.raises(NotFound, match="job 'job_b' not found"):
+        st.job("job_b", "acme")
+    assert st.job("job_b", "beta").tenant == "beta"
+
+
+def test_an_update_is_written_and_returned(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    st.create_job(_job("job_a"))
+    out = st.update_job("job_a", lambda r: setattr(r, "state", JobState.running))
+    assert out.state is JobState.running and st.job("job_a").state is JobState.running
+    with pytest.raises(NotFound):
+        st.update_job("job_z", lambda r: None)
+    assert not (tmp_path / "jobs" / "job_z" / "job.json").exists()
+
+
+def test_a_refused_delete_keeps_the_job_and_an_allowed_one_takes_its_folder(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    st.create_job(_job("job_a"))
+    (st.previews_dir("job_a")).mkdir()
+    (st.previews_dir("job_a") / "cam.png").write_bytes(b"png")
+    seen: list[str] = []
+
+    def refuse(rec: JobRecord) -> None:
+        seen.append(rec.id)
+        raise PermissionError("running")
+
+    with pytest.raises(PermissionError):
+        st.delete_job("job_a", refuse)
+    assert seen == ["job_a"] and st.job("job_a").id == "job_a"
+    st.delete_job("job_a", lambda rec: None)
+    assert not st.job_dir("job_a").exists()
+    assert st.jobs() == []
+    with pytest.raises(NotFound):
+        st.delete_job("job_a", lambda rec: None)
+
+
+def test_a_vehicle_starts_empty_and_keeps_its_updates(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    fresh = st.vehicle("acme", "veh-1")
+    assert fresh.vehicle_id == "veh-1" and fresh.tenant == "acme" and fresh.history == []
+    assert not st.vehicle_path("acme", "veh-1").exists()
+    out = st.update_vehicle("acme", "veh-1", lambda v: setattr(v, "tenant", "acme"))
+    assert st.vehicle_path("acme", "veh-1").exists()
+    assert st.vehicle("acme", "veh-1") == out
+    assert st.vehicle("beta", "veh-1").tenant == "beta"  # another tenant's is its own
+    with pytest.raises(NotFound, match="vehicle 'a/b' not found"):
+        st.vehicle_path("acme", "a/b")
+
+
+def test_a_tenant_is_made_once_and_updated_in_place(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    with pytest.raises(NotFound, match="tenant 'acme' not found"):
+        st.tenant("acme")
+    made: list[int] = []
+
+    def make() -> TenantRecord:
+        made.append(1)
+        return TenantRecord(tenant="acme", webhook_secret="whsec_a")
+
+    first = st.ensure_tenant("acme", make)
+    again = st.ensure_tenant("acme", make)
+    assert made == [1] and first == again == st.tenant("acme")
+    out = st.update_tenant("acme", lambda t: setattr(t, "webhook_secret", "whsec_b"))
+    assert out.webhook_secret == "whsec_b" == st.tenant("acme").webhook_secret
+    with pytest.raises(NotFound):
+        st.update_tenant("beta", lambda t: None)
+    with pytest.raises(NotFound):
+        st.tenant_path("../acme")
+
+
+def test_an_atomic_write_leaves_no_temporary_file_even_when_it_fails(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "f.json"
+    write_json_atomic(target, '{"a": 1}')
+    assert target.read_text() == '{"a": 1}'
+    write_bytes_atomic(target, b"two")
+    assert target.read_bytes() == b"two"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["f.json"]
+
+    with pytest.raises(TypeError):
+        write_bytes_atomic(target, "not bytes")  # type: ignore[arg-type]
+    assert target.read_bytes() == b"two"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["f.json"]
+
+
+def test_a_lock_excludes_a_second_holder(tmp_path: Path) -> None:
+    path = tmp_path / "sub" / "rec.json"
+    order: list[str] = []
+    entered = threading.Event()
+
+    def second() -> None:
+        entered.wait()
+        with locked(path):
+            order.append("second")
+
+    t = threading.Thread(target=second)
+    t.start()
+    with locked(path):
+        entered.set()
+        time.sleep(0.2)
+        order.append("first")
+    t.join()
+    assert order == ["first", "second"]
+    assert (tmp_path / "sub" / "rec.json.lock").exists()
+
+
+def test_only_staging_older_than_the_limit_is_swept(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    edge = st.uploads_dir / "upload-edge"
+    edge.mkdir()
+    hour_ago = time.time() - 3600
+    os.utime(edge, (hour_ago, hour_ago))
+    assert st.sweep_uploads(2 * 3600) == []
+    assert st.sweep_uploads(1800) == [edge]
+    assert not edge.exists()
