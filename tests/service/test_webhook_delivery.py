@@ -5,6 +5,7 @@ delivery whose sender died holding its lease."""
 from __future__ import annotations
 
 import asyncio
+import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,7 +18,7 @@ from standardwebhooks.webhooks import Webhook, WebhookVerificationError
 from service import webhooks
 from service.auth import create_key, rotate_webhook_secret
 from service.records import JobRecord, JobRequestRecord, JobState
-from service.redis_server import RedisServer
+from service.redis_server import RedisServer, free_port
 from service.settings import ServiceSettings
 from service.storage import Storage
 from tests.service.test_webhooks import Receiver
@@ -260,3 +261,223 @@ def test_after_a_rotation_both_secrets_verify_until_the_overlap_ends(
     Webhook(new).verify(body, headers)
     with pytest.raises(WebhookVerificationError):
         Webhook(old).verify(body, headers)
+
+
+def test_schedule_without_a_callback_url_queues_nothing(tmp_path: Path, conn: Redis) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, "", "job_nourl")
+    before = conn.zcard(webhooks.DUE_KEY)
+    assert webhooks.schedule(conn, storage, rec, "job.succeeded") is None
+    assert conn.zcard(webhooks.DUE_KEY) == before
+    assert storage.job(rec.id).webhooks == []
+
+
+def test_schedule_stores_the_delivery_and_makes_it_due_now(tmp_path: Path, conn: Redis) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, "https://hooks.example.com/x", "job_stored")
+    t0 = time.time()
+    delivery = webhooks.schedule(conn, storage, rec, "job.cancelled")
+    assert delivery == webhooks.delivery_id_of(rec, "job.cancelled")
+    stored = conn.hgetall(webhooks.delivery_key(delivery))
+    assert stored == {
+        b"job_id": b"job_stored",
+        b"tenant": b"acme",
+        b"url": b"https://hooks.example.com/x",
+        b"event": b"job.cancelled",
+        b"body": stored[b"body"],
+        b"attempts": b"0",
+    }
+    assert b'"type":"job.cancelled"' in stored[b"body"]
+    due = conn.zscore(webhooks.DUE_KEY, delivery)
+    assert due is not None and t0 <= due <= time.time()
+    (status,) = storage.job(rec.id).webhooks
+    assert (status.delivery_id, status.event, status.url) == (
+        delivery,
+        "job.cancelled",
+        "https://hooks.example.com/x",
+    )
+    assert status.attempts == 0 and not status.delivered and not status.gave_up
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+def _status(storage: Storage, job_id: str) -> webhooks.WebhookStatus:
+    (status,) = storage.job(job_id).webhooks
+    return status
+
+
+def test_a_failed_attempt_is_retried_after_its_backoff(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    receiver.fail_first = 1
+    settings = _settings(tmp_path, webhook_backoff_s=30.0, webhook_max_attempts=5)
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_backoff")
+    d = webhooks.Deliverer(settings, conn, storage)
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    t0 = time.time()
+    _send(d, delivery)
+    status = _status(storage, rec.id)
+    assert (status.attempts, status.last_status, status.last_error) == (1, 503, "HTTP 503")
+    assert not status.delivered and not status.gave_up
+    assert conn.hget(webhooks.delivery_key(delivery), "attempts") == b"1"
+    due = conn.zscore(webhooks.DUE_KEY, delivery)
+    assert due is not None and t0 + 30 <= due <= time.time() + 30
+    assert delivery not in d._due(time.time())
+    _send(d, delivery)  # the second attempt succeeds
+    status = _status(storage, rec.id)
+    assert status.delivered and status.attempts == 2 and status.last_status == 204
+    assert status.last_error is None and not status.gave_up
+    assert status.updated_at >= rec.created_at
+    headers, body, _ = receiver.deliveries[-1]
+    assert headers["content-type"] == "application/json"
+    assert headers["user-agent"] == "soac-webhooks/1"
+    assert headers["webhook-id"] == delivery
+    assert abs(int(headers["webhook-timestamp"]) - time.time()) < 5
+    assert webhooks.verify(storage.tenant("acme").webhook_secret, headers, body)
+    assert conn.zscore(webhooks.DUE_KEY, delivery) is None
+
+
+def test_a_receiver_that_cannot_be_reached_is_retried(tmp_path: Path, conn: Redis) -> None:
+    url = f"http://127.0.0.1:{free_port()}/hooks"  # nothing listens there
+    storage = Storage(tmp_path)
+    rec = _job(storage, url, "job_unreachable")
+    d = webhooks.Deliverer(_settings(tmp_path, webhook_max_attempts=2), conn, storage)
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    _send(d, delivery)
+    status = _status(storage, rec.id)
+    assert (status.last_error or "").startswith("ConnectError: ")
+    assert status.last_status is None and status.attempts == 1 and not status.gave_up
+    assert conn.exists(webhooks.delivery_key(delivery))
+    _send(d, delivery)
+    assert _status(storage, rec.id).gave_up
+    assert not conn.exists(webhooks.delivery_key(delivery))
+
+
+def test_a_name_that_does_not_resolve_is_retried_not_given_up(tmp_path: Path, conn: Redis) -> None:
+    url = "https://hooks.nonexistent.invalid/x"
+    storage = Storage(tmp_path)
+    rec = _job(storage, url, "job_dns")
+    settings = _settings(
+        tmp_path, webhook_allowed_hosts=["*.nonexistent.invalid"],
+        webhook_allow_private_addresses=False, webhook_max_attempts=3,
+    )  # fmt: skip
+    d = webhooks.Deliverer(settings, conn, storage)
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    _send(d, delivery)
+    status = _status(storage, rec.id)
+    assert (status.last_error or "").startswith("cannot resolve the host (")
+    assert status.attempts == 1 and not status.gave_up and not status.delivered
+    assert conn.zscore(webhooks.DUE_KEY, delivery) is not None
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+def test_a_tenant_without_a_secret_is_not_sent_to(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_nosecret")
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    (tmp_path / "tenants" / "acme.json").unlink()
+    d = webhooks.Deliverer(_settings(tmp_path, webhook_max_attempts=4), conn, storage)
+    _send(d, delivery)
+    status = _status(storage, rec.id)
+    assert status.last_error == "tenant 'acme' has no webhook secret"
+    assert status.attempts == 1 and not status.gave_up
+    assert receiver.deliveries == []
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+def test_a_delivery_gone_from_redis_is_dropped_from_the_due_list(
+    tmp_path: Path, conn: Redis
+) -> None:
+    d = webhooks.Deliverer(_settings(tmp_path), conn, Storage(tmp_path))
+    conn.zadd(webhooks.DUE_KEY, {"msg_orphan": time.time()})
+    _send(d, "msg_orphan")
+    assert conn.zscore(webhooks.DUE_KEY, "msg_orphan") is None
+
+
+def test_a_deleted_job_does_not_stop_its_delivery(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_deleted")
+    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    assert delivery is not None
+    shutil.rmtree(tmp_path / "jobs" / "job_deleted")
+    _send(webhooks.Deliverer(_settings(tmp_path), conn, storage), delivery)
+    assert len(receiver.deliveries) == 1
+    assert not conn.exists(webhooks.delivery_key(delivery))
+
+
+def test_only_the_named_delivery_of_a_job_is_updated(tmp_path: Path, conn: Redis) -> None:
+    storage = Storage(tmp_path)
+    rec = _job(storage, "https://hooks.example.com/x", "job_two")
+    first = webhooks.schedule(conn, storage, rec, "job.succeeded")
+    second = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert first is not None and second is not None
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    before = storage.job(rec.id).webhooks
+    d._record(rec.id, second, attempts=7, last_error="x")
+    a, b = storage.job(rec.id).webhooks
+    assert (a.delivery_id, a.attempts, a.last_error) == (first, 0, None)
+    assert a.updated_at == before[0].updated_at
+    assert (b.delivery_id, b.attempts, b.last_error) == (second, 7, "x")
+    assert b.updated_at > before[1].updated_at
+    for delivery in (first, second):
+        conn.delete(webhooks.delivery_key(delivery))
+        conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+def test_deferring_moves_only_a_listed_delivery_and_only_later(tmp_path: Path, conn: Redis) -> None:
+    d = webhooks.Deliverer(_settings(tmp_path), conn, Storage(tmp_path))
+    conn.zadd(webhooks.DUE_KEY, {"msg_defer": 100.0})
+    d._defer("msg_defer", 50.0)
+    assert conn.zscore(webhooks.DUE_KEY, "msg_defer") == 100.0
+    d._defer("msg_defer", 200.0)
+    assert conn.zscore(webhooks.DUE_KEY, "msg_defer") == 200.0
+    d._defer("msg_absent", 300.0)  # a delivery finished meanwhile is not brought back
+    assert conn.zscore(webhooks.DUE_KEY, "msg_absent") is None
+    conn.zrem(webhooks.DUE_KEY, "msg_defer")
+
+
+def test_the_due_list_is_bounded_and_in_due_order(tmp_path: Path, conn: Redis) -> None:
+    d = webhooks.Deliverer(_settings(tmp_path), conn, Storage(tmp_path))
+    many = {f"msg_b{i:03d}": float(i) for i in range(3 * webhooks.MAX_IN_FLIGHT)}
+    conn.zadd(webhooks.DUE_KEY, many)
+    try:
+        due = d._due(1e6)
+        assert due == sorted(many)[: 2 * webhooks.MAX_IN_FLIGHT]
+        assert d._due(4.5) == ["msg_b000", "msg_b001", "msg_b002", "msg_b003", "msg_b004"]
+    finally:
+        conn.zrem(webhooks.DUE_KEY, *many)
+
+
+def test_the_loop_sends_what_is_due_and_stops(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    ids = [
+        webhooks.schedule(conn, storage, _job(storage, receiver.url, f"job_loop{i}"), "job.failed")
+        for i in range(3)
+    ]
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+
+    async def go() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.create_task(d.run(stop, poll_s=0.05))
+        t0 = time.monotonic()
+        while len(receiver.deliveries) < 3 and time.monotonic() - t0 < 10:
+            await asyncio.sleep(0.02)
+        stop.set()
+        await asyncio.wait_for(loop, 5)
+
+    asyncio.run(go())
+    assert sorted(h["webhook-id"] for h, _, _ in receiver.deliveries) == sorted(ids)
+    assert all(storage.job(f"job_loop{i}").webhooks[0].delivered for i in range(3))
