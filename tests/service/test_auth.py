@@ -79,7 +79,7 @@ def test_every_tenant_name_the_pattern_allows_gets_a_key(tmp_path: Path, tenant:
 def test_no_keys_file_means_no_keys(tmp_path: Path) -> None:
     st = Storage(tmp_path)
     assert read_keys(st.keys_file) == []
-    with pytest.raises(AuthError, match="unknown API key"):
+    with pytest.raises(AuthError, match=r"^unknown API key$"):
         KeyRing(st.keys_file).tenant_of("soac_abc_def")
 
 
@@ -97,7 +97,7 @@ def test_a_corrupt_keys_file_is_an_error_not_an_empty_ring(tmp_path: Path) -> No
 def test_a_key_not_of_the_form_soac_id_secret_is_malformed(tmp_path: Path, key: str) -> None:
     st = Storage(tmp_path)
     _store_key(st, "abc123", "acme", "soac_abc123_secret")
-    with pytest.raises(AuthError, match="malformed"):
+    with pytest.raises(AuthError, match=r"^malformed API key$"):
         KeyRing(st.keys_file).tenant_of(key)
 
 
@@ -109,7 +109,7 @@ def test_a_secret_may_hold_underscores(tmp_path: Path) -> None:
     _store_key(st, "abc124", "beta", "soac_abc124_sec_r_et")
     assert ring.tenant_of("soac_abc124_sec_r_et") == "beta"
     # The whole key is hashed, not its secret part alone.
-    with pytest.raises(AuthError, match="unknown"):
+    with pytest.raises(AuthError, match=r"^unknown API key$"):
         ring.tenant_of("soac_abc124_sec_r")
 
 
@@ -118,9 +118,9 @@ def test_a_known_id_with_another_secret_is_unknown(tmp_path: Path) -> None:
     key = create_key(st, "acme")
     key_id = KEY_SHAPE.match(key).group(1)  # type: ignore[union-attr]
     ring = KeyRing(st.keys_file)
-    with pytest.raises(AuthError, match="unknown API key"):
+    with pytest.raises(AuthError, match=r"^unknown API key$"):
         ring.tenant_of(f"soac_{key_id}_{'A' * 43}")
-    with pytest.raises(AuthError, match="unknown API key"):
+    with pytest.raises(AuthError, match=r"^unknown API key$"):
         ring.tenant_of(f"soac_{'0' * 12}_{key.split('_', 2)[2]}")
 
 

@@ -334,3 +334,30 @@ def test_only_staging_older_than_the_limit_is_swept(tmp_path: Path) -> None:
     assert st.sweep_uploads(2 * 3600) == []
     assert st.sweep_uploads(1800) == [edge]
     assert not edge.exists()
+
+
+def test_what_is_not_found_is_named_in_words(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    cases = [
+        (lambda: st.job("job_none"), "job 'job_none' not found"),
+        (lambda: st.job("../x"), "job '../x' not found"),
+        (lambda: st.drive_log_dir("a/b"), "drive log 'a/b' not found"),
+        (lambda: st.tenant("nobody"), "tenant 'nobody' not found"),
+        (lambda: st.tenant_path("a b"), "tenant 'a b' not found"),
+        (lambda: st.update_tenant("nobody", lambda t: None), "tenant 'nobody' not found"),
+        (lambda: st.vehicle_path("x/y", "veh-1"), "tenant 'x/y' not found"),
+        (lambda: st.vehicle_path("acme", "a/b"), "vehicle 'a/b' not found"),
+    ]
+    for call, message in cases:
+        with pytest.raises(NotFound) as info:
+            call()
+        assert str(info.value) == message
+
+
+def test_a_vehicle_id_with_a_leading_dot_is_written_escaped(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    folder = tmp_path / "vehicles" / "acme"
+    assert st.vehicle_path("acme", ".") == folder / "%2E.json"
+    assert st.vehicle_path("acme", "..") == folder / "%2E..json"
+    assert st.vehicle_path("acme", ".hidden") == folder / "%2Ehidden.json"
+    assert st.vehicle_path("acme", "a.b") == folder / "a.b.json"
