@@ -104,6 +104,8 @@ def test_safe_relative_refuses_a_nul_byte() -> None:
     with pytest.raises(ArchiveError, match=re.escape("x.tar: member 'a\\x00b' has a NUL byte")):
         _safe_relative("a\x00b", Path("x.tar"))
     assert _safe_relative("./", Path("x.tar"), is_dir=True) is None
+    with pytest.raises(ArchiveError, match="empty path"):  # a member is a file unless told
+        _safe_relative("./", Path("x.tar"))
     assert _safe_relative("a/b", Path("x.tar")) == PurePosixPath("a/b")
 
 
