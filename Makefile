@@ -10,7 +10,7 @@ DEMO   ?= demo-output
 # matches the CPU wheel on a development machine's disk, so no CUDA build is pulled here.
 LOCK   := requirements-dev.lock
 
-.PHONY: setup demo test lint lock clean redis-server chromium
+.PHONY: setup demo test lint lock clean redis-server chromium mutation
 
 setup: $(STAMP)
 
@@ -54,6 +54,24 @@ demo: setup
 	$(BIN)/python -m soac.cli.demo $(DEMO)/log-perturbed --out $(DEMO)
 	@echo "Demo output in $(DEMO)/: log/, log-perturbed/, result.json, preview_*.png, serve.log"
 
+# Mutation testing of the modules listed under [tool.mutmut] in pyproject.toml, in a virtual
+# environment of its own so the test environment stays as CI has it. Not part of `make test`.
+MUTATION_VENV := .venv-mutation
+MUTATION_JOBS ?= 3
+
+$(MUTATION_VENV)/.soac-installed: pyproject.toml $(LOCK) requirements-mutation.lock
+	@command -v redis-server >/dev/null || $(MAKE) redis-server
+	$(PYTHON) -m venv $(MUTATION_VENV)
+	$(MUTATION_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(MUTATION_VENV)/bin/python -m pip install --quiet -r $(LOCK) -r requirements-mutation.lock
+	$(MUTATION_VENV)/bin/python -m pip install --quiet --no-deps -e .
+	touch $@
+
+mutation: $(MUTATION_VENV)/.soac-installed
+	rm -rf mutants
+	$(MUTATION_VENV)/bin/mutmut run --max-children $(MUTATION_JOBS)
+	$(MUTATION_VENV)/bin/python benchmarks/mutation_scores.py --survivors
+
 # The tests and `soac serve` start their own redis-server; install it where it is missing.
 redis-server:
 	@if command -v apt-get >/dev/null; then \
@@ -67,4 +85,4 @@ chromium:
 	else echo "install Chromium (or set SOAC_CHROMIUM to a Chromium binary) and run make again" >&2; exit 1; fi
 
 clean:
-	rm -rf $(VENV) $(DEMO) .pytest_cache .ruff_cache test-artifacts
+	rm -rf $(VENV) $(MUTATION_VENV) $(DEMO) .pytest_cache .ruff_cache test-artifacts mutants
