@@ -57,7 +57,7 @@ demo: setup
 # Mutation testing of the modules listed under [tool.mutmut] in pyproject.toml, in a virtual
 # environment of its own so the test environment stays as CI has it. Not part of `make test`.
 MUTATION_VENV := .venv-mutation
-MUTATION_JOBS ?= 3
+MUTATION_JOBS ?= $(shell nproc)
 
 $(MUTATION_VENV)/.soac-installed: pyproject.toml $(LOCK) requirements-mutation.lock
 	@command -v redis-server >/dev/null || $(MAKE) redis-server
