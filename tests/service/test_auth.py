@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import os
 import re
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -137,6 +138,25 @@ def test_the_ring_sees_new_and_revoked_keys_while_serving(tmp_path: Path) -> Non
         ring.tenant_of(first)
     assert ring.tenant_of(second) == "beta"
     assert [k.tenant for k in read_keys(st.keys_file)] == ["beta"]
+    # keys.json stays as an operator reads it, indented, after a revoke as after a create.
+    stored = json.loads(st.keys_file.read_text())
+    assert st.keys_file.read_text() == json.dumps(stored, indent=2)
+
+
+def test_the_ring_reads_keys_json_only_when_it_changes(tmp_path: Path) -> None:
+    """Every request asks the ring; it re-reads the file when its time or size changes."""
+    st = Storage(tmp_path)
+    key = create_key(st, "acme")
+    ring = KeyRing(st.keys_file)
+    assert ring.tenant_of(key) == "acme"
+    before = st.keys_file.stat()
+    text = st.keys_file.read_text()
+    st.keys_file.write_text("x" * len(text))  # unreadable, same size, same time
+    os.utime(st.keys_file, ns=(before.st_atime_ns, before.st_mtime_ns))
+    assert ring.tenant_of(key) == "acme"
+    os.utime(st.keys_file, ns=(before.st_atime_ns, before.st_mtime_ns + 1))
+    with pytest.raises(ValueError):
+        ring.tenant_of(key)
 
 
 def test_revoking_an_unknown_id_changes_nothing(tmp_path: Path) -> None:

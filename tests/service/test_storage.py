@@ -194,6 +194,7 @@ def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> 
     bad = tmp_path / "data" / "drive-logs" / "log_bad"
     bad.mkdir()
     (bad / "record.json").write_text("{not json")
+    (tmp_path / "data" / "drive-logs" / "log_odd" / "record.json").mkdir(parents=True)
     assert [r.id for r in st.drive_logs("acme")] == ["log_a"]
 
 
@@ -252,7 +253,7 @@ def test_a_refused_delete_keeps_the_job_and_an_allowed_one_takes_its_folder(tmp_
     st.delete_job("job_a", lambda rec: None)
     assert not st.job_dir("job_a").exists()
     assert st.jobs() == []
-    with pytest.raises(NotFound):
+    with pytest.raises(NotFound, match=r"^job 'job_a' not found$"):
         st.delete_job("job_a", lambda rec: None)
 
 
@@ -361,3 +362,12 @@ def test_a_vehicle_id_with_a_leading_dot_is_written_escaped(tmp_path: Path) -> N
     assert st.vehicle_path("acme", "..") == folder / "%2E..json"
     assert st.vehicle_path("acme", ".hidden") == folder / "%2Ehidden.json"
     assert st.vehicle_path("acme", "a.b") == folder / "a.b.json"
+
+
+def test_a_job_record_that_cannot_be_read_is_not_listed(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    st.create_job(_job("job_a"))
+    (tmp_path / "jobs" / "job_dir" / "job.json").mkdir(parents=True)  # a folder, not a file
+    (tmp_path / "jobs" / "job_bad").mkdir()
+    (tmp_path / "jobs" / "job_bad" / "job.json").write_text("{not json")
+    assert [j.id for j in st.jobs()] == ["job_a"]

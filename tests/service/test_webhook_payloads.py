@@ -141,3 +141,12 @@ def test_sign_takes_the_secret_with_or_without_its_prefix() -> None:
     assert sign(SECRET, "m", 1, b"x") == sign(SECRET.removeprefix("whsec_"), "m", 1, b"x")
     assert sign(SECRET, "m", 1, b"x") != sign(SECRET, "m", 2, b"x")
     assert sign(SECRET, "m", 1, b"x") != sign(SECRET, "n", 1, b"x")
+
+
+def test_verify_accepts_up_to_the_tolerance_and_not_a_second_more(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    now = 1_700_000_000
+    monkeypatch.setattr(webhooks.time, "time", lambda: float(now))
+    for ts, ok in [(now - 300, True), (now + 300, True), (now - 301, False), (now + 301, False)]:
+        assert verify(SECRET, _headers(ts), b"{}") is ok, ts
