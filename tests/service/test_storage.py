@@ -371,3 +371,4 @@ def test_a_job_record_that_cannot_be_read_is_not_listed(tmp_path: Path) -> None:
     (tmp_path / "jobs" / "job_bad").mkdir()
     (tmp_path / "jobs" / "job_bad" / "job.json").write_text("{not json")
     assert [j.id for j in st.jobs()] == ["job_a"]
+    assert [j.id for j in st.jobs("acme")] == ["job_a"]
