@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import httpx
@@ -481,3 +483,142 @@ def test_the_loop_sends_what_is_due_and_stops(
     asyncio.run(go())
     assert sorted(h["webhook-id"] for h, _, _ in receiver.deliveries) == sorted(ids)
     assert all(storage.job(f"job_loop{i}").webhooks[0].delivered for i in range(3))
+
+
+def _run_until(d: webhooks.Deliverer, done: Callable[[], bool], limit_s: float = 15.0) -> float:
+    """Run the delivery loop as the API does until ``done()``; the seconds it took."""
+
+    async def go() -> float:
+        stop = asyncio.Event()
+        loop = asyncio.create_task(d.run(stop, poll_s=0.05))
+        t0 = time.monotonic()
+        while not done() and time.monotonic() - t0 < limit_s:
+            await asyncio.sleep(0.02)
+        took = time.monotonic() - t0
+        stop.set()
+        await asyncio.wait_for(loop, 10)
+        return took
+
+    return asyncio.run(go())
+
+
+def test_a_receiver_slower_than_the_timeout_is_cut_off(tmp_path: Path, conn: Redis) -> None:
+    slow = Receiver(fail_first=0, delay_s=3.0)
+    storage = Storage(tmp_path)
+    try:
+        rec = _job(storage, slow.url, "job_timeout")
+        webhooks.schedule(conn, storage, rec, "job.failed")
+        d = webhooks.Deliverer(_settings(tmp_path, webhook_timeout_s=0.3), conn, storage)
+        took = _run_until(d, lambda: storage.job(rec.id).webhooks[0].attempts > 0)
+    finally:
+        slow.close()
+    status = storage.job(rec.id).webhooks[0]
+    assert (status.last_error or "").startswith("ReadTimeout"), status
+    assert not status.delivered and took < 2.5
+
+
+class _Redirect:
+    """Answers every POST with a 307 to ``target``."""
+
+    def __init__(self, target: str) -> None:
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:
+                self.rfile.read(int(self.headers["Content-Length"]))
+                self.send_response(307)
+                self.send_header("Location", target)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+            def log_message(self, *args: object) -> None:
+                pass
+
+        port = free_port()
+        self.url = f"http://127.0.0.1:{port}/hooks"
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_a_redirect_is_not_followed(tmp_path: Path, conn: Redis, receiver: Receiver) -> None:
+    """A receiver cannot send a signed webhook on to an address the checks never saw."""
+    redirect = _Redirect(receiver.url)
+    storage = Storage(tmp_path)
+    try:
+        rec = _job(storage, redirect.url, "job_redirect")
+        webhooks.schedule(conn, storage, rec, "job.failed")
+        d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+        _run_until(d, lambda: storage.job(rec.id).webhooks[0].attempts > 0)
+    finally:
+        redirect.close()
+    status = storage.job(rec.id).webhooks[0]
+    assert status.last_status == 307 and status.last_error == "HTTP 307"
+    assert receiver.deliveries == []
+
+
+def test_one_receiver_gets_its_bound_at_once_and_every_webhook(tmp_path: Path, conn: Redis) -> None:
+    slow = Receiver(fail_first=0, delay_s=0.4)
+    storage = Storage(tmp_path)
+    try:
+        for i in range(10):
+            webhooks.schedule(conn, storage, _job(storage, slow.url, f"job_bound{i}"), "job.failed")
+        d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+        _run_until(d, lambda: len(slow.deliveries) >= 10)
+    finally:
+        slow.close()
+    assert len(slow.deliveries) == 10
+    assert slow.most == webhooks.PER_RECEIVER
+
+
+def test_the_loop_retries_a_failed_attempt(tmp_path: Path, conn: Redis, receiver: Receiver) -> None:
+    receiver.fail_first = 1
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_loop_retry")
+    webhooks.schedule(conn, storage, rec, "job.failed")
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    _run_until(d, lambda: storage.job(rec.id).webhooks[0].delivered)
+    status = storage.job(rec.id).webhooks[0]
+    assert status.delivered and status.attempts == 2 and len(receiver.deliveries) == 2
+
+
+def test_a_due_id_without_a_delivery_holds_nothing_back(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    conn.zadd(webhooks.DUE_KEY, {"msg_gone": 1.0})  # due long before the real one
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_after_orphan")
+    webhooks.schedule(conn, storage, rec, "job.failed")
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    _run_until(d, lambda: bool(receiver.deliveries))
+    assert len(receiver.deliveries) == 1
+    assert conn.zscore(webhooks.DUE_KEY, "msg_gone") is None
+
+
+def test_two_api_processes_send_each_webhook_once(tmp_path: Path, conn: Redis) -> None:
+    """Every API replica runs a loop; a claimed delivery is leased to one of them."""
+    slow = Receiver(fail_first=0, delay_s=0.5)
+    storage = Storage(tmp_path)
+    try:
+        for i in range(3):
+            webhooks.schedule(conn, storage, _job(storage, slow.url, f"job_once{i}"), "job.failed")
+        settings = _settings(tmp_path)
+        a = webhooks.Deliverer(settings, conn, storage)
+        b = webhooks.Deliverer(settings, conn, storage)
+
+        async def go() -> None:
+            stop = asyncio.Event()
+            loops = [asyncio.create_task(x.run(stop, poll_s=0.05)) for x in (a, b)]
+            t0 = time.monotonic()
+            while len(slow.deliveries) < 3 and time.monotonic() - t0 < 10:
+                await asyncio.sleep(0.02)
+            await asyncio.sleep(1.0)  # time for a second sender to send a copy
+            stop.set()
+            await asyncio.gather(*loops)
+
+        asyncio.run(go())
+    finally:
+        slow.close()
+    ids = [h["webhook-id"] for h, _, _ in slow.deliveries]
+    assert len(ids) == 3 and len(set(ids)) == 3, ids
