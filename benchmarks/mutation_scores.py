@@ -2,8 +2,8 @@
 
 Reads mutmut's own result files (``mutants/**/*.py.meta``) and its exit-code table, so a
 mutant counts as mutmut reports it. The score is killed (and timed-out) mutants over all
-mutants that were checked: a mutant no selected test reaches counts as surviving, since
-nothing would catch it.
+mutants that were checked ("caught" counts killed, timed-out and type-check failures): a
+mutant no selected test reaches counts as surviving, since nothing would catch it.
 
     python benchmarks/mutation_scores.py [--mutants mutants] [--survivors] [--diffs]
 
@@ -60,8 +60,8 @@ def main() -> None:
     args = parser.parse_args()
     table = scores(args.mutants)
     print(
-        f"{'module':28} {'mutants':>7} {'killed':>7} {'survived':>8} {'no test':>7} "
-        f"{'other':>5} {'score':>6}"
+        f"{'module':24} {'mutants':>7} {'checked':>7} {'caught':>6} {'survived':>8} "
+        f"{'no test':>7} {'other':>5} {'score':>6}"
     )
     failing = False
     for module, (counts, uncaught) in table.items():
@@ -71,7 +71,7 @@ def main() -> None:
         score = 100.0 * caught / checked if checked else 0.0
         failing |= score < 80.0 or sum(counts[s] for s in UNCHECKED) > 0
         print(
-            f"{module:28} {checked:7d} {caught:7d} {counts['survived']:8d} "
+            f"{module:24} {counts.total():7d} {checked:7d} {caught:6d} {counts['survived']:8d} "
             f"{counts['no tests']:7d} {other:5d} {score:5.1f}%"
         )
         if args.survivors:
