@@ -622,3 +622,27 @@ def test_two_api_processes_send_each_webhook_once(tmp_path: Path, conn: Redis) -
         slow.close()
     ids = [h["webhook-id"] for h, _, _ in slow.deliveries]
     assert len(ids) == 3 and len(set(ids)) == 3, ids
+
+
+def test_a_stopping_loop_finishes_what_is_in_flight(tmp_path: Path, conn: Redis) -> None:
+    slow = Receiver(fail_first=0, delay_s=0.5)
+    storage = Storage(tmp_path)
+    try:
+        rec = _job(storage, slow.url, "job_in_flight")
+        webhooks.schedule(conn, storage, rec, "job.failed")
+        d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+
+        async def go() -> None:
+            stop = asyncio.Event()
+            loop = asyncio.create_task(d.run(stop, poll_s=0.05))
+            t0 = time.monotonic()
+            while not slow.open and time.monotonic() - t0 < 10:
+                await asyncio.sleep(0.01)
+            stop.set()  # while the receiver still holds the delivery
+            await asyncio.wait_for(loop, 10)
+
+        asyncio.run(go())
+    finally:
+        slow.close()
+    assert storage.job(rec.id).webhooks[0].delivered
+    assert len(slow.deliveries) == 1
