@@ -47,3 +47,14 @@ def test_a_sensor_folder_that_is_a_file_hides_no_other_sensors_files(tiny_log: P
     report = validate_log(tiny_log)
     assert any(p.where == "sensors/cam_front/frames.csv" for p in report.errors)
     assert [p.where for p in report.warnings] == ["sensors/cam_left/images/spare.png"]
+
+
+def test_the_offset_bound_is_given_in_milliseconds(tiny_log: Path) -> None:
+    """A 1.2 s bound on the tiny log's 2.95 s trajectory: cam_left keeps one frame of three
+    (a warning), lidar_top none (an error); both name the bound."""
+    report = validate_log(tiny_log, time_bound_s=1.2)
+    assert [(p.severity, p.where) for p in report.problems] == [
+        ("warning", "sensors/cam_left/frames.csv"),
+        ("error", "sensors/lidar_top/frames.csv"),
+    ]
+    assert all("(with the ±1200 ms offset bound)" in p.message for p in report.problems)
