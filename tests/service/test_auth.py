@@ -141,6 +141,9 @@ def test_the_ring_sees_new_and_revoked_keys_while_serving(tmp_path: Path) -> Non
     # keys.json stays as an operator reads it, indented, after a revoke as after a create.
     stored = json.loads(st.keys_file.read_text())
     assert st.keys_file.read_text() == json.dumps(stored, indent=2)
+    create_key(st, "gamma")
+    stored = json.loads(st.keys_file.read_text())
+    assert st.keys_file.read_text() == json.dumps(stored, indent=2) and len(stored) == 2
 
 
 def test_the_ring_reads_keys_json_only_when_it_changes(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 import threading
 import time
 from datetime import UTC, datetime, timedelta
@@ -372,3 +373,56 @@ def test_a_job_record_that_cannot_be_read_is_not_listed(tmp_path: Path) -> None:
     (tmp_path / "jobs" / "job_bad" / "job.json").write_text("{not json")
     assert [j.id for j in st.jobs()] == ["job_a"]
     assert [j.id for j in st.jobs("acme")] == ["job_a"]
+
+
+def test_an_atomic_write_makes_its_folders_and_stages_beside_its_target(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The temporary file sits in the target's folder, so the rename never crosses file
+    systems (a data directory on its own disk), whatever TMPDIR says."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(elsewhere))
+    staged: list[Path] = []
+    real_replace = Path.replace
+
+    def replace(self: Path, target: Path) -> Path:
+        staged.append(self)
+        return real_replace(self, target)
+
+    monkeypatch.setattr(Path, "replace", replace)
+    target = tmp_path / "data" / "a" / "b" / "x.json"
+    write_json_atomic(target, '{"a": 1}')
+    assert target.read_text() == '{"a": 1}'
+    assert len(staged) == 1 and staged[0].parent == target.parent
+    assert staged[0].name.startswith(".x.json.")
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_storage_opens_an_existing_folder(tmp_path: Path) -> None:
+    Storage(tmp_path).create_job(_job("job_a"))
+    assert Storage(tmp_path).job("job_a").id == "job_a"
+
+
+def test_records_are_written_indented_for_people_who_read_them(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    st.create_job(_job("job_a"))
+    text = (tmp_path / "jobs" / "job_a" / "job.json").read_text()
+    assert text == _job("job_a").model_validate_json(text).model_dump_json(indent=2)
+    assert text.startswith('{\n  "')
+
+
+def test_job_errors_name_the_job(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    st.create_job(_job("job_a"))
+    with pytest.raises(FileExistsError, match=r"^job job_a exists$"):
+        st.create_job(_job("job_a"))
+    with pytest.raises(NotFound, match=r"^job 'job_b' not found$"):
+        st.update_job("job_b", lambda rec: None)
+
+
+def test_a_single_dot_is_no_id(tmp_path: Path) -> None:
+    st = Storage(tmp_path)
+    for bad in (".", ".."):
+        with pytest.raises(NotFound):
+            st.job_dir(bad)

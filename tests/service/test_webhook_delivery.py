@@ -5,6 +5,7 @@ delivery whose sender died holding its lease."""
 from __future__ import annotations
 
 import asyncio
+import logging
 import shutil
 import threading
 import time
@@ -118,7 +119,7 @@ def test_a_host_taken_off_the_allow_list_is_refused_at_delivery(
     _send(d, delivery)
     status = storage.job(rec.id).webhooks[0]
     assert status.gave_up and not status.delivered and status.last_status is None
-    assert "allow-list" in (status.last_error or "")
+    assert status.last_error == "host no longer on the webhook allow-list"
     assert receiver.deliveries == []
     assert not conn.exists(webhooks.delivery_key(delivery))
 
@@ -646,3 +647,80 @@ def test_a_stopping_loop_finishes_what_is_in_flight(tmp_path: Path, conn: Redis)
         slow.close()
     assert storage.job(rec.id).webhooks[0].delivered
     assert len(slow.deliveries) == 1
+
+
+def test_a_second_notice_of_a_pending_delivery_leaves_it_as_it_is(
+    tmp_path: Path, conn: Redis
+) -> None:
+    """A notice while an earlier attempt's retry is waiting keeps its count and its time."""
+    storage = Storage(tmp_path)
+    rec = _job(storage, "https://hooks.example.com/x", "job_pending")
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    conn.hset(webhooks.delivery_key(delivery), "attempts", 2)
+    conn.zadd(webhooks.DUE_KEY, {delivery: 4_000_000_000.0})
+    assert webhooks.schedule(conn, storage, rec, "job.failed") == delivery
+    assert conn.hget(webhooks.delivery_key(delivery), "attempts") == b"2"
+    assert conn.zscore(webhooks.DUE_KEY, delivery) == 4_000_000_000.0
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+class _Status:
+    """Answers every POST with one status code."""
+
+    def __init__(self, code: int) -> None:
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:
+                self.rfile.read(int(self.headers["Content-Length"]))
+                self.send_response(code)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+            def log_message(self, *args: object) -> None:
+                pass
+
+        port = free_port()
+        self.url = f"http://127.0.0.1:{port}/hooks"
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.mark.parametrize(("code", "delivered"), [(200, True), (299, True), (300, False)])
+def test_only_a_2xx_answer_is_a_delivery(
+    tmp_path: Path, conn: Redis, code: int, delivered: bool
+) -> None:
+    server = _Status(code)
+    storage = Storage(tmp_path)
+    try:
+        rec = _job(storage, server.url, f"job_status{code}")
+        delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+        assert delivery is not None
+        _send(webhooks.Deliverer(_settings(tmp_path), conn, storage), delivery)
+    finally:
+        server.close()
+    status = _status(storage, rec.id)
+    assert status.delivered is delivered and status.last_status == code
+    assert status.last_error == (None if delivered else f"HTTP {code}")
+    conn.delete(webhooks.delivery_key(delivery))
+    conn.zrem(webhooks.DUE_KEY, delivery)
+
+
+def test_a_failed_attempt_is_logged_for_the_operator(
+    tmp_path: Path, conn: Redis, receiver: Receiver, caplog: pytest.LogCaptureFixture
+) -> None:
+    receiver.fail_first = 1
+    storage = Storage(tmp_path)
+    rec = _job(storage, receiver.url, "job_logged")
+    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
+    assert delivery is not None
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    with caplog.at_level(logging.WARNING, logger="soac.webhooks"):
+        _send(d, delivery)
+        _send(d, delivery)
+    warnings = [r.getMessage() for r in caplog.records if r.name == "soac.webhooks"]
+    assert warnings == [f"webhook {delivery} to {receiver.url}: HTTP 503 (attempt 1)"]
