@@ -724,3 +724,56 @@ def test_a_failed_attempt_is_logged_for_the_operator(
         _send(d, delivery)
     warnings = [r.getMessage() for r in caplog.records if r.name == "soac.webhooks"]
     assert warnings == [f"webhook {delivery} to {receiver.url}: HTTP 503 (attempt 1)"]
+
+
+class _Staggered:
+    """Holds its first two deliveries 1.5 s and the others 0.1 s; keeps the most at once."""
+
+    def __init__(self) -> None:
+        self.count = self.open = self.most = 0
+        lock = threading.Lock()
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:
+                self.rfile.read(int(self.headers["Content-Length"]))
+                with lock:
+                    outer.count += 1
+                    slow = outer.count <= 2
+                    outer.open += 1
+                    outer.most = max(outer.most, outer.open)
+                time.sleep(1.5 if slow else 0.1)
+                with lock:
+                    outer.open -= 1
+                self.send_response(204)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+            def log_message(self, *args: object) -> None:
+                pass
+
+        port = free_port()
+        self.url = f"http://127.0.0.1:{port}/hooks"
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_a_receivers_bound_counts_what_is_still_in_flight(tmp_path: Path, conn: Redis) -> None:
+    """Two slow deliveries stay open while quick ones end: the freed places are refilled,
+    never more than the bound."""
+    server = _Staggered()
+    storage = Storage(tmp_path)
+    try:
+        ids = [f"job_stagger{i}" for i in range(8)]
+        for job_id in ids:
+            webhooks.schedule(conn, storage, _job(storage, server.url, job_id), "job.failed")
+        d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+        _run_until(d, lambda: all(storage.job(j).webhooks[0].delivered for j in ids))
+    finally:
+        server.close()
+    assert server.count == 8
+    assert server.most == webhooks.PER_RECEIVER
