@@ -518,16 +518,18 @@ def test_a_receiver_slower_than_the_timeout_is_cut_off(tmp_path: Path, conn: Red
     assert not status.delivered and took < 2.5
 
 
-class _Redirect:
-    """Answers every POST with a 307 to ``target``."""
+class _Answering:
+    """A receiver on a free port whose every POST is answered by ``answer()`` (run in the
+    request's own thread): the status and any headers to send."""
 
-    def __init__(self, target: str) -> None:
+    def __init__(self, answer: Callable[[], tuple[int, dict[str, str]]]) -> None:
         class Handler(BaseHTTPRequestHandler):
             def do_POST(self) -> None:
                 self.rfile.read(int(self.headers["Content-Length"]))
-                self.send_response(307)
-                self.send_header("Location", target)
-                self.send_header("Content-Length", "0")
+                code, headers = answer()
+                self.send_response(code)
+                for name, value in {**headers, "Content-Length": "0"}.items():
+                    self.send_header(name, value)
                 self.end_headers()
 
             def log_message(self, *args: object) -> None:
@@ -545,7 +547,7 @@ class _Redirect:
 
 def test_a_redirect_is_not_followed(tmp_path: Path, conn: Redis, receiver: Receiver) -> None:
     """A receiver cannot send a signed webhook on to an address the checks never saw."""
-    redirect = _Redirect(receiver.url)
+    redirect = _Answering(lambda: (307, {"Location": receiver.url}))
     storage = Storage(tmp_path)
     try:
         rec = _job(storage, redirect.url, "job_redirect")
@@ -666,35 +668,11 @@ def test_a_second_notice_of_a_pending_delivery_leaves_it_as_it_is(
     conn.zrem(webhooks.DUE_KEY, delivery)
 
 
-class _Status:
-    """Answers every POST with one status code."""
-
-    def __init__(self, code: int) -> None:
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:
-                self.rfile.read(int(self.headers["Content-Length"]))
-                self.send_response(code)
-                self.send_header("Content-Length", "0")
-                self.end_headers()
-
-            def log_message(self, *args: object) -> None:
-                pass
-
-        port = free_port()
-        self.url = f"http://127.0.0.1:{port}/hooks"
-        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
-
-
 @pytest.mark.parametrize(("code", "delivered"), [(200, True), (299, True), (300, False)])
 def test_only_a_2xx_answer_is_a_delivery(
     tmp_path: Path, conn: Redis, code: int, delivered: bool
 ) -> None:
-    server = _Status(code)
+    server = _Answering(lambda: (code, {}))
     storage = Storage(tmp_path)
     try:
         rec = _job(storage, server.url, f"job_status{code}")
@@ -731,41 +709,25 @@ class _Staggered:
 
     def __init__(self) -> None:
         self.count = self.open = self.most = 0
-        lock = threading.Lock()
-        outer = self
+        self.lock = threading.Lock()
 
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:
-                self.rfile.read(int(self.headers["Content-Length"]))
-                with lock:
-                    outer.count += 1
-                    slow = outer.count <= 2
-                    outer.open += 1
-                    outer.most = max(outer.most, outer.open)
-                time.sleep(1.5 if slow else 0.1)
-                with lock:
-                    outer.open -= 1
-                self.send_response(204)
-                self.send_header("Content-Length", "0")
-                self.end_headers()
-
-            def log_message(self, *args: object) -> None:
-                pass
-
-        port = free_port()
-        self.url = f"http://127.0.0.1:{port}/hooks"
-        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
+    def answer(self) -> tuple[int, dict[str, str]]:
+        with self.lock:
+            self.count += 1
+            slow = self.count <= 2
+            self.open += 1
+            self.most = max(self.most, self.open)
+        time.sleep(1.5 if slow else 0.1)
+        with self.lock:
+            self.open -= 1
+        return 204, {}
 
 
 def test_a_receivers_bound_counts_what_is_still_in_flight(tmp_path: Path, conn: Redis) -> None:
     """Two slow deliveries stay open while quick ones end: the freed places are refilled,
     never more than the bound."""
-    server = _Staggered()
+    stagger = _Staggered()
+    server = _Answering(stagger.answer)
     storage = Storage(tmp_path)
     try:
         ids = [f"job_stagger{i}" for i in range(8)]
@@ -775,5 +737,5 @@ def test_a_receivers_bound_counts_what_is_still_in_flight(tmp_path: Path, conn: 
         _run_until(d, lambda: all(storage.job(j).webhooks[0].delivered for j in ids))
     finally:
         server.close()
-    assert server.count == 8
-    assert server.most == webhooks.PER_RECEIVER
+    assert stagger.count == 8
+    assert stagger.most == webhooks.PER_RECEIVER
