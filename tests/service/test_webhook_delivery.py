@@ -38,8 +38,11 @@ def own_redis(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 @pytest.fixture
 def conn(own_redis: str) -> Iterator[Redis]:
+    """A connection to the tests' own Redis, emptied after each test so no delivery or due
+    entry of one test is seen by the next."""
     c = Redis.from_url(own_redis)
     yield c
+    c.flushdb()
     c.close()
 
 
@@ -62,6 +65,16 @@ def _job(storage: Storage, url: str, job_id: str) -> JobRecord:
     )
     storage.create_job(rec)
     return rec
+
+
+def _scheduled(
+    conn: Redis, storage: Storage, url: str, job_id: str, event: str
+) -> tuple[JobRecord, str]:
+    """A job of ``url`` whose ``event`` webhook is scheduled: its record and delivery id."""
+    rec = _job(storage, url, job_id)
+    delivery = webhooks.schedule(conn, storage, rec, event)
+    assert delivery is not None
+    return rec, delivery
 
 
 def _settings(tmp_path: Path, **kw: object) -> ServiceSettings:
@@ -109,9 +122,7 @@ def test_a_host_taken_off_the_allow_list_is_refused_at_delivery(
     tmp_path: Path, conn: Redis, receiver: Receiver
 ) -> None:
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_refused")
-    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
-    assert delivery is not None
+    rec, delivery = _scheduled(conn, storage, receiver.url, "job_refused", "job.succeeded")
     # The job was accepted under a list that named the host; the list has shrunk since.
     d = webhooks.Deliverer(
         _settings(tmp_path, webhook_allowed_hosts=["hooks.example.com"]), conn, storage
@@ -157,9 +168,7 @@ def test_a_receiver_on_a_private_address_is_refused_at_delivery(
 ) -> None:
     """The job was accepted; the name resolves to this machine when the delivery is sent."""
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_private")
-    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
-    assert delivery is not None
+    rec, delivery = _scheduled(conn, storage, receiver.url, "job_private", "job.succeeded")
     strict = _settings(tmp_path, webhook_allow_private_addresses=False)
     d = webhooks.Deliverer(strict, conn, storage)
     _send(d, delivery)
@@ -192,9 +201,7 @@ def test_a_listed_delivery_that_redis_lost_is_pushed_again(
 ) -> None:
     """A crash between the record's update and Redis's: the next notice sends it."""
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_lost")
-    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
-    assert delivery is not None
+    rec, delivery = _scheduled(conn, storage, receiver.url, "job_lost", "job.failed")
     conn.delete(webhooks.delivery_key(delivery))
     conn.zrem(webhooks.DUE_KEY, delivery)
     assert webhooks.schedule(conn, storage, rec, "job.failed") == delivery
@@ -300,8 +307,6 @@ def test_schedule_stores_the_delivery_and_makes_it_due_now(tmp_path: Path, conn:
         "https://hooks.example.com/x",
     )
     assert status.attempts == 0 and not status.delivered and not status.gave_up
-    conn.delete(webhooks.delivery_key(delivery))
-    conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 def _status(storage: Storage, job_id: str) -> webhooks.WebhookStatus:
@@ -375,17 +380,13 @@ def test_a_name_that_does_not_resolve_is_retried_not_given_up(tmp_path: Path, co
     assert (status.last_error or "").startswith("cannot resolve the host (")
     assert status.attempts == 1 and not status.gave_up and not status.delivered
     assert conn.zscore(webhooks.DUE_KEY, delivery) is not None
-    conn.delete(webhooks.delivery_key(delivery))
-    conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 def test_a_tenant_without_a_secret_is_not_sent_to(
     tmp_path: Path, conn: Redis, receiver: Receiver
 ) -> None:
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_nosecret")
-    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
-    assert delivery is not None
+    rec, delivery = _scheduled(conn, storage, receiver.url, "job_nosecret", "job.failed")
     (tmp_path / "tenants" / "acme.json").unlink()
     d = webhooks.Deliverer(_settings(tmp_path, webhook_max_attempts=4), conn, storage)
     _send(d, delivery)
@@ -393,8 +394,6 @@ def test_a_tenant_without_a_secret_is_not_sent_to(
     assert status.last_error == "tenant 'acme' has no webhook secret"
     assert status.attempts == 1 and not status.gave_up
     assert receiver.deliveries == []
-    conn.delete(webhooks.delivery_key(delivery))
-    conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 def test_a_delivery_gone_from_redis_is_dropped_from_the_due_list(
@@ -410,9 +409,7 @@ def test_a_deleted_job_does_not_stop_its_delivery(
     tmp_path: Path, conn: Redis, receiver: Receiver
 ) -> None:
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_deleted")
-    delivery = webhooks.schedule(conn, storage, rec, "job.succeeded")
-    assert delivery is not None
+    _, delivery = _scheduled(conn, storage, receiver.url, "job_deleted", "job.succeeded")
     shutil.rmtree(tmp_path / "jobs" / "job_deleted")
     _send(webhooks.Deliverer(_settings(tmp_path), conn, storage), delivery)
     assert len(receiver.deliveries) == 1
@@ -433,9 +430,6 @@ def test_only_the_named_delivery_of_a_job_is_updated(tmp_path: Path, conn: Redis
     assert a.updated_at == before[0].updated_at
     assert (b.delivery_id, b.attempts, b.last_error) == (second, 7, "x")
     assert b.updated_at > before[1].updated_at
-    for delivery in (first, second):
-        conn.delete(webhooks.delivery_key(delivery))
-        conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 def test_deferring_moves_only_a_listed_delivery_and_only_later(tmp_path: Path, conn: Redis) -> None:
@@ -447,43 +441,15 @@ def test_deferring_moves_only_a_listed_delivery_and_only_later(tmp_path: Path, c
     assert conn.zscore(webhooks.DUE_KEY, "msg_defer") == 200.0
     d._defer("msg_absent", 300.0)  # a delivery finished meanwhile is not brought back
     assert conn.zscore(webhooks.DUE_KEY, "msg_absent") is None
-    conn.zrem(webhooks.DUE_KEY, "msg_defer")
 
 
 def test_the_due_list_is_bounded_and_in_due_order(tmp_path: Path, conn: Redis) -> None:
     d = webhooks.Deliverer(_settings(tmp_path), conn, Storage(tmp_path))
     many = {f"msg_b{i:03d}": float(i) for i in range(3 * webhooks.MAX_IN_FLIGHT)}
     conn.zadd(webhooks.DUE_KEY, many)
-    try:
-        due = d._due(1e6)
-        assert due == sorted(many)[: 2 * webhooks.MAX_IN_FLIGHT]
-        assert d._due(4.5) == ["msg_b000", "msg_b001", "msg_b002", "msg_b003", "msg_b004"]
-    finally:
-        conn.zrem(webhooks.DUE_KEY, *many)
-
-
-def test_the_loop_sends_what_is_due_and_stops(
-    tmp_path: Path, conn: Redis, receiver: Receiver
-) -> None:
-    storage = Storage(tmp_path)
-    ids = [
-        webhooks.schedule(conn, storage, _job(storage, receiver.url, f"job_loop{i}"), "job.failed")
-        for i in range(3)
-    ]
-    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
-
-    async def go() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.create_task(d.run(stop, poll_s=0.05))
-        t0 = time.monotonic()
-        while len(receiver.deliveries) < 3 and time.monotonic() - t0 < 10:
-            await asyncio.sleep(0.02)
-        stop.set()
-        await asyncio.wait_for(loop, 5)
-
-    asyncio.run(go())
-    assert sorted(h["webhook-id"] for h, _, _ in receiver.deliveries) == sorted(ids)
-    assert all(storage.job(f"job_loop{i}").webhooks[0].delivered for i in range(3))
+    due = d._due(1e6)
+    assert due == sorted(many)[: 2 * webhooks.MAX_IN_FLIGHT]
+    assert d._due(4.5) == ["msg_b000", "msg_b001", "msg_b002", "msg_b003", "msg_b004"]
 
 
 def _run_until(d: webhooks.Deliverer, done: Callable[[], bool], limit_s: float = 15.0) -> float:
@@ -503,12 +469,25 @@ def _run_until(d: webhooks.Deliverer, done: Callable[[], bool], limit_s: float =
     return asyncio.run(go())
 
 
+def test_the_loop_sends_what_is_due_and_stops(
+    tmp_path: Path, conn: Redis, receiver: Receiver
+) -> None:
+    storage = Storage(tmp_path)
+    ids = [
+        webhooks.schedule(conn, storage, _job(storage, receiver.url, f"job_loop{i}"), "job.failed")
+        for i in range(3)
+    ]
+    d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
+    _run_until(d, lambda: len(receiver.deliveries) >= 3, limit_s=10)
+    assert sorted(h["webhook-id"] for h, _, _ in receiver.deliveries) == sorted(ids)
+    assert all(storage.job(f"job_loop{i}").webhooks[0].delivered for i in range(3))
+
+
 def test_a_receiver_slower_than_the_timeout_is_cut_off(tmp_path: Path, conn: Redis) -> None:
     slow = Receiver(fail_first=0, delay_s=3.0)
     storage = Storage(tmp_path)
     try:
-        rec = _job(storage, slow.url, "job_timeout")
-        webhooks.schedule(conn, storage, rec, "job.failed")
+        rec, _ = _scheduled(conn, storage, slow.url, "job_timeout", "job.failed")
         d = webhooks.Deliverer(_settings(tmp_path, webhook_timeout_s=0.3), conn, storage)
         took = _run_until(d, lambda: storage.job(rec.id).webhooks[0].attempts > 0)
     finally:
@@ -550,8 +529,7 @@ def test_a_redirect_is_not_followed(tmp_path: Path, conn: Redis, receiver: Recei
     redirect = _Answering(lambda: (307, {"Location": receiver.url}))
     storage = Storage(tmp_path)
     try:
-        rec = _job(storage, redirect.url, "job_redirect")
-        webhooks.schedule(conn, storage, rec, "job.failed")
+        rec, _ = _scheduled(conn, storage, redirect.url, "job_redirect", "job.failed")
         d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
         _run_until(d, lambda: storage.job(rec.id).webhooks[0].attempts > 0)
     finally:
@@ -578,8 +556,7 @@ def test_one_receiver_gets_its_bound_at_once_and_every_webhook(tmp_path: Path, c
 def test_the_loop_retries_a_failed_attempt(tmp_path: Path, conn: Redis, receiver: Receiver) -> None:
     receiver.fail_first = 1
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_loop_retry")
-    webhooks.schedule(conn, storage, rec, "job.failed")
+    rec, _ = _scheduled(conn, storage, receiver.url, "job_loop_retry", "job.failed")
     d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
     _run_until(d, lambda: storage.job(rec.id).webhooks[0].delivered)
     status = storage.job(rec.id).webhooks[0]
@@ -591,8 +568,7 @@ def test_a_due_id_without_a_delivery_holds_nothing_back(
 ) -> None:
     conn.zadd(webhooks.DUE_KEY, {"msg_gone": 1.0})  # due long before the real one
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_after_orphan")
-    webhooks.schedule(conn, storage, rec, "job.failed")
+    _scheduled(conn, storage, receiver.url, "job_after_orphan", "job.failed")
     d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
     _run_until(d, lambda: bool(receiver.deliveries))
     assert len(receiver.deliveries) == 1
@@ -631,20 +607,10 @@ def test_a_stopping_loop_finishes_what_is_in_flight(tmp_path: Path, conn: Redis)
     slow = Receiver(fail_first=0, delay_s=0.5)
     storage = Storage(tmp_path)
     try:
-        rec = _job(storage, slow.url, "job_in_flight")
-        webhooks.schedule(conn, storage, rec, "job.failed")
+        rec, _ = _scheduled(conn, storage, slow.url, "job_in_flight", "job.failed")
         d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
-
-        async def go() -> None:
-            stop = asyncio.Event()
-            loop = asyncio.create_task(d.run(stop, poll_s=0.05))
-            t0 = time.monotonic()
-            while not slow.open and time.monotonic() - t0 < 10:
-                await asyncio.sleep(0.01)
-            stop.set()  # while the receiver still holds the delivery
-            await asyncio.wait_for(loop, 10)
-
-        asyncio.run(go())
+        # Stopped while the receiver still holds the delivery.
+        _run_until(d, lambda: slow.open > 0, limit_s=10)
     finally:
         slow.close()
     assert storage.job(rec.id).webhooks[0].delivered
@@ -656,16 +622,14 @@ def test_a_second_notice_of_a_pending_delivery_leaves_it_as_it_is(
 ) -> None:
     """A notice while an earlier attempt's retry is waiting keeps its count and its time."""
     storage = Storage(tmp_path)
-    rec = _job(storage, "https://hooks.example.com/x", "job_pending")
-    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
-    assert delivery is not None
+    rec, delivery = _scheduled(
+        conn, storage, "https://hooks.example.com/x", "job_pending", "job.failed"
+    )
     conn.hset(webhooks.delivery_key(delivery), "attempts", 2)
     conn.zadd(webhooks.DUE_KEY, {delivery: 4_000_000_000.0})
     assert webhooks.schedule(conn, storage, rec, "job.failed") == delivery
     assert conn.hget(webhooks.delivery_key(delivery), "attempts") == b"2"
     assert conn.zscore(webhooks.DUE_KEY, delivery) == 4_000_000_000.0
-    conn.delete(webhooks.delivery_key(delivery))
-    conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 @pytest.mark.parametrize(("code", "delivered"), [(200, True), (299, True), (300, False)])
@@ -684,8 +648,6 @@ def test_only_a_2xx_answer_is_a_delivery(
     status = _status(storage, rec.id)
     assert status.delivered is delivered and status.last_status == code
     assert status.last_error == (None if delivered else f"HTTP {code}")
-    conn.delete(webhooks.delivery_key(delivery))
-    conn.zrem(webhooks.DUE_KEY, delivery)
 
 
 def test_a_failed_attempt_is_logged_for_the_operator(
@@ -693,9 +655,7 @@ def test_a_failed_attempt_is_logged_for_the_operator(
 ) -> None:
     receiver.fail_first = 1
     storage = Storage(tmp_path)
-    rec = _job(storage, receiver.url, "job_logged")
-    delivery = webhooks.schedule(conn, storage, rec, "job.failed")
-    assert delivery is not None
+    _, delivery = _scheduled(conn, storage, receiver.url, "job_logged", "job.failed")
     d = webhooks.Deliverer(_settings(tmp_path), conn, storage)
     with caplog.at_level(logging.WARNING, logger="soac.webhooks"):
         _send(d, delivery)
