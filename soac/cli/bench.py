@@ -45,7 +45,19 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="verdict against actual error over good and failure-mode scenarios",
     )
-    p.add_argument("--scenarios", help="with --trust: comma-separated subset of scenarios")
+    p.add_argument(
+        "--suite",
+        action="store_true",
+        help="the fixed scenario suite (synthetic streets and the real KITTI-360 sample)",
+    )
+    p.add_argument(
+        "--kitti360",
+        type=Path,
+        help="with --suite: the KITTI-360 sample folder (the real scenario is left out without it)",
+    )
+    p.add_argument(
+        "--scenarios", help="with --trust or --suite: comma-separated subset of scenarios"
+    )
     p.add_argument(
         "--good-seeds",
         type=int,
@@ -111,12 +123,53 @@ def cmd_trust(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
     return 0 if summary["runs"] else 1
 
 
+def cmd_suite(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
+    from soac.bench.suite import Kitti360Source, run_suite, suite_scenarios
+    from soac.synth import SynthConfig
+
+    w, h = parse_size(args.size)
+    base = SynthConfig(cameras=args.cameras, frames=args.frames, width=w, height=h)
+    only = [n for n in (args.scenarios or "").split(",") if n]
+    known = [s.name for s in suite_scenarios(base)]
+    unknown = [n for n in only if n not in known]
+    if unknown:
+        raise CommandError(
+            f"--scenarios: unknown {', '.join(unknown)}; choose from {', '.join(known)}"
+        )
+    if args.kitti360 is not None and not args.kitti360.is_dir():
+        raise CommandError(f"--kitti360 {args.kitti360}: not a folder")
+    summary = run_suite(
+        base,
+        args.out,
+        seeds=args.seeds,
+        preset=args.preset,
+        device=args.device,
+        overrides=overrides,
+        kitti=None if args.kitti360 is None else Kitti360Source(args.kitti360),
+        only=only or None,
+        jobs=args.jobs,
+        log_line=console.print,
+    )
+    console.print((args.out / "suite.md").read_text())
+    console.print(f"wrote {args.out}/suite.md and suite.json")
+    return 0 if summary["runs"] else 1
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import torch
 
     overrides = read_overrides(args)
     if args.seeds < 1 or args.first_seed < 0 or args.jobs < 1:
         raise CommandError("--seeds and --jobs must be at least 1, --first-seed at least 0")
+    if args.suite and args.trust:
+        raise CommandError("--suite and --trust are separate benches: choose one")
+    if args.kitti360 is not None and not args.suite:
+        raise CommandError("--kitti360 is for the suite (--suite)")
+    if args.suite:
+        if args.first_seed:
+            raise CommandError("--first-seed is not for the suite: its seeds are per scenario")
+        args.out.mkdir(parents=True, exist_ok=True)
+        return cmd_suite(args, overrides)
     if args.good_seeds is not None and not args.trust:
         raise CommandError("--good-seeds is for the trust bench (--trust)")
     if args.trust:

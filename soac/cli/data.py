@@ -33,6 +33,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-masks", action="store_true", help="with --dynamic: write no masks (unfiltered)"
     )
+    p.add_argument(
+        "--exposure-spread",
+        type=float,
+        default=0.0,
+        help="each camera but the reference at a gain in [1-S, 1+S] (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_synth)
 
@@ -61,6 +67,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     w, h = parse_size(args.size)
     if args.frames < 2:
         raise CommandError("--frames must be at least 2")
+    if not 0.0 <= args.exposure_spread < 1.0:
+        raise CommandError("--exposure-spread must be in [0, 1)")
     cfg = SynthConfig(
         cameras=args.cameras,
         lidar=args.lidar,
@@ -71,6 +79,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         dynamic=args.dynamic,
         masks=not args.no_masks,
         seed=args.seed,
+        exposure_spread=args.exposure_spread,
     )
     start = time.perf_counter()
     try:

@@ -62,6 +62,9 @@ class SynthConfig:
     """Standard deviation of LiDAR range noise."""
     offset_ms: tuple[float, float] = (15.0, 60.0)
     """Range of the magnitude of ground-truth time offsets of non-reference sensors."""
+    exposure_spread: float = 0.0
+    """Each camera but the reference records at a gain drawn from ``[1 - s, 1 + s]``, as
+    cameras with their own auto-exposure do; 0 gives every camera the same exposure."""
 
 
 @dataclass
@@ -104,9 +107,15 @@ def _trajectory(cfg: SynthConfig, T_body_ref: torch.Tensor, duration_s: float) -
 
 
 def render_camera(
-    scene: Scene, t_scene_s: float, T_world_cam: torch.Tensor, cam: Pinhole, supersample: int
+    scene: Scene,
+    t_scene_s: float,
+    T_world_cam: torch.Tensor,
+    cam: Pinhole,
+    supersample: int,
+    gain: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(H, W, 3)`` uint8 image and ``(H, W)`` bool mask of moving objects."""
+    """``(H, W, 3)`` uint8 image (radiance times ``gain``, clipped) and ``(H, W)`` bool mask
+    of moving objects."""
     fine = cam.scaled(supersample)
     T = T_world_cam.to(torch.float32)
     hits = cast_camera(scene, t_scene_s, T[:3, :3], T[:3, 3], fine)
@@ -120,7 +129,18 @@ def render_camera(
     cover = pool(dyn[None, None], supersample)[0, 0]
     # One pixel of margin: edge pixels blend the moving object with the background.
     mask = torch.nn.functional.max_pool2d(cover[None, None], 3, 1, 1)[0, 0] > 0
-    return (img * 255).round().clamp(0, 255).to(torch.uint8).numpy(), mask.numpy()
+    return (img * gain * 255).round().clamp(0, 255).to(torch.uint8).numpy(), mask.numpy()
+
+
+def exposure_gains(cfg: SynthConfig, ids: list[str]) -> dict[str, float]:
+    """Each sensor's image gain: 1 for the reference (``ids[0]``), else drawn from
+    ``[1 - exposure_spread, 1 + exposure_spread]``."""
+    if not 0.0 <= cfg.exposure_spread < 1.0:
+        raise ValueError(f"exposure_spread must be in [0, 1), got {cfg.exposure_spread}")
+    rng = np.random.default_rng(cfg.seed + 2)
+    s = cfg.exposure_spread
+    drawn = rng.uniform(1.0 - s, 1.0 + s, len(ids))
+    return {sid: 1.0 if i == 0 else float(drawn[i]) for i, sid in enumerate(ids)}
 
 
 def render_depth(
@@ -176,6 +196,8 @@ def generate(
     T_body = {m.id: rig.mount_transform(m, rng.uniform(-1.0, 1.0, 3)) for m in mounts}
     ids = [m.id for m in mounts]
     ref = ids[0]
+    # Its own generator, so that a spread changes the images and nothing else of the log.
+    gains = exposure_gains(cfg, ids)
     T_body_ref = T_body[ref]
     offsets = _offsets(cfg, ids, rng)
     period = 1.0 / cfg.rate_hz
@@ -243,7 +265,9 @@ def generate(
             stamp = capture_us - truth.offset_us
             t_scene = float(truth.capture_s[k])
             if m.kind == "camera":
-                img, mask = render_camera(scene, t_scene, T_world_s[k], cam, cfg.supersample)
+                img, mask = render_camera(
+                    scene, t_scene, T_world_s[k], cam, cfg.supersample, gains[m.id]
+                )
                 writer.add_camera_frame(
                     m.id, stamp, img, mask if cfg.dynamic and cfg.masks else None
                 )

@@ -169,6 +169,8 @@ def test_errors_are_reported_not_raised(tiny_log: Path, tmp_path: Path, capsys) 
     assert code == 1 and "ground_truth.cam_left" in err
     code, _, err = run(["synth", str(tmp_path / "s"), "--size", "320by192"], capsys)
     assert code == 1 and "--size" in err
+    code, _, err = run(["synth", str(tmp_path / "e"), "--exposure-spread", "1.5"], capsys)
+    assert code == 1 and "--exposure-spread" in err and not (tmp_path / "e").exists()
     code, _, err = run(["validate", str(tmp_path / "nothing-here")], capsys)
     assert code == 1
 

@@ -153,3 +153,28 @@ def test_refuses_non_empty_output(tmp_path: Path) -> None:
     with pytest.raises(FileExistsError):
         generate(tmp_path / "x", SynthConfig(frames=2, width=32, height=16))
     assert (tmp_path / "x" / "f").read_text() == "keep"
+
+
+def test_exposure_spread_scales_each_camera_but_the_reference(tmp_path: Path) -> None:
+    small = dict(cameras=3, lidar=True, frames=2, width=48, height=32, supersample=1, seed=7)
+    plain = read_log(generate(tmp_path / "plain", SynthConfig(**small)).root)
+    spread = read_log(generate(tmp_path / "spread", SynthConfig(exposure_spread=0.3, **small)).root)
+    ref = plain.reference
+    ratios = {}
+    for cam in plain.manifest.cameras:
+        a = plain.load_image(cam.id, 1).astype(float)
+        b = spread.load_image(cam.id, 1).astype(float)
+        unclipped = (b < 250) & (a > 20)
+        ratios[cam.id] = float(np.median(b[unclipped] / a[unclipped]))
+    assert ratios[ref] == 1.0
+    others = [r for cid, r in ratios.items() if cid != ref]
+    assert all(0.7 - 0.02 <= r <= 1.3 + 0.02 for r in others), ratios
+    assert all(abs(r - 1.0) > 0.01 for r in others), ratios
+    assert abs(others[0] - others[1]) > 0.01, ratios
+    # Only the images change: the scans, the trajectory and the truth are those of the plain log.
+    lidar = next(s.id for s in plain.manifest.sensors if s.type == "lidar")
+    assert np.array_equal(plain.load_points(lidar, 0), spread.load_points(lidar, 0))
+    assert plain.manifest.ground_truth == spread.manifest.ground_truth
+    with pytest.raises(ValueError, match="exposure_spread"):
+        generate(tmp_path / "bad", SynthConfig(exposure_spread=1.0, **small))
+    assert not (tmp_path / "bad").exists()
