@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
 
+from service import problems
 from service import queue as jobqueue
 from service.auth import KeyRing
 from service.deps import Parts
@@ -69,5 +70,6 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     for r in (drive_logs.router, jobs.router, vehicles.router, health.router):
         app.include_router(r)
     console.mount(app)
+    problems.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_json_bytes)
     return app

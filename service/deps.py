@@ -11,7 +11,7 @@ from redis import Redis
 
 from service.auth import AuthError, KeyRing
 from service.jobs import Jobs
-from service.schemas import ErrorOut
+from service.problems import Problem
 from service.settings import ServiceSettings
 from service.storage import Storage
 
@@ -19,7 +19,7 @@ _bearer = HTTPBearer(auto_error=False, description="an API key from `soac keys c
 
 
 UNAUTHORIZED: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorOut, "description": "no API key, or one the service does not know"}
+    401: {"model": Problem, "description": "no API key, or one the service does not know"}
 }
 """Every route that needs a key answers this without one."""
 

@@ -23,17 +23,6 @@ _POSE_EXAMPLE = {
 }
 
 
-class ProblemOut(BaseModel):
-    where: str = Field(examples=["sensors[2].intrinsics.fx"])
-    message: str = Field(examples=["must be greater than 0"])
-    severity: Literal["error", "warning"] = "error"
-
-
-class ErrorOut(BaseModel):
-    detail: str
-    problems: list[ProblemOut] = Field(default_factory=list)
-
-
 class DriveLogOut(DriveLogRecord):
     model_config = ConfigDict(
         json_schema_extra={

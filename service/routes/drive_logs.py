@@ -15,8 +15,9 @@ from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.metrics import count_upload
 from service.multipart import MultipartError, file_part, is_multipart
+from service.problems import Problem, problem
 from service.records import JobState
-from service.schemas import DriveLogOut, DriveLogPage, ErrorOut
+from service.schemas import DriveLogOut, DriveLogPage
 from service.storage import NotFound
 from service.tenant_limits import TooMany, give_upload_slot, take_upload_slot
 from service.uploads import (
@@ -65,13 +66,13 @@ _ARCHIVE_BODY = {
     status_code=201,
     response_model=DriveLogOut,
     responses={
-        413: {"model": ErrorOut, "description": "archive larger than the upload limit"},
+        413: {"model": Problem, "description": "archive larger than the upload limit"},
         409: {
-            "model": ErrorOut,
+            "model": Problem,
             "description": "the Idempotency-Key's first upload is still being validated",
         },
-        429: {"model": ErrorOut, "description": "the tenant's concurrent-upload limit"},
-        422: {"model": ErrorOut, "description": "not a valid drive log; every problem listed"},
+        429: {"model": Problem, "description": "the tenant's concurrent-upload limit"},
+        422: {"model": Problem, "description": "not a valid drive log; every problem listed"},
     },
     openapi_extra=_ARCHIVE_BODY,
     summary="Upload a drive log",
@@ -100,28 +101,31 @@ async def upload(
     bag = None
     if source == "bag":
         if not reference_camera:
-            return JSONResponse(
-                {"detail": "source=bag needs reference_camera",
-                 "problems": [{"where": "reference_camera", "message": "missing",
-                               "severity": "error"}]},
-                status_code=422,
-            )  # fmt: skip
+            return problem(
+                422,
+                "source=bag needs reference_camera",
+                kind="invalid-request",
+                problems=[{"where": "query.reference_camera", "message": "missing"}],
+                instance=request.url.path,
+            )
         bag = BagOptions(reference_camera, tuple(camera), tuple(lidar), odometry, world_frame,
                          base_frame, deskew)  # fmt: skip
     limit = p.settings.max_upload_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
-        return JSONResponse(
-            {"detail": f"Content-Length {declared} exceeds the upload limit of {limit} bytes"},
-            status_code=413,
+        return problem(
+            413,
+            f"Content-Length {declared} exceeds the upload limit of {limit} bytes",
+            instance=request.url.path,
         )
     cap = p.settings.max_concurrent_uploads_per_tenant
     try:
         await run_in_threadpool(take_upload_slot, p.conn, who, cap)
     except TooMany as exc:
-        return JSONResponse(
-            {"detail": str(exc)},
-            status_code=429,
+        return problem(
+            429,
+            str(exc),
+            instance=request.url.path,
             headers={"Retry-After": str(exc.retry_after_s), "Connection": "close"},
         )
     try:
@@ -139,6 +143,7 @@ async def _upload(
     p: Parts,
 ) -> DriveLogOut | JSONResponse:
     limit = p.settings.max_upload_bytes
+    path = request.url.path
     content_type = request.headers.get("content-type")
     body = request.stream()
     if is_multipart(content_type):
@@ -147,13 +152,15 @@ async def _upload(
     try:
         staged = await stage_upload(p.storage, body, content_type, limit)
     except UploadTooLarge as exc:
-        return JSONResponse({"detail": str(exc)}, status_code=413, headers={"Connection": "close"})
+        return problem(413, str(exc), instance=path, headers={"Connection": "close"})
     except MultipartError as exc:
-        return JSONResponse(
-            {"detail": str(exc),
-             "problems": [{"where": "body", "message": str(exc), "severity": "error"}]},
-            status_code=422,
-        )  # fmt: skip
+        return problem(
+            422,
+            str(exc),
+            kind="invalid-request",
+            problems=[{"where": "body", "message": str(exc)}],
+            instance=path,
+        )
     limits = ArchiveLimits(
         max_total_bytes=p.settings.max_unpacked_bytes,
         max_members=p.settings.max_archive_members,
@@ -169,12 +176,13 @@ async def _upload(
             )
         except idem.KeyReused as exc:
             staged.discard()
-            return JSONResponse(
-                {"detail": str(exc),
-                 "problems": [{"where": "Idempotency-Key", "message": str(exc),
-                               "severity": "error"}]},
-                status_code=422,
-            )  # fmt: skip
+            return problem(
+                422,
+                str(exc),
+                kind="invalid-request",
+                problems=[{"where": "header.Idempotency-Key", "message": str(exc)}],
+                instance=path,
+            )
         if earlier is not None:
             staged.discard()
             return await _replay(p, who, earlier, response)
@@ -185,9 +193,12 @@ async def _upload(
     except UploadRejected as exc:
         if key is not None:
             await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
-        return JSONResponse(
-            {"detail": str(exc), "problems": [pr.as_dict() for pr in exc.problems]},
-            status_code=422,
+        return problem(
+            422,
+            str(exc),
+            kind="invalid-drive-log",
+            problems=[pr.as_dict() for pr in exc.problems],
+            instance=path,
         )
     except BaseException:
         if key is not None:
@@ -213,12 +224,12 @@ async def _replay(
             break
         except NotFound:
             if time.monotonic() > deadline:
-                return JSONResponse(
-                    {"detail": "an upload with this Idempotency-Key is still being validated; "
-                               "retry later"},
-                    status_code=409,
+                return problem(
+                    409,
+                    "an upload with this Idempotency-Key is still being validated; retry later",
+                    instance="/v1/drive-logs",
                     headers={"Retry-After": "10"},
-                )  # fmt: skip
+                )
             await asyncio.sleep(0.25)
     response.headers["Location"] = f"/v1/drive-logs/{record.id}"
     response.headers["Idempotent-Replayed"] = "true"
@@ -246,7 +257,7 @@ def list_logs(
 @router.get(
     "/{log_id}",
     response_model=DriveLogOut,
-    responses={404: {"model": ErrorOut}},
+    responses={404: {"model": Problem}},
     summary="One drive log",
 )
 def get_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> DriveLogOut:
@@ -259,7 +270,7 @@ def get_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) 
 @router.delete(
     "/{log_id}",
     status_code=204,
-    responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    responses={404: {"model": Problem}, 409: {"model": Problem}},
     summary="Delete a drive log that no queued or running job uses",
 )
 def delete_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> Response:

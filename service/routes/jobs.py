@@ -13,10 +13,10 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError
+from service.problems import Problem, problem
 from service.records import JobState
 from service.schemas import (
     AcceptIn,
-    ErrorOut,
     JobCreate,
     JobOut,
     JobPage,
@@ -30,9 +30,9 @@ from service.tenant_limits import TooMany
 from soac.log.schema import CalibrationResult
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=UNAUTHORIZED)
-_404 = {404: {"model": ErrorOut}}
-_409 = {409: {"model": ErrorOut, "description": "not possible in the job's state"}}
-_413 = {413: {"model": ErrorOut, "description": "a body over SOAC_MAX_JSON_BYTES"}}
+_404 = {404: {"model": Problem}}
+_409 = {409: {"model": Problem, "description": "not possible in the job's state"}}
+_413 = {413: {"model": Problem, "description": "a body over SOAC_MAX_JSON_BYTES"}}
 
 
 def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
@@ -46,12 +46,13 @@ def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
     "",
     status_code=202,
     response_model=JobOut,
-    # 422 is FastAPI's validation-error shape, for the body's own checks and for ours
-    # (unknown drive log or sensor, a bad config field, a callback host not allowed).
-    responses={**_413, 429: {"model": ErrorOut, "description": "the tenant's active-job limit"}},
+    # 422 is an invalid-request problem, for the body's own checks and for ours (unknown
+    # drive log or sensor, a bad config field, a callback host not allowed).
+    responses={**_413, 429: {"model": Problem, "description": "the tenant's active-job limit"}},
     summary="Start a calibration job",
 )
 def create_job(
+    request: Request,
     body: JobCreate,
     response: Response,
     idempotency_key: str | None = Header(
@@ -59,18 +60,19 @@ def create_job(
     ),
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
-) -> JobOut:
+) -> JobOut | JSONResponse:
     try:
         rec, _ = p.jobs.create(who, body, idempotency_key)
     except TooMany as exc:
         raise HTTPException(429, str(exc), headers={"Retry-After": str(exc.retry_after_s)}) from exc
     except JobRequestError as exc:
-        raise HTTPException(
+        return problem(
             422,
-            detail=[
-                {"loc": ["body", *exc.field.split(".")], "msg": str(exc), "type": "value_error"}
-            ],
-        ) from exc
+            str(exc),
+            kind="invalid-request",
+            problems=[{"where": f"body.{exc.field}", "message": str(exc)}],
+            instance=request.url.path,
+        )
     response.headers["Location"] = f"/v1/jobs/{rec.id}"
     return p.jobs.present(rec)
 

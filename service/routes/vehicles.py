@@ -6,10 +6,10 @@ from fastapi import APIRouter, Depends, HTTPException
 
 from service import auth
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
+from service.problems import Problem
 from service.records import VehicleCalibration
 from service.schemas import (
     DriftOut,
-    ErrorOut,
     VehicleCalibrationOut,
     VehicleHistory,
     WebhookSecret,
@@ -23,7 +23,7 @@ router = APIRouter(tags=["fleet"], responses=UNAUTHORIZED)
 @router.get(
     "/v1/vehicles/{vehicle_id}/calibrations",
     response_model=VehicleHistory,
-    responses={404: {"model": ErrorOut}},
+    responses={404: {"model": Problem}},
     summary="Accepted calibrations of a vehicle (newest first) and its jobs",
 )
 def vehicle_calibrations(
@@ -77,7 +77,7 @@ def webhook_secret(who: str = Depends(tenant), p: Parts = Depends(parts)) -> Web
 @router.post(
     "/v1/webhook-secret:rotate",
     response_model=WebhookSecret,
-    responses={413: {"model": ErrorOut, "description": "a body over SOAC_MAX_JSON_BYTES"}},
+    responses={413: {"model": Problem, "description": "a body over SOAC_MAX_JSON_BYTES"}},
     tags=["webhooks"],
     summary="A new signing key; the old one signs beside it for SOAC_WEBHOOK_ROTATION_OVERLAP_S",
 )

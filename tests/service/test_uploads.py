@@ -41,6 +41,8 @@ def test_invalid_log_lists_every_problem_and_keeps_nothing(
 
     resp = _post(service, archive.read_bytes())
     assert resp.status_code == 422, resp.text
+    assert resp.headers["content-type"] == "application/problem+json"
+    assert resp.json()["type"] == "/problems/invalid-drive-log"
     where = [p["where"] for p in resp.json()["problems"]]
     assert "sensors[1].intrinsics.fx" in where
     assert "sensors[2].width" in where

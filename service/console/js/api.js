@@ -15,7 +15,7 @@ export class ApiError extends Error {
   }
 }
 
-/** The error of a failed response, in words: the API's `detail` or FastAPI's list. */
+/** The error of a failed response, in words: the problem details' `detail` and `problems`. */
 async function errorOf(resp) {
   let body = null;
   try { body = await resp.json(); } catch { /* not JSON */ }
@@ -24,13 +24,6 @@ async function errorOf(resp) {
   if (body && typeof body.detail === "string") {
     message = body.detail;
     problems = Array.isArray(body.problems) ? body.problems : [];
-  } else if (body && Array.isArray(body.detail)) {
-    problems = body.detail.map((d) => ({
-      where: (d.loc || []).filter((p) => p !== "body").join("."),
-      message: d.msg,
-      severity: "error",
-    }));
-    message = "the request was refused";
   }
   if (resp.status === 401) message = "the API key was not accepted";
   return new ApiError(resp.status, message, problems);
