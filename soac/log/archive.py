@@ -67,6 +67,24 @@ def _safe_relative(name: str, archive: Path, is_dir: bool = False) -> PurePosixP
     return PurePosixPath(*parts)
 
 
+def _failure(archive: Path, kind: str, name: str | None, exc: BaseException) -> ArchiveError:
+    """The refusal of an error met while unpacking member ``name`` (``None`` before the
+    first): it names the member, cut, never the path it was being written to (the
+    service's storage), and the reader's own words are cut too."""
+    if isinstance(exc, OSError) and exc.filename is not None and name is not None:
+        if isinstance(exc, FileExistsError):
+            return ArchiveError(f"{archive.name}: member {_shown(name)} appears twice")
+        why = exc.strerror or type(exc).__name__
+        return ArchiveError(f"{archive.name}: member {_shown(name)} cannot be unpacked ({why})")
+    return ArchiveError(f"{archive.name}: truncated or corrupt {kind} archive ({_words(exc)})")
+
+
+def _words(exc: BaseException) -> str:
+    """A reader's error in at most :data:`_SHOWN_NAME` characters, without a path."""
+    words = (exc.strerror or type(exc).__name__) if isinstance(exc, OSError) else str(exc)
+    return words if len(words) <= _SHOWN_NAME else words[:_SHOWN_NAME] + "…"
+
+
 def _shown(name: str) -> str:
     """A member name as errors show it: bounded, so that a hostile name cannot make the
     error itself large."""
@@ -153,10 +171,12 @@ def _read_tar(archive: Path, dest: Path, budget: _Budget) -> None:
     try:
         tf = tarfile.open(archive, mode="r:*", tarinfo=_BoundedTarInfo)  # noqa: SIM115 - closed by the `with` below
     except (tarfile.TarError, OSError, EOFError) as exc:
-        raise ArchiveError(f"{archive.name}: not a readable tar archive ({exc})") from exc
+        raise ArchiveError(f"{archive.name}: not a readable tar archive ({_words(exc)})") from exc
     with tf:
+        name: str | None = None
         try:
             for member in tf:
+                name = member.name
                 budget.count_member(member.name)
                 rel = _safe_relative(member.name, archive, member.isdir())
                 if rel is None:
@@ -178,20 +198,20 @@ def _read_tar(archive: Path, dest: Path, budget: _Budget) -> None:
                     raise ArchiveError(f"{archive.name}: member {_shown(member.name)} has no data")
                 with src:
                     budget.copy(src, target, member.name)
-        except FileExistsError as exc:
-            raise ArchiveError(f"{archive.name}: member {exc.filename!r} appears twice") from exc
         except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
-            raise ArchiveError(f"{archive.name}: truncated or corrupt tar archive ({exc})") from exc
+            raise _failure(archive, "tar", name, exc) from exc
 
 
 def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
     try:
         zf = zipfile.ZipFile(archive)
     except (zipfile.BadZipFile, OSError, EOFError) as exc:
-        raise ArchiveError(f"{archive.name}: not a readable zip archive ({exc})") from exc
+        raise ArchiveError(f"{archive.name}: not a readable zip archive ({_words(exc)})") from exc
     with zf:
+        name: str | None = None
         try:
             for info in zf.infolist():
+                name = info.filename
                 budget.count_member(info.filename)
                 rel = _safe_relative(info.filename, archive, info.is_dir())
                 if rel is None:
@@ -218,10 +238,8 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 with zf.open(info) as src:
                     budget.copy(src, target, info.filename)
-        except FileExistsError as exc:
-            raise ArchiveError(f"{archive.name}: member {exc.filename!r} appears twice") from exc
         except (zipfile.BadZipFile, EOFError, OSError, zlib.error, NotImplementedError) as exc:
-            raise ArchiveError(f"{archive.name}: truncated or corrupt zip archive ({exc})") from exc
+            raise _failure(archive, "zip", name, exc) from exc
 
 
 def unpack_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = None) -> Path:

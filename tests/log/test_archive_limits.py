@@ -176,6 +176,30 @@ def test_a_long_name_under_the_cap_unpacks(tmp_path: Path) -> None:
     assert (out / name).read_bytes() == b"ok"
 
 
+@pytest.mark.parametrize("suffix", [".tar", ".zip"])
+def test_a_name_the_file_system_refuses_is_named_cut_without_the_target_path(
+    tmp_path: Path, suffix: str
+) -> None:
+    # 290 components of 200 characters: within a zip's 64 KiB name, past the file system's.
+    name = "/".join(["d" * 200] * 290) + "/x.txt"
+    make = _tar if suffix == ".tar" else _zip
+    archive = make(tmp_path / f"long{suffix}", [(name, b"x")])
+    dest = tmp_path / "target-folder"
+    message = _refusal(archive, dest)
+    assert message == f"long{suffix}: member '{'d' * 200}…' cannot be unpacked (File name too long)"
+    assert "target-folder" not in message
+
+
+def test_a_readers_own_words_are_cut(tmp_path: Path) -> None:
+    from soac.log.archive import _failure
+
+    long = ValueError("y" * 10_000)
+    message = str(_failure(Path("a.tar"), "tar", None, long))
+    assert message == f"a.tar: truncated or corrupt tar archive ({'y' * 200}…)"
+    path = OSError(36, "File name too long", "/srv/soac/uploads/secret")
+    assert "secret" not in str(_failure(Path("a.tar"), "tar", None, path))
+
+
 # --- caps --------------------------------------------------------------------------------
 
 

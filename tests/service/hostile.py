@@ -144,6 +144,36 @@ def _many_members(root: Path, tmp: Path) -> bytes:
     return tar_of(root, extra)
 
 
+def _extended_header_bomb(kind: bytes, written: int) -> Build:
+    """A .tar.gz whose first header is a GNU long-name (``L``) or pax (``x``) header
+    declaring 300 MiB, followed by ``written`` bytes of name: a few hundred KB compressed.
+    ``tarfile`` would read the whole declared size into memory, and echo it in its error."""
+
+    def build(root: Path, tmp: Path) -> bytes:
+        header = tarfile.TarInfo("././@LongLink" if kind == b"L" else "pax_header")
+        header.type = kind
+        header.size = 300 << 20
+        fmt = tarfile.GNU_FORMAT if kind == b"L" else tarfile.USTAR_FORMAT
+        buf = io.BytesIO()
+        with gzip.GzipFile(fileobj=buf, mode="wb", compresslevel=1) as gz:
+            gz.write(header.tobuf(format=fmt)[:512])
+            chunk = b"a" * (1 << 20)
+            for _ in range(written >> 20):
+                gz.write(chunk)
+        return buf.getvalue()
+
+    return build
+
+
+def _long_member_name(root: Path, tmp: Path) -> bytes:
+    """A member whose name, 580 KB under the header cap, no file system can hold."""
+
+    def extra(tf: tarfile.TarFile) -> None:
+        _member(tf, "/".join(["d" * 200] * 2900) + "/x.txt")  # a pax header holds the name
+
+    return tar_of(root, extra)
+
+
 def _zip_of(root: Path) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
@@ -237,6 +267,11 @@ CASES: dict[str, Case] = {
     "tar-bomb": Case(_tar_bomb, ("bytes",)),
     "zip-bomb": Case(_zip_bomb, ("bytes",)),
     "too-many-members": Case(_many_members, ("members",)),
+    "long-name-bomb": Case(
+        _extended_header_bomb(b"L", 300 << 20), ("long-name", "header declares")
+    ),
+    "pax-bomb": Case(_extended_header_bomb(b"x", 2 << 20), ("pax", "header declares")),
+    "long-member-name": Case(_long_member_name, ("cannot be unpacked", "d" * 200)),
     "truncated": Case(_truncated, ("truncated",)),
     "mislabelled": Case(_mislabelled, ("zip",)),
     "gzip-not-tar": Case(_gzip_not_tar, ("tar",)),

@@ -31,7 +31,11 @@ def test_hostile_upload_is_refused_and_leaves_nothing(
     with service.client() as c:
         listed = c.get("/v1/drive-logs", params={"limit": 500}).json()["total"]
         resp = c.post("/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip"})
-        assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.text)
+        assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.text[:500])
+        # A problem of bounded size that names the member, never where the service keeps it.
+        assert resp.headers["content-type"] == "application/problem+json", name
+        assert len(resp.content) < 16 << 10, (name, len(resp.content))
+        assert str(service.data_dir) not in resp.text, name
         text = resp.text.lower()
         for word in CASES[name].words:
             assert word.lower() in text, (name, word, resp.text)
