@@ -3,6 +3,9 @@ nothing lands outside the data directory, and no partial drive log becomes visib
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -13,6 +16,53 @@ from tests.service.hostile import CASES, build_case
 pytestmark = pytest.mark.slow
 
 REFUSED = sorted(CASES)
+MAX_GROWTH_BYTES = 100 << 20
+"""No service process may grow by more than this while it refuses a case."""
+
+
+def _rss(pid: int) -> int:
+    """Resident bytes of ``pid`` and its children (the API and its workers), from /proc."""
+    total = 0
+    for p in [pid, *_children(pid)]:
+        try:
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) * 1024
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return total
+
+
+def _children(pid: int) -> list[int]:
+    found: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids = (task / "children").read_text().split()
+        for kid in map(int, kids):
+            found += [kid, *_children(kid)]
+    return found
+
+
+@contextmanager
+def _peak_growth(pid: int) -> Iterator[list[int]]:
+    """Samples the service's resident size every 10 ms; yields a list that holds, after the
+    block, the largest growth over the size before it."""
+    base = _rss(pid)
+    peak = [base]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(0.01):
+            peak[0] = max(peak[0], _rss(pid))
+
+    t = threading.Thread(target=sample, daemon=True)
+    t.start()
+    growth = [0]
+    try:
+        yield growth
+    finally:
+        done.set()
+        t.join()
+        growth[0] = max(peak[0], _rss(pid)) - base
 
 
 def _snapshot(service: Service) -> tuple[set[str], list[Path], set[str]]:
@@ -30,7 +80,11 @@ def test_hostile_upload_is_refused_and_leaves_nothing(
     before = _snapshot(service)
     with service.client() as c:
         listed = c.get("/v1/drive-logs", params={"limit": 500}).json()["total"]
-        resp = c.post("/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip"})
+        with _peak_growth(service.proc.pid) as growth:
+            resp = c.post(
+                "/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip"}
+            )
+        assert growth[0] < MAX_GROWTH_BYTES, (name, growth[0])
         assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.text[:500])
         # A problem of bounded size that names the member, never where the service keeps it.
         assert resp.headers["content-type"] == "application/problem+json", name
