@@ -63,6 +63,10 @@ class DriveLogRecord(_Record):
     vehicle_id: str | None
     reference_sensor: str
     size_bytes: int
+    """Bytes of the upload as sent (the archive or recording)."""
+    stored_bytes: int | None = None
+    """Bytes the unpacked log takes in storage, counted against the tenant's cap; ``None``
+    on a record written before they were counted (its ``size_bytes`` counts instead)."""
     created_at: datetime
     summary: LogSummaryOut
     warnings: list[str] = Field(default_factory=list)

@@ -79,6 +79,10 @@ class ServiceSettings(BaseSettings):
     """Jobs one tenant may have queued or running at once (429 beyond, with Retry-After)."""
     max_concurrent_uploads_per_tenant: int = Field(4, ge=1)
     """Uploads one tenant may have in flight at once (429 beyond, with Retry-After)."""
+    max_stored_bytes_per_tenant: int = Field(1 << 40, gt=0)
+    """Bytes of unpacked drive logs one tenant may keep (429 beyond); deleting logs frees
+    room. Uploads in flight together may each pass the check, so a tenant can exceed it by
+    at most its concurrent uploads."""
     max_job_steps: int = Field(24_000, gt=0)
     """Most optimizer steps (``epochs`` x ``steps_per_epoch``) a job may ask for; four times
     the largest preset's. Every other sizing field is bounded by ``service.config_bounds``."""

@@ -186,6 +186,13 @@ class Storage:
                     out.append(rec)
         return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
 
+    def stored_bytes(self, tenant: str) -> int:
+        """Bytes of the tenant's stored drive logs, as their records count them."""
+        return sum(
+            r.size_bytes if r.stored_bytes is None else r.stored_bytes
+            for r in self.drive_logs(tenant)
+        )
+
     def delete_drive_log(self, log_id: str) -> None:
         folder = self.drive_log_dir(log_id)
         # The record goes first so that a half-deleted log is never listed.

@@ -1,4 +1,4 @@
-"""Per-tenant caps: jobs queued or running at once, and uploads in flight at once.
+"""Per-tenant caps: jobs queued or running at once, uploads in flight at once, stored bytes.
 
 One tenant must not fill the queue or the upload staging for everyone. Active jobs are a
 Redis set per tenant (a job joins it when created and leaves it with its ending,
@@ -84,3 +84,18 @@ def take_upload_slot(conn: Redis, tenant: str, limit: int) -> None:
 
 def give_upload_slot(conn: Redis, tenant: str) -> None:
     conn.decr(uploads_key(tenant))
+
+
+STORED_RETRY_AFTER_S = 3600
+"""Stored bytes come back only when the tenant deletes logs: a long ``Retry-After``."""
+
+
+def check_stored(tenant: str, used: int, adding: int, limit: int) -> None:
+    """Raise :class:`TooMany` where ``used`` bytes and ``adding`` more pass ``limit``."""
+    if used + adding > limit:
+        more = f" and this log's {adding}" if adding else ""
+        raise TooMany(
+            f"tenant {tenant} stores {used} bytes of drive logs{more}, over its limit of "
+            f"{limit} (SOAC_MAX_STORED_BYTES_PER_TENANT); delete logs it no longer needs",
+            retry_after_s=STORED_RETRY_AFTER_S,
+        )

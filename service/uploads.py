@@ -16,6 +16,7 @@ from pathlib import Path
 
 from service.records import DriveLogRecord, LogSummaryOut, utcnow
 from service.storage import Storage
+from service.tenant_limits import check_stored
 from soac.log import ArchiveError, ArchiveLimits, unpack_archive, validate_log
 from soac.log.archive import unpack_safely
 from soac.log.problems import Problem
@@ -155,12 +156,21 @@ def accept_upload(
     time_bound_s: float,
     bag: BagOptions | None = None,
     log_id: str | None = None,
+    max_stored_bytes: int | None = None,
 ) -> DriveLogRecord:
     """Unpack (or, for a recording, convert) and validate a staged upload; on success the
-    log moves into storage, as ``log_id`` when given (one an Idempotency-Key reserved)."""
+    log moves into storage, as ``log_id`` when given (one an Idempotency-Key reserved).
+
+    Raises:
+        UploadRejected: the upload is no valid drive log.
+        TooMany: the tenant's stored logs, with this one, pass ``max_stored_bytes``.
+    """
     try:
         if staged.size == 0:
             raise UploadRejected("empty upload", [Problem("body", "no archive was sent")])
+        used = storage.stored_bytes(tenant) if max_stored_bytes is not None else 0
+        if max_stored_bytes is not None:
+            check_stored(tenant, used, 0, max_stored_bytes)  # full already: nothing unpacked
         if bag is not None:
             root = _convert_bag(staged, bag, limits)
         else:
@@ -174,6 +184,9 @@ def accept_upload(
                 f"drive log has {len(report.errors)} error(s)", report.errors + report.warnings
             )
         log = report.log
+        stored = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+        if max_stored_bytes is not None:
+            check_stored(tenant, used, stored, max_stored_bytes)
         s = summarize(log)
         record = DriveLogRecord(
             id=log_id or new_log_id(),
@@ -182,6 +195,7 @@ def accept_upload(
             vehicle_id=log.manifest.vehicle_id,
             reference_sensor=log.reference,
             size_bytes=staged.size,
+            stored_bytes=stored,
             created_at=utcnow(),
             summary=LogSummaryOut.model_validate(asdict(s)),
             warnings=[str(p) for p in report.warnings],

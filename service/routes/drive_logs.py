@@ -71,7 +71,10 @@ _ARCHIVE_BODY = {
             "model": Problem,
             "description": "the Idempotency-Key's first upload is still being validated",
         },
-        429: {"model": Problem, "description": "the tenant's concurrent-upload limit"},
+        429: {
+            "model": Problem,
+            "description": "the tenant's concurrent-upload or stored-bytes limit",
+        },
         422: {"model": Problem, "description": "not a valid drive log; every problem listed"},
     },
     openapi_extra=_ARCHIVE_BODY,
@@ -188,8 +191,21 @@ async def _upload(
             return await _replay(p, who, earlier, response)
     try:
         record = await run_in_threadpool(
-            accept_upload, p.storage, staged, who, limits, DEFAULT_TIME_BOUND_S, bag, log_id
+            accept_upload,
+            p.storage,
+            staged,
+            who,
+            limits,
+            DEFAULT_TIME_BOUND_S,
+            bag,
+            log_id,
+            p.settings.max_stored_bytes_per_tenant,
         )
+    except TooMany as exc:
+        if key is not None:
+            await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
+        retry = {"Retry-After": str(exc.retry_after_s)}
+        return problem(429, str(exc), instance=path, headers=retry)
     except UploadRejected as exc:
         if key is not None:
             await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)

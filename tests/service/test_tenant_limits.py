@@ -11,6 +11,9 @@ from pathlib import Path
 import httpx
 import pytest
 
+from service.auth import create_key
+from service.storage import Storage
+from soac.log import unpack_archive
 from tests.service.cluster import Cluster, wait_for
 from tests.service.conftest import TINY, upload
 
@@ -84,3 +87,38 @@ def test_uploads_in_flight_are_capped_per_tenant(cluster: Cluster, log_archive: 
     # Its slot is back once it finished.
     with cluster.client() as http:
         wait_for(lambda: upload(http, log_archive)["id"], 30, "a second upload")
+
+
+def test_stored_bytes_are_capped_per_tenant(tmp_path: Path, log_archive: Path) -> None:
+    root = unpack_archive(log_archive, tmp_path / "unpacked")
+    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    # One log fits, two do not.
+    c = Cluster(tmp_path / "cluster", {"SOAC_MAX_STORED_BYTES_PER_TENANT": str(size * 3 // 2)})
+    other_key = create_key(Storage(c.data_dir), "other")
+    try:
+        c.start(workers=0)
+        with c.client() as http:
+            first = upload(http, log_archive)
+            assert first["stored_bytes"] == size
+            assert first["size_bytes"] == log_archive.stat().st_size
+            refused = http.post(
+                "/v1/drive-logs",
+                content=log_archive.read_bytes(),
+                headers={"Content-Type": "application/gzip"},
+            )
+            assert refused.status_code == 429, refused.text
+            assert refused.json()["type"] == "/problems/limit-reached"
+            assert refused.headers["retry-after"] == "3600"
+            assert "SOAC_MAX_STORED_BYTES_PER_TENANT" in refused.json()["detail"]
+            assert http.get("/v1/drive-logs").json()["total"] == 1
+            assert list((c.data_dir / "uploads").iterdir()) == []
+            # The cap is the tenant's own: another tenant still has its room.
+            with httpx.Client(
+                base_url=c.url, headers={"Authorization": f"Bearer {other_key}"}, timeout=30.0
+            ) as other:
+                assert upload(other, log_archive)["stored_bytes"] == size
+            # Deleting a log frees its room.
+            assert http.delete(f"/v1/drive-logs/{first['id']}").status_code == 204
+            assert upload(http, log_archive)["stored_bytes"] == size
+    finally:
+        c.stop()
