@@ -25,7 +25,7 @@ from rq.job import Job, JobStatus
 from rq.registry import FailedJobRegistry, StartedJobRegistry
 from rq.worker import Worker
 
-from service import endings
+from service import endings, retention
 from service import queue as jobqueue
 from service.records import JobRecord, JobState
 from service.settings import ServiceSettings
@@ -34,7 +34,6 @@ from service.storage import NotFound, Storage
 log = logging.getLogger("soac.reaper")
 LOST = "worker lost: it stopped responding mid-job and no retries are left"
 LOST_HORSE = "the work horse died (killed, out of memory or crashed) and no retries are left"
-SWEEP_EVERY_S = 600.0
 STAGING_MAX_AGE_S = 24 * 3600.0
 """A staging folder untouched this long belongs to an upload that will never finish (the
 upload limit and proxies end any real one far sooner)."""
@@ -141,14 +140,32 @@ class Reaper:
         self.conn = conn
         self.storage = storage
 
+    def housekeeping(self) -> None:
+        """Staging left by dead uploads, then the retention of ended jobs."""
+        self.storage.sweep_uploads(STAGING_MAX_AGE_S)
+        gone = retention.expire(
+            self.storage,
+            datetime.now(UTC),
+            self.settings.checkpoint_retention_s,
+            self.settings.job_retention_s,
+        )
+        if gone.jobs or gone.checkpoints:
+            log.info(
+                "retention: %d job(s) deleted, checkpoints of %d removed",
+                len(gone.jobs),
+                len(gone.checkpoints),
+            )
+
     async def run(self, stop: asyncio.Event) -> None:
         poll_s = self.settings.reaper_interval_s
-        swept_at = 0.0
+        swept_at = -float("inf")
         while not stop.is_set():
-            if time.monotonic() - swept_at >= SWEEP_EVERY_S:
+            if time.monotonic() - swept_at >= self.settings.housekeeping_interval_s:
                 swept_at = time.monotonic()
-                with contextlib.suppress(OSError):
-                    await asyncio.to_thread(self.storage.sweep_uploads, STAGING_MAX_AGE_S)
+                try:
+                    await asyncio.to_thread(self.housekeeping)
+                except OSError:
+                    log.exception("housekeeping")
             try:
                 await asyncio.to_thread(reap, self.conn, self.storage, self.settings)
                 await asyncio.to_thread(settle_failed, self.conn, self.storage, self.settings)

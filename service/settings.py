@@ -79,6 +79,15 @@ class ServiceSettings(BaseSettings):
     """Jobs one tenant may have queued or running at once (429 beyond, with Retry-After)."""
     max_concurrent_uploads_per_tenant: int = Field(4, ge=1)
     """Uploads one tenant may have in flight at once (429 beyond, with Retry-After)."""
+    checkpoint_retention_s: float | None = Field(86400.0, gt=0)
+    """An ended job's checkpoints are deleted this long after it ended (they serve only its
+    retries); unset keeps them."""
+    job_retention_s: float | None = Field(None, gt=0)
+    """Ended jobs, with their results, previews and losses, are deleted this long after they
+    ended, except those a vehicle accepted and those still delivering a webhook; unset
+    (the default) keeps them."""
+    housekeeping_interval_s: float = Field(600.0, gt=0)
+    """How often each API process sweeps staging folders and applies the retention."""
     max_stored_bytes_per_tenant: int = Field(1 << 40, gt=0)
     """Bytes of unpacked drive logs one tenant may keep (429 beyond); deleting logs frees
     room. Uploads in flight together may each pass the check, so a tenant can exceed it by
