@@ -66,7 +66,9 @@ class DriveLogOut(DriveLogRecord):
 class DriveLogPage(BaseModel):
     items: list[DriveLogOut]
     total: int
-    next_offset: int | None = Field(None, description="offset of the next page; null at the end")
+    next_page_token: str | None = Field(
+        None, description="page_token of the next page; null at the end"
+    )
 
 
 class JobCreate(BaseModel):
@@ -192,7 +194,9 @@ class AcceptIn(BaseModel):
 class JobPage(BaseModel):
     items: list[JobOut]
     total: int
-    next_offset: int | None = None
+    next_page_token: str | None = Field(
+        None, description="page_token of the next page; null at the end"
+    )
 
 
 class PreviewFrameOut(BaseModel):

@@ -15,6 +15,7 @@ from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.metrics import count_upload
 from service.multipart import MultipartError, file_part, is_multipart
+from service.paging import query_page
 from service.problems import Problem, problem
 from service.records import JobState
 from service.schemas import DriveLogOut, DriveLogPage
@@ -252,21 +253,25 @@ async def _replay(
     return DriveLogOut.model_validate(record.model_dump())
 
 
-@router.get("", response_model=DriveLogPage, summary="List drive logs, newest first")
+@router.get(
+    "",
+    response_model=DriveLogPage,
+    responses={422: {"model": Problem, "description": "a page_token this service did not write"}},
+    summary="List drive logs, newest first",
+)
 def list_logs(
-    offset: int = Query(0, ge=0),
+    page_token: str | None = Query(None, description="a page's next_page_token"),
     limit: int = Query(50, ge=1, le=500),
     vehicle_id: str | None = None,
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogPage:
     logs = [r for r in p.storage.drive_logs(who) if vehicle_id in (None, r.vehicle_id)]
-    page = logs[offset : offset + limit]
-    nxt = offset + limit if offset + limit < len(logs) else None
+    chosen, nxt = query_page(logs, page_token, limit)
     return DriveLogPage(
-        items=[DriveLogOut.model_validate(r.model_dump()) for r in page],
+        items=[DriveLogOut.model_validate(r.model_dump()) for r in chosen],
         total=len(logs),
-        next_offset=nxt,
+        next_page_token=nxt,
     )
 
 

@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError
+from service.paging import query_page
 from service.problems import Problem, problem
 from service.records import JobState
 from service.schemas import (
@@ -31,6 +32,7 @@ from soac.log.schema import CalibrationResult
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=UNAUTHORIZED)
 _404 = {404: {"model": Problem}}
+_BAD_TOKEN = {422: {"model": Problem, "description": "a page_token this service did not write"}}
 _409 = {409: {"model": Problem, "description": "not possible in the job's state"}}
 _413 = {413: {"model": Problem, "description": "a body over SOAC_MAX_JSON_BYTES"}}
 
@@ -77,12 +79,17 @@ def create_job(
     return p.jobs.present(rec)
 
 
-@router.get("", response_model=JobPage, summary="List jobs, newest first")
+@router.get(
+    "",
+    response_model=JobPage,
+    responses=_BAD_TOKEN,
+    summary="List jobs, newest first",
+)
 def list_jobs(
     state: JobState | None = None,
     vehicle_id: str | None = None,
     drive_log_id: str | None = None,
-    offset: int = Query(0, ge=0),
+    page_token: str | None = Query(None, description="a page's next_page_token"),
     limit: int = Query(50, ge=1, le=500),
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
@@ -95,12 +102,8 @@ def list_jobs(
         and vehicle_id in (None, r.vehicle_id)
         and drive_log_id in (None, r.drive_log_id)
     ]
-    page = recs[offset : offset + limit]
-    return JobPage(
-        items=[p.jobs.present(r) for r in page],
-        total=len(recs),
-        next_offset=offset + limit if offset + limit < len(recs) else None,
-    )
+    chosen, nxt = query_page(recs, page_token, limit)
+    return JobPage(items=[p.jobs.present(r) for r in chosen], total=len(recs), next_page_token=nxt)
 
 
 @router.get("/{job_id}", response_model=JobOut, responses=_404, summary="A job's state")

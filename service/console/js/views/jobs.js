@@ -123,7 +123,7 @@ export async function jobsView(main, params, ctx) {
     status.textContent = page.total === 0
       ? "No jobs match. Upload a drive log to start one."
       : `${page.items.length} of ${page.total} job${page.total === 1 ? "" : "s"}`;
-    more.hidden = page.next_offset === null;
+    more.hidden = page.next_page_token === null;
     for (const job of page.items) follow(job);
   }
 
