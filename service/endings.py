@@ -12,8 +12,8 @@ from __future__ import annotations
 from redis import Redis
 from rq.job import Job
 
+from service import metrics, tenant_limits, webhooks
 from service import queue as jobqueue
-from service import tenant_limits, webhooks
 from service.records import JobRecord, JobState, utcnow
 from service.storage import NotFound, Storage
 
@@ -58,4 +58,5 @@ def announce(conn: Redis, storage: Storage, rec: JobRecord) -> None:
     )
     if rec.state.terminal:
         tenant_limits.job_ended(conn, rec.tenant, rec.id)
+        metrics.count_ending(conn, rec)
         webhooks.schedule(conn, storage, rec, f"job.{rec.state.value}")

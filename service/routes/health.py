@@ -65,5 +65,5 @@ def _live_workers(p: Parts) -> int:
 @router.get("/metrics", response_class=Response, summary="Prometheus metrics")
 def metrics(p: Parts = Depends(parts)) -> Response:
     registry = CollectorRegistry()
-    registry.register(ServiceCollector(p.storage, p.conn, p.settings.queue_name))
+    registry.register(ServiceCollector(p.conn, p.settings.queue_name))
     return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)

@@ -188,8 +188,10 @@ def lone_cluster(tmp_path: Path) -> Iterator[Cluster]:
 
 
 def _metric(c: Cluster, state: str) -> float:
+    """Jobs queued or running in ``state``, or ended in it, as ``/metrics`` says."""
+    name = "soac_jobs" if state in ("queued", "running") else "soac_jobs_ended_total"
     text = httpx.get(f"{c.url}/metrics").text
-    line = next(x for x in text.splitlines() if x.startswith(f'soac_jobs{{state="{state}"}}'))
+    line = next(x for x in text.splitlines() if x.startswith(f'{name}{{state="{state}"}}'))
     return float(line.split()[-1])
 
 

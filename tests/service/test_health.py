@@ -25,8 +25,10 @@ def test_metrics(service: Service, drive_log: dict[str, Any]) -> None:
     lines = dict(
         line.rsplit(" ", 1) for line in text.splitlines() if line and not line.startswith("#")
     )
-    for state in ("queued", "running", "succeeded", "failed", "cancelled"):
+    for state in ("queued", "running"):
         assert f'soac_jobs{{state="{state}"}}' in lines
+    for state in ("succeeded", "failed", "cancelled"):
+        assert f'soac_jobs_ended_total{{state="{state}"}}' in lines
     assert "soac_queue_depth" in lines
     assert float(lines["soac_workers"]) == 1.0
     assert float(lines["soac_uploaded_bytes_total"]) >= drive_log["size_bytes"]
