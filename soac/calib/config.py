@@ -63,7 +63,8 @@ class CalibConfig(BaseModel):
     unit_m: float = Field(10.0, gt=0)
     """Samples are linear in distance up to here and linear in disparity beyond."""
     box_margin_m: tuple[float, float, float] = (30.0, 30.0, 12.0)
-    """The inner box is the trajectory's bounding box grown by this much per axis."""
+    """The inner box is the trajectory's bounding box grown by this much: the first two on
+    the horizontal world axes, the third on the world axis nearest the reference's up."""
 
     coarse_to_fine_epochs: tuple[float, float] | None = None
     """``(start, end)`` epochs over which the radiance fields' encoding levels join one by

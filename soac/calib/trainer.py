@@ -37,14 +37,15 @@ from soac.calib.scan_match import (
     partner_frames,
     scan_consistency,
 )
+from soac.geometry.se3 import quat_to_rotmat
 from soac.geometry.trajectory import Trajectory
 from soac.log.digest import log_digest
 from soac.log.drivelog import DriveLog, UnusableLogError
 from soac.log.observability import time_observability
-from soac.log.schema import SensorPose
+from soac.log.schema import CameraSensor, SensorPose
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 from soac.nerf.sampler import Spacing
-from soac.nerf.scenebox import SceneBox
+from soac.nerf.scenebox import SceneBox, margins_for, up_axis
 
 if TYPE_CHECKING:
     from soac.calib.background import BackgroundDraws
@@ -126,7 +127,10 @@ class Calibrator(ABC):
         self.lidars: dict[str, LidarData] = {
             lid.id: load_lidar(log, lid.id, self.device) for lid in log.manifest.lidars
         }
-        self.box = SceneBox.around(torch.from_numpy(s.translations), config.box_margin_m)
+        rotations = quat_to_rotmat(torch.from_numpy(s.quats_wxyz))
+        up = up_axis(rotations, isinstance(log.sensor(log.reference), CameraSensor))
+        margins = margins_for(up, config.box_margin_m[:2], config.box_margin_m[2])
+        self.box = SceneBox.around(torch.from_numpy(s.translations), margins)
         self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
         self.recipe = FieldRecipe(config, self.box, self.spacing, self.device)
         scales = {
