@@ -22,6 +22,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.private_service import upload_ready
 from service.storage import Storage
 from soac.log import copy_log, pack_directory, read_log
 from soac.perturb import perturb_manifest
@@ -61,10 +62,7 @@ def main() -> int:
     try:
         archive = make_archive(out / "log")
         with cluster.client(120) as http:
-            resp = http.post("/v1/drive-logs", content=archive.read_bytes(),
-                             headers={"Content-Type": "application/gzip"})  # fmt: skip
-            resp.raise_for_status()
-            log_id = resp.json()["id"]
+            log_id = upload_ready(http, archive.read_bytes())["id"]
             jobs = []
             for _ in range(args.jobs):
                 body = {"drive_log_id": log_id, "preset": "paper", "config": config}

@@ -33,7 +33,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.private_service import Served, percentile, serve, small_archive
+from benchmarks.private_service import Served, percentile, serve, small_archive, upload_ready
 from tests.service.hostile import Filler
 
 
@@ -87,7 +87,7 @@ async def mixed_load(
                 try:
                     r = await c.post("/v1/drive-logs", content=archive,
                                      headers={"Content-Type": "application/gzip"})  # fmt: skip
-                    if r.status_code == 201:
+                    if r.status_code == 202:
                         await c.delete(f"/v1/drive-logs/{r.json()['id']}")
                     else:
                         failed("upload", f"HTTP {r.status_code}")
@@ -141,8 +141,7 @@ def main() -> int:
         root = Path(tmp)
         folder, archive = small_archive(root)
         with serve(root, workers=0) as srv, srv.client(600) as c:
-            log = c.post("/v1/drive-logs", content=archive,
-                         headers={"Content-Type": "application/gzip"}).json()  # fmt: skip
+            log = upload_ready(c, archive)
             # No worker runs, so the job stays queued: polls read a live, queued job.
             job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
             load = (args.pollers, args.uploaders, args.seconds, args.rate_hz)

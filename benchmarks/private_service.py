@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,25 @@ class Served:
     @property
     def auth(self) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.key}"}
+
+
+def upload_ready(client: httpx.Client, archive: bytes, timeout_s: float = 120.0) -> dict:
+    """``archive`` uploaded (202, ``validating``) and waited for until the validation queue
+    made it ``ready``; raises where it ended ``invalid`` or took longer than ``timeout_s``."""
+    resp = client.post(
+        "/v1/drive-logs", content=archive, headers={"Content-Type": "application/gzip"}
+    )
+    resp.raise_for_status()
+    log = resp.json()
+    deadline = time.monotonic() + timeout_s
+    while log["state"] == "validating":
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"drive log {log['id']} still validating")
+        time.sleep(0.1)
+        log = client.get(f"/v1/drive-logs/{log['id']}").json()
+    if log["state"] != "ready":
+        raise RuntimeError(f"drive log {log['id']} is {log['state']}: {log['problems']}")
+    return log
 
 
 def percentile(values: list[float], q: float) -> float:

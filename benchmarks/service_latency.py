@@ -28,7 +28,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.private_service import Served, percentile, serve, small_archive
+from benchmarks.private_service import Served, percentile, serve, small_archive, upload_ready
 from tests.calib.conftest import TINY_OVERRIDES as TINY
 
 
@@ -77,10 +77,7 @@ def main() -> int:
         root = Path(tmp)
         _, archive = small_archive(root)
         with serve(root, workers=1) as srv, srv.client() as c:
-            log = c.post(
-                "/v1/drive-logs", content=archive,
-                headers={"Content-Type": "application/gzip"},
-            ).json()  # fmt: skip
+            log = upload_ready(c, archive)
             starts = []
             for _ in range(args.starts):
                 time.sleep(1.0)  # the worker is idle, waiting on the queue

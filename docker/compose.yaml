@@ -1,4 +1,5 @@
-# One machine: Redis, the API and one worker per GPU, sharing a data volume.
+# One machine: Redis, the API, a validator of uploads and one worker per GPU, sharing a
+# data volume.
 # docker compose -f docker/compose.yaml up --build
 name: soac
 
@@ -33,8 +34,25 @@ services:
     environment:
       <<: *soac-env
       SOAC_MAX_UPLOAD_BYTES: "8589934592"
+      # Uploads are validated by the validator service, not beside the API.
+      SOAC_VALIDATION_WORKERS: "0"
     ports:
       - "8000:8000"
+    volumes:
+      - soac-data:/data
+    depends_on:
+      redis:
+        condition: service_healthy
+    restart: unless-stopped
+
+  # Unpacks and validates uploads (CPU only: the API's image); add replicas for more.
+  validator:
+    build:
+      context: ..
+      dockerfile: docker/api.Dockerfile
+    command: ["soac", "worker", "--validation"]
+    environment:
+      <<: *soac-env
     volumes:
       - soac-data:/data
     depends_on:

@@ -16,6 +16,7 @@ from service import queue as jobqueue
 from service.config_bounds import ConfigBoundError, check_overrides
 from service.records import (
     DriveLogRecord,
+    DriveLogState,
     JobRecord,
     JobRequestRecord,
     JobState,
@@ -42,6 +43,20 @@ class Conflict(Exception):
     """The job is not in a state that allows the action (409)."""
 
 
+class LogNotReady(Exception):
+    """The job's drive log is still being validated, or was refused (409); ``log`` is its
+    record."""
+
+    def __init__(self, log: DriveLogRecord) -> None:
+        what = (
+            "is still being validated; start the job once it is ready"
+            if log.state is DriveLogState.validating
+            else "is invalid: no job can use it"
+        )
+        super().__init__(f"drive log {log.id} {what}")
+        self.log = log
+
+
 @dataclass
 class Jobs:
     settings: ServiceSettings
@@ -54,6 +69,8 @@ class Jobs:
             log_rec = self.storage.drive_log(body.drive_log_id, tenant)
         except NotFound as exc:
             raise JobRequestError("drive_log_id", str(exc)) from exc
+        if log_rec.state is not DriveLogState.ready:
+            raise LogNotReady(log_rec)
         if body.priors:
             manifest_path = self.storage.drive_log_root(log_rec.id) / "manifest.json"
             manifest = Manifest.model_validate_json(manifest_path.read_text())

@@ -32,8 +32,9 @@ MAX_PROBLEMS = 200
 TYPES: dict[str, tuple[str, str]] = {
     "invalid-drive-log": (
         "The drive log is not valid",
-        "The upload was read but breaks the drive-log format: `problems` lists every "
-        "problem found, each naming the manifest field or the log's file. Nothing was stored.",
+        "The drive log breaks the format: `problems` lists every problem found, each naming "
+        "the manifest field or the log's file. A job that names such a log is refused (409), "
+        "and so is an upload with nothing in it (422).",
     ),
     "invalid-request": (
         "The request is not valid",

@@ -20,6 +20,9 @@ from rq.job import Job, JobStatus
 from rq.serializers import JSONSerializer
 
 TASK = "worker.tasks.run_calibration"
+VALIDATION_TASK = "worker.validation.validate_drive_log"
+VALIDATION_TIMEOUT_S = 6 * 3600
+"""A validation's hard limit: unpacking 32 GiB and decoding every image of it fits."""
 EVENTS_MAXLEN = 20_000
 EVENTS_TTL_S = 7 * 24 * 3600
 FAILURE_TTL_S = 7 * 24 * 3600
@@ -97,6 +100,24 @@ def enqueue(
         failure_ttl=FAILURE_TTL_S,
         retry=retry,
         description=f"calibrate {job_id}",
+    )
+
+
+def enqueue_validation(
+    conn: Redis, name: str, log_id: str, bag: dict[str, Any] | None, retries: int
+) -> Job:
+    """The validation of stored upload ``log_id`` on queue ``name`` (``bag``: the options
+    of a recording to convert first); a worker lost mid-way hands it to a retry."""
+    return queue(conn, name).enqueue(
+        VALIDATION_TASK,
+        log_id,
+        bag,
+        job_id=f"validate-{log_id}",
+        job_timeout=VALIDATION_TIMEOUT_S,
+        result_ttl=3600,
+        failure_ttl=FAILURE_TTL_S,
+        retry=Retry(max=retries) if retries else None,
+        description=f"validate {log_id}",
     )
 
 

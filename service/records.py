@@ -28,8 +28,23 @@ class JobState(StrEnum):
         return self in (JobState.succeeded, JobState.failed, JobState.cancelled)
 
 
+class DriveLogState(StrEnum):
+    validating = "validating"
+    """Stored as sent; the validation queue has yet to unpack and check it."""
+    ready = "ready"
+    """Valid and unpacked: jobs may use it."""
+    invalid = "invalid"
+    """Refused: ``problems`` says why; nothing of it is kept but its record."""
+
+
 class _Record(BaseModel):
     model_config = ConfigDict(extra="ignore")
+
+
+class LogProblem(_Record):
+    where: str
+    message: str
+    severity: str = "error"
 
 
 class SensorSummaryOut(_Record):
@@ -59,17 +74,24 @@ class LogSummaryOut(_Record):
 class DriveLogRecord(_Record):
     id: str
     tenant: str
-    name: str
-    vehicle_id: str | None
-    reference_sensor: str
+    state: DriveLogState = DriveLogState.ready
+    """Records written before validation was a job of its own are all ``ready``."""
+    name: str | None = None
+    """The manifest's, once validated."""
+    vehicle_id: str | None = None
+    reference_sensor: str | None = None
     size_bytes: int
     """Bytes of the upload as sent (the archive or recording)."""
     stored_bytes: int | None = None
     """Bytes the unpacked log takes in storage, counted against the tenant's cap; ``None``
     on a record written before they were counted (its ``size_bytes`` counts instead)."""
     created_at: datetime
-    summary: LogSummaryOut
+    validated_at: datetime | None = None
+    summary: LogSummaryOut | None = None
+    """What the log holds, once ``ready``."""
     warnings: list[str] = Field(default_factory=list)
+    problems: list[LogProblem] = Field(default_factory=list)
+    """Why an ``invalid`` log was refused, every problem found."""
 
 
 class Progress(_Record):

@@ -48,6 +48,9 @@ def worker_command(index: int, gpus: int) -> list[str]:
     return cmd
 
 
+VALIDATION_COMMAND = [sys.executable, "-m", "soac.cli.main", "worker", "--validation"]
+
+
 def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     redis: RedisServer | None = None
@@ -62,6 +65,7 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
         "SOAC_REDIS_URL": settings.redis_url_or_fail(),
         "SOAC_DATA_DIR": str(settings.data_dir.resolve()),
         "SOAC_QUEUE_NAME": settings.queue_name,
+        "SOAC_VALIDATION_QUEUE_NAME": settings.validation_queue_name,
         "SOAC_JOB_TIMEOUT_S": str(settings.job_timeout_s),
     }
     gpus = gpu_count() if settings.workers else 0
@@ -69,17 +73,22 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
     if threads is not None:
         env["SOAC_WORKER_THREADS"] = str(threads)
     workers: list[subprocess.Popen[bytes]] = []
+    commands: list[list[str]] = []
     stopping = threading.Event()
     try:
         for i in range(settings.workers):
-            cmd = worker_command(i, gpus)
-            workers.append(subprocess.Popen(cmd, env=env, start_new_session=True))
+            commands.append(worker_command(i, gpus))
+            workers.append(subprocess.Popen(commands[-1], env=env, start_new_session=True))
             where = f"GPU {i % gpus}" if gpus else "CPU"
             share = "" if threads is None else f", {threads} thread{'s' if threads > 1 else ''}"
             say(f"worker {i + 1}/{settings.workers} on {where}{share}")
+        for i in range(settings.validation_workers):
+            commands.append(VALIDATION_COMMAND)
+            workers.append(subprocess.Popen(commands[-1], env=env, start_new_session=True))
+            say(f"validation worker {i + 1}/{settings.validation_workers}")
         if workers:
             threading.Thread(
-                target=_supervise, args=(workers, gpus, env, stopping, say), daemon=True
+                target=_supervise, args=(workers, commands, env, stopping, say), daemon=True
             ).start()
         config = uvicorn.Config(
             create_app(settings),
@@ -126,7 +135,7 @@ def wait_ready(
 
 def _supervise(
     workers: list[subprocess.Popen[bytes]],
-    gpus: int,
+    commands: list[list[str]],
     env: dict[str, str],
     stopping: threading.Event,
     say: Callable[[str], None],
@@ -138,9 +147,7 @@ def _supervise(
         for i, w in enumerate(workers):
             if w.poll() is not None and not stopping.is_set():
                 say(f"worker {i + 1} exited with {w.returncode}; restarting it")
-                workers[i] = subprocess.Popen(
-                    worker_command(i, gpus), env=env, start_new_session=True
-                )
+                workers[i] = subprocess.Popen(commands[i], env=env, start_new_session=True)
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:

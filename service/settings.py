@@ -28,6 +28,9 @@ class ServiceSettings(BaseSettings):
     """Port the API listens on (0: any free port)."""
     workers: int = Field(1, ge=0)
     """Workers ``soac serve`` starts next to the API (one per GPU where there are GPUs)."""
+    validation_workers: int = Field(1, ge=0)
+    """Validation workers ``soac serve`` starts next to the API (uploads are validated by
+    them; 0 where they run elsewhere, as in the compose file)."""
     worker_threads: int | None = Field(None, ge=1)
     """CPU threads of torch in each job's work horse (its ``OMP_NUM_THREADS``). Unset, a
     lone worker's horse takes every core, and ``soac serve`` gives each of several CPU
@@ -46,6 +49,9 @@ class ServiceSettings(BaseSettings):
     """Wait before each retry (the last one repeats when there are more retries)."""
     queue_name: str = "soac-calibration"
     """RQ queue the API enqueues to and the workers listen on."""
+    validation_queue_name: str = "soac-validation"
+    """The CPU queue on which uploads are unpacked and validated (``soac worker
+    --validation``; ``soac serve`` starts one such worker)."""
     webhook_max_attempts: int = Field(8, ge=1)
     """Deliveries of one webhook before it is given up."""
     webhook_backoff_s: float = Field(2.0, gt=0)

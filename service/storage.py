@@ -34,7 +34,7 @@ from typing import TypeVar
 
 from pydantic import BaseModel
 
-from service.records import DriveLogRecord, JobRecord, TenantRecord, VehicleRecord
+from service.records import DriveLogRecord, DriveLogState, JobRecord, TenantRecord, VehicleRecord
 
 M = TypeVar("M", bound=BaseModel)
 ID_PATTERN = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
@@ -161,13 +161,40 @@ class Storage:
         return gone
 
     # -- drive logs ----------------------------------------------------------------------
-    def save_drive_log(self, record: DriveLogRecord, unpacked_root: Path) -> None:
-        """Move an unpacked, validated log into place; the record is written last, so a log
-        without ``record.json`` is an unfinished one and never listed."""
+    def upload_dir(self, log_id: str) -> Path:
+        """Where a ``validating`` log's upload waits for the validation queue."""
+        return self.drive_log_dir(log_id) / "upload"
+
+    def create_drive_log(self, record: DriveLogRecord, staging: Path) -> None:
+        """Store a ``validating`` log: its staging folder moves in as its upload, and its
+        record is written last."""
         folder = self.drive_log_dir(record.id)
         folder.mkdir(parents=True, exist_ok=False)
-        shutil.move(str(unpacked_root), str(folder / "log"))
+        shutil.move(str(staging), str(self.upload_dir(record.id)))
         self._write(folder / "record.json", record)
+
+    def finish_drive_log(
+        self, log_id: str, change: Callable[[DriveLogRecord], None], unpacked_root: Path | None
+    ) -> DriveLogRecord:
+        """End a log's validation: ``unpacked_root`` (a valid log) moves into place, the
+        record takes ``change``, and the upload is removed. A log deleted meanwhile raises
+        :class:`NotFound` and keeps nothing."""
+        folder = self.drive_log_dir(log_id)
+        path = folder / "record.json"
+        rec = None
+        if path.is_file():
+            with locked(path):
+                if path.is_file():
+                    rec = self._read(path, DriveLogRecord, f"drive log {log_id!r}")
+                    if unpacked_root is not None:
+                        shutil.move(str(unpacked_root), str(folder / "log"))
+                    change(rec)
+                    self._write(path, rec)
+        if rec is None:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise NotFound(f"drive log {log_id!r} not found")
+        shutil.rmtree(self.upload_dir(log_id), ignore_errors=True)
+        return rec
 
     def drive_log(self, log_id: str, tenant: str | None = None) -> DriveLogRecord:
         rec = self._read(
@@ -187,16 +214,22 @@ class Storage:
         return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
 
     def stored_bytes(self, tenant: str) -> int:
-        """Bytes of the tenant's stored drive logs, as their records count them."""
-        return sum(
-            r.size_bytes if r.stored_bytes is None else r.stored_bytes
-            for r in self.drive_logs(tenant)
-        )
+        """Bytes the tenant's drive logs take: a ready log's unpacked bytes, a validating
+        one's upload; an invalid one keeps nothing but its record."""
+        total = 0
+        for r in self.drive_logs(tenant):
+            if r.state is DriveLogState.invalid:
+                continue
+            total += r.size_bytes if r.stored_bytes is None else r.stored_bytes
+        return total
 
     def delete_drive_log(self, log_id: str) -> None:
         folder = self.drive_log_dir(log_id)
-        # The record goes first so that a half-deleted log is never listed.
-        (folder / "record.json").unlink(missing_ok=True)
+        # The record goes first so that a half-deleted log is never listed; under its lock,
+        # so that a validation ending now finds it gone instead of moving a log in.
+        path = folder / "record.json"
+        with locked(path):
+            path.unlink(missing_ok=True)
         shutil.rmtree(folder, ignore_errors=True)
 
     # -- jobs ----------------------------------------------------------------------------

@@ -93,7 +93,7 @@ STORED_RETRY_AFTER_S = 3600
 def check_stored(tenant: str, used: int, adding: int, limit: int) -> None:
     """Raise :class:`TooMany` where ``used`` bytes and ``adding`` more pass ``limit``."""
     if used + adding > limit:
-        more = f" and this log's {adding}" if adding else ""
+        more = f" and this log's {adding}" if adding > 1 else ""
         raise TooMany(
             f"tenant {tenant} stores {used} bytes of drive logs{more}, over its limit of "
             f"{limit} (SOAC_MAX_STORED_BYTES_PER_TENANT); delete logs it no longer needs",

@@ -10,16 +10,17 @@ import hashlib
 import secrets
 import shutil
 import tempfile
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from service.records import DriveLogRecord, LogSummaryOut, utcnow
+from service.records import DriveLogRecord, DriveLogState, LogProblem, LogSummaryOut, utcnow
 from service.storage import Storage
-from service.tenant_limits import check_stored
+from service.tenant_limits import TooMany, check_stored
 from soac.log import ArchiveError, ArchiveLimits, unpack_archive, validate_log
 from soac.log.archive import unpack_safely
 from soac.log.problems import Problem
+from soac.log.validate import ValidationReport
 from soac.summary import summarize
 
 
@@ -148,59 +149,77 @@ def new_log_id() -> str:
     return "log_" + secrets.token_hex(8)
 
 
-def accept_upload(
+def validate_stored(
     storage: Storage,
-    staged: Staged,
-    tenant: str,
+    log_id: str,
     limits: ArchiveLimits,
     time_bound_s: float,
     bag: BagOptions | None = None,
-    log_id: str | None = None,
     max_stored_bytes: int | None = None,
 ) -> DriveLogRecord:
-    """Unpack (or, for a recording, convert) and validate a staged upload; on success the
-    log moves into storage, as ``log_id`` when given (one an Idempotency-Key reserved).
+    """The validation queue's work on a ``validating`` log: unpack (or, for a recording,
+    convert) its upload and validate it whole; the log becomes ``ready``, or ``invalid``
+    with every problem found, and its upload is removed either way. A log that is no longer
+    ``validating`` (a task run twice) is returned as it is.
 
     Raises:
-        UploadRejected: the upload is no valid drive log.
-        TooMany: the tenant's stored logs, with this one, pass ``max_stored_bytes``.
+        NotFound: the log was deleted before or while it was validated.
     """
+    rec = storage.drive_log(log_id)
+    if rec.state is not DriveLogState.validating:
+        return rec
+    folder = storage.upload_dir(log_id)
+    archive = next(iter(sorted(folder.glob("archive*"))), folder / "archive")
+    staged = Staged(folder, archive, rec.size_bytes, "")
     try:
-        if staged.size == 0:
-            raise UploadRejected("empty upload", [Problem("body", "no archive was sent")])
-        used = storage.stored_bytes(tenant) if max_stored_bytes is not None else 0
-        if max_stored_bytes is not None:
-            check_stored(tenant, used, 0, max_stored_bytes)  # full already: nothing unpacked
-        if bag is not None:
-            root = _convert_bag(staged, bag, limits)
-        else:
-            try:
-                root = unpack_archive(staged.archive, staged.folder / "unpacked", limits)
-            except ArchiveError as exc:
-                raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
-        report = validate_log(root, time_bound_s, decode=True)
-        if report.log is None:
-            raise UploadRejected(
-                f"drive log has {len(report.errors)} error(s)", report.errors + report.warnings
-            )
-        log = report.log
+        root, report = _unpacked_and_checked(staged, limits, time_bound_s, bag)
         stored = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
         if max_stored_bytes is not None:
-            check_stored(tenant, used, stored, max_stored_bytes)
-        s = summarize(log)
-        record = DriveLogRecord(
-            id=log_id or new_log_id(),
-            tenant=tenant,
-            name=log.name,
-            vehicle_id=log.manifest.vehicle_id,
-            reference_sensor=log.reference,
-            size_bytes=staged.size,
-            stored_bytes=stored,
-            created_at=utcnow(),
-            summary=LogSummaryOut.model_validate(asdict(s)),
-            warnings=[str(p) for p in report.warnings],
+            used = storage.stored_bytes(rec.tenant) - rec.size_bytes  # without this upload
+            check_stored(rec.tenant, used, stored, max_stored_bytes)
+    except UploadRejected as exc:
+        return storage.finish_drive_log(log_id, _refused(str(exc), exc.problems), None)
+    except TooMany as exc:
+        limit = [Problem("tenant", str(exc))]
+        return storage.finish_drive_log(log_id, _refused(str(exc), limit), None)
+    assert report.log is not None
+    log = report.log
+    summary = LogSummaryOut.model_validate(asdict(summarize(log)))
+
+    def valid(r: DriveLogRecord) -> None:
+        r.state = DriveLogState.ready
+        r.name, r.vehicle_id, r.reference_sensor = log.name, log.manifest.vehicle_id, log.reference
+        r.stored_bytes, r.summary, r.validated_at = stored, summary, utcnow()
+        r.warnings = [str(p) for p in report.warnings]
+
+    return storage.finish_drive_log(log_id, valid, root)
+
+
+def _refused(message: str, problems: list[Problem]) -> Callable[[DriveLogRecord], None]:
+    def invalid(r: DriveLogRecord) -> None:
+        r.state, r.validated_at = DriveLogState.invalid, utcnow()
+        r.problems = [LogProblem(**p.as_dict()) for p in problems] or [
+            LogProblem(where="upload", message=message)
+        ]
+
+    return invalid
+
+
+def _unpacked_and_checked(
+    staged: Staged, limits: ArchiveLimits, time_bound_s: float, bag: BagOptions | None
+) -> tuple[Path, ValidationReport]:
+    """The log root of a staged upload and its validation report, or :class:`UploadRejected`
+    naming every problem."""
+    if bag is not None:
+        root = _convert_bag(staged, bag, limits)
+    else:
+        try:
+            root = unpack_archive(staged.archive, staged.folder / "unpacked", limits)
+        except ArchiveError as exc:
+            raise UploadRejected(str(exc), [Problem("archive", str(exc))]) from exc
+    report = validate_log(root, time_bound_s, decode=True)
+    if report.log is None:
+        raise UploadRejected(
+            f"drive log has {len(report.errors)} error(s)", report.errors + report.warnings
         )
-        storage.save_drive_log(record, root)
-        return record
-    finally:
-        staged.discard()
+    return root, report

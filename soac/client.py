@@ -74,8 +74,19 @@ class SoacClient:
         return body
 
     # -- drive logs ----------------------------------------------------------------------
-    def upload(self, path: str | Path) -> dict[str, Any]:
-        """Upload a drive-log folder or archive; the body is streamed from disk."""
+    def upload(
+        self, path: str | Path, wait_s: float | None = 3600.0, poll_s: float = 0.5
+    ) -> dict[str, Any]:
+        """Upload a drive-log folder or archive (the body is streamed from disk) and, unless
+        ``wait_s`` is ``None``, wait up to that long for the service to validate it.
+
+        Returns the log, ``ready`` (or ``validating`` where it did not wait).
+
+        Raises:
+            ServiceError: the upload was refused, or the log is ``invalid`` (422 with every
+                problem the validation found).
+            TimeoutError: still validating after ``wait_s``.
+        """
         path = Path(path)
         with tempfile.TemporaryDirectory(prefix="soac-upload-") as tmp:
             if path.is_dir():
@@ -98,10 +109,30 @@ class SoacClient:
                 content=chunks(),
                 headers={"Content-Type": ctype, "Content-Length": str(archive.stat().st_size)},
             )
-        return self._json(resp)
+        log = self._json(resp)
+        return log if wait_s is None else self.wait_validated(log["id"], wait_s, poll_s)
 
     def drive_log(self, log_id: str) -> dict[str, Any]:
         return self._json(self.http.get(f"/v1/drive-logs/{log_id}"))
+
+    def wait_validated(
+        self, log_id: str, timeout_s: float = 3600.0, poll_s: float = 0.5
+    ) -> dict[str, Any]:
+        """The log once the service has validated it: ``ready``, else :class:`ServiceError`
+        (422) listing why it is ``invalid``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            log = self.drive_log(log_id)
+            if log["state"] == "ready":
+                return log
+            if log["state"] == "invalid":
+                raise ServiceError(
+                    422,
+                    {"detail": f"drive log {log_id} is invalid", "problems": log["problems"]},
+                )
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"drive log {log_id} still validating after {timeout_s:.0f} s")
+            time.sleep(poll_s)
 
     # -- jobs ----------------------------------------------------------------------------
     def submit(

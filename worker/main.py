@@ -1,4 +1,5 @@
-"""``soac worker``: one RQ ``SpawnWorker`` bound to one GPU (or the CPU).
+"""``soac worker``: one RQ ``SpawnWorker`` bound to one GPU (or the CPU), or with
+``--validation`` a worker of the validation queue.
 
 The GPU is chosen with ``CUDA_VISIBLE_DEVICES`` before anything imports torch; each job's
 work horse is a freshly spawned interpreter that inherits it, so inside a job the chosen GPU
@@ -11,7 +12,7 @@ import logging
 import os
 import socket
 
-from rq.worker import SpawnWorker
+from rq.worker import SpawnWorker, Worker
 
 from service import queue as jobqueue
 from service.settings import ServiceSettings
@@ -35,6 +36,27 @@ def run_worker(
         [jobqueue.queue(conn, settings.queue_name)],
         connection=conn,
         name=name or f"soac-{socket.gethostname()}-{device}-{os.getpid()}",
+        serializer="rq.serializers.JSONSerializer",
+        worker_ttl=settings.worker_heartbeat_s * 3,
+        job_monitoring_interval=min(30, settings.worker_heartbeat_s),
+    )
+    return worker.work(burst=burst, with_scheduler=True, logging_level="INFO")
+
+
+def run_validation_worker(
+    settings: ServiceSettings, name: str | None = None, burst: bool = False
+) -> bool:
+    """Work the validation queue until told to stop: uploads unpacked and validated on the
+    CPU, each in a forked horse (no CUDA here, so a fork is safe and quick)."""
+    os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    os.environ["SOAC_DATA_DIR"] = str(settings.data_dir.resolve())
+    os.environ["SOAC_REDIS_URL"] = settings.redis_url_or_fail()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    conn = jobqueue.connect(settings.redis_url_or_fail())
+    worker = Worker(
+        [jobqueue.queue(conn, settings.validation_queue_name)],
+        connection=conn,
+        name=name or f"soac-{socket.gethostname()}-validation-{os.getpid()}",
         serializer="rq.serializers.JSONSerializer",
         worker_ttl=settings.worker_heartbeat_s * 3,
         job_monitoring_interval=min(30, settings.worker_heartbeat_s),

@@ -11,26 +11,17 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, R
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
+from service import queue as jobqueue
 from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
-from service.metrics import count_upload
 from service.multipart import MultipartError, file_part, is_multipart
 from service.paging import query_page
 from service.problems import Problem, problem
-from service.records import JobState
+from service.records import DriveLogRecord, DriveLogState, JobState, utcnow
 from service.schemas import DriveLogOut, DriveLogPage
 from service.storage import NotFound
-from service.tenant_limits import TooMany, give_upload_slot, take_upload_slot
-from service.uploads import (
-    BagOptions,
-    UploadRejected,
-    UploadTooLarge,
-    accept_upload,
-    new_log_id,
-    stage_upload,
-)
-from soac.log import ArchiveLimits
-from soac.log.validate import DEFAULT_TIME_BOUND_S
+from service.tenant_limits import TooMany, check_stored, give_upload_slot, take_upload_slot
+from service.uploads import BagOptions, Staged, UploadTooLarge, new_log_id, stage_upload
 
 router = APIRouter(prefix="/v1/drive-logs", tags=["drive logs"], responses=UNAUTHORIZED)
 
@@ -64,22 +55,26 @@ _ARCHIVE_BODY = {
 
 @router.post(
     "",
-    status_code=201,
+    status_code=202,
     response_model=DriveLogOut,
     responses={
+        200: {"model": DriveLogOut, "description": "a replay of an upload validated since"},
         413: {"model": Problem, "description": "archive larger than the upload limit"},
         409: {
             "model": Problem,
-            "description": "the Idempotency-Key's first upload is still being validated",
+            "description": "the Idempotency-Key's first upload is still being received",
         },
         429: {
             "model": Problem,
             "description": "the tenant's concurrent-upload or stored-bytes limit",
         },
-        422: {"model": Problem, "description": "not a valid drive log; every problem listed"},
+        422: {"model": Problem, "description": "nothing sent, or a bad parameter"},
     },
     openapi_extra=_ARCHIVE_BODY,
-    summary="Upload a drive log",
+    summary="Upload a drive log: stored at once, then validated on the validation queue",
+    description="Answers 202 with the log `validating` as soon as its bytes are stored; "
+    "poll `GET /v1/drive-logs/{id}` until it is `ready` (jobs may use it) or `invalid` "
+    "(`problems` lists every problem found).",
 )
 async def upload(
     request: Request,
@@ -165,11 +160,6 @@ async def _upload(
             problems=[{"where": "body", "message": str(exc)}],
             instance=path,
         )
-    limits = ArchiveLimits(
-        max_total_bytes=p.settings.max_unpacked_bytes,
-        max_members=p.settings.max_archive_members,
-        max_file_bytes=min(p.settings.max_unpacked_bytes, 4 << 30),
-    )
     log_id = new_log_id()
     if key is not None:
         options = dataclasses.asdict(bag) if bag is not None else None
@@ -191,43 +181,63 @@ async def _upload(
             staged.discard()
             return await _replay(p, who, earlier, response)
     try:
-        record = await run_in_threadpool(
-            accept_upload,
-            p.storage,
-            staged,
-            who,
-            limits,
-            DEFAULT_TIME_BOUND_S,
-            bag,
-            log_id,
-            p.settings.max_stored_bytes_per_tenant,
+        refusal = await run_in_threadpool(_refusal_before_storing, p, who, staged, path)
+        if refusal is not None:
+            staged.discard()
+            if key is not None:
+                await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
+            return refusal
+        record = DriveLogRecord(
+            id=log_id,
+            tenant=who,
+            state=DriveLogState.validating,
+            size_bytes=staged.size,
+            created_at=utcnow(),
         )
-    except TooMany as exc:
-        if key is not None:
-            await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
-        retry = {"Retry-After": str(exc.retry_after_s)}
-        return problem(429, str(exc), instance=path, headers=retry)
-    except UploadRejected as exc:
-        if key is not None:
-            await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
-        return problem(
-            422,
-            str(exc),
-            kind="invalid-drive-log",
-            problems=[pr.as_dict() for pr in exc.problems],
-            instance=path,
-        )
+        await run_in_threadpool(p.storage.create_drive_log, record, staged.folder)
+        try:
+            await run_in_threadpool(
+                jobqueue.enqueue_validation,
+                p.conn,
+                p.settings.validation_queue_name,
+                log_id,
+                dataclasses.asdict(bag) if bag is not None else None,
+                p.settings.job_retries,
+            )
+        except BaseException:
+            await run_in_threadpool(p.storage.delete_drive_log, log_id)
+            raise
     except BaseException:
+        staged.discard()
         if key is not None:
             await run_in_threadpool(idem.give_up, p.conn, who, key, log_id)
         raise
-    await run_in_threadpool(count_upload, p.conn, record.size_bytes)
     response.headers["Location"] = f"/v1/drive-logs/{record.id}"
     return DriveLogOut.model_validate(record.model_dump())
 
 
+def _refusal_before_storing(p: Parts, who: str, staged: Staged, path: str) -> JSONResponse | None:
+    """What is refused before a log is stored: nothing sent, or a tenant at its cap."""
+    if staged.size == 0:
+        return problem(
+            422,
+            "empty upload",
+            kind="invalid-drive-log",
+            problems=[{"where": "body", "message": "no archive was sent"}],
+            instance=path,
+        )
+    try:
+        # At its cap already: one byte more would pass it, so nothing is stored.
+        check_stored(who, p.storage.stored_bytes(who), 1, p.settings.max_stored_bytes_per_tenant)
+    except TooMany as exc:
+        return problem(
+            429, str(exc), instance=path, headers={"Retry-After": str(exc.retry_after_s)}
+        )
+    return None
+
+
 REPLAY_WAIT_S = 30.0
-"""How long a retry waits for its first attempt, still validating, to store the log."""
+"""How long a retry waits for its first attempt, still receiving, to store the log."""
 
 
 async def _replay(
@@ -243,13 +253,15 @@ async def _replay(
             if time.monotonic() > deadline:
                 return problem(
                     409,
-                    "an upload with this Idempotency-Key is still being validated; retry later",
+                    "an upload with this Idempotency-Key is still being stored; retry later",
                     instance="/v1/drive-logs",
                     headers={"Retry-After": "10"},
                 )
             await asyncio.sleep(0.25)
     response.headers["Location"] = f"/v1/drive-logs/{record.id}"
     response.headers["Idempotent-Replayed"] = "true"
+    if record.state is not DriveLogState.validating:
+        response.status_code = 200
     return DriveLogOut.model_validate(record.model_dump())
 
 

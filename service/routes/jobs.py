@@ -12,10 +12,10 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
-from service.jobs import Conflict, JobRequestError
+from service.jobs import Conflict, JobRequestError, LogNotReady
 from service.paging import query_page
 from service.problems import Problem, problem
-from service.records import JobState
+from service.records import DriveLogState, JobState
 from service.schemas import (
     AcceptIn,
     JobCreate,
@@ -50,7 +50,11 @@ def _job(p: Parts, who: str, job_id: str):  # noqa: ANN202 - JobRecord
     response_model=JobOut,
     # 422 is an invalid-request problem, for the body's own checks and for ours (unknown
     # drive log or sensor, a bad config field, a callback host not allowed).
-    responses={**_413, 429: {"model": Problem, "description": "the tenant's active-job limit"}},
+    responses={
+        **_413,
+        409: {"model": Problem, "description": "the drive log is still validating, or invalid"},
+        429: {"model": Problem, "description": "the tenant's active-job limit"},
+    },
     summary="Start a calibration job",
 )
 def create_job(
@@ -67,6 +71,16 @@ def create_job(
         rec, _ = p.jobs.create(who, body, idempotency_key)
     except TooMany as exc:
         raise HTTPException(429, str(exc), headers={"Retry-After": str(exc.retry_after_s)}) from exc
+    except LogNotReady as exc:
+        invalid = exc.log.state is DriveLogState.invalid
+        return problem(
+            409,
+            str(exc),
+            kind="invalid-drive-log" if invalid else None,
+            problems=[p.model_dump() for p in exc.log.problems] if invalid else (),
+            instance=request.url.path,
+            headers=None if invalid else {"Retry-After": "5"},
+        )
     except JobRequestError as exc:
         return problem(
             422,

@@ -51,12 +51,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--job-timeout", type=int, help="seconds per attempt (SOAC_JOB_TIMEOUT_S)")
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser("worker", help="run one calibration worker")
+    p = sub.add_parser("worker", help="run one calibration (or validation) worker")
     p.add_argument("--gpu", type=int, help="GPU index (sets CUDA_VISIBLE_DEVICES); omit: CPU")
     p.add_argument("--data-dir", type=Path, help="storage root shared with the API")
     p.add_argument("--redis-url", help="Redis of the queue (SOAC_REDIS_URL)")
     p.add_argument("--name", help="worker name (default: host, device and pid)")
     p.add_argument("--burst", action="store_true", help="quit once the queue is empty")
+    p.add_argument(
+        "--validation",
+        action="store_true",
+        help="work the validation queue (uploads unpacked and validated, on the CPU) instead",
+    )
     p.add_argument(
         "--threads",
         type=int,
@@ -112,11 +117,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from worker.main import run_worker
+    from worker.main import run_validation_worker, run_worker
 
     settings = _settings(args)
     if not settings.redis_url:
         raise CommandError("no Redis: pass --redis-url or set SOAC_REDIS_URL")
+    if args.validation:
+        if args.gpu is not None:
+            raise CommandError("--validation runs on the CPU: leave out --gpu")
+        run_validation_worker(settings, name=args.name, burst=args.burst)
+        return 0
     run_worker(settings, args.gpu, name=args.name, burst=args.burst)
     return 0
 

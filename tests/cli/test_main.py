@@ -205,3 +205,10 @@ def test_console_script_entry_point(tiny_log: Path) -> None:
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
+
+
+def test_a_validation_worker_refuses_a_gpu(capsys) -> None:
+    code, _, err = run(
+        ["worker", "--validation", "--gpu", "0", "--redis-url", "redis://127.0.0.1:1/0"], capsys
+    )
+    assert code == 1 and "--validation runs on the CPU" in err

@@ -95,6 +95,12 @@ def test_compose_file_keeps_its_promises() -> None:
         assert "soac-data:/data" in svc["volumes"]
     assert len(gpus) == len(set(gpus)), "two workers reserve the same GPU"
     assert "soac-data:/data" in services["api"]["volumes"]
+    # Uploads are validated by their own service, on the same data and Redis.
+    validator = services["validator"]
+    assert validator["command"] == ["soac", "worker", "--validation"]
+    assert "soac-data:/data" in validator["volumes"]
+    assert validator["environment"]["SOAC_REDIS_URL"].endswith("@redis:6379/0")
+    assert services["api"]["environment"]["SOAC_VALIDATION_WORKERS"] == "0"
     assert {"soac-data", "redis-data"} <= set(spec["volumes"])
 
 

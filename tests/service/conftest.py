@@ -119,14 +119,34 @@ def log_archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return pack_directory(folder, root / "log.tar.gz")
 
 
-def upload(client: httpx.Client, archive: Path) -> dict[str, Any]:
+def post_log(client: httpx.Client, body: bytes, **headers: str) -> dict[str, Any]:
+    """The upload of ``body``, stored (202, ``validating``), then as the validation queue
+    left it: ``ready`` or ``invalid``."""
     resp = client.post(
-        "/v1/drive-logs",
-        content=archive.read_bytes(),
-        headers={"Content-Type": "application/gzip"},
+        "/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip", **headers}
     )
-    assert resp.status_code == 201, resp.text
-    return resp.json()
+    assert resp.status_code == 202, resp.text
+    stored = resp.json()
+    assert stored["state"] == "validating" and stored["summary"] is None, stored
+    assert resp.headers["location"] == f"/v1/drive-logs/{stored['id']}"
+    return wait_validated(client, stored["id"])
+
+
+def wait_validated(client: httpx.Client, log_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        log = client.get(f"/v1/drive-logs/{log_id}").json()
+        if log["state"] != "validating":
+            return log
+        assert time.monotonic() < deadline, f"drive log {log_id} still validating"
+        time.sleep(0.1)
+
+
+def upload(client: httpx.Client, archive: Path) -> dict[str, Any]:
+    """A valid log uploaded and validated."""
+    log = post_log(client, archive.read_bytes())
+    assert log["state"] == "ready", log
+    return log
 
 
 @pytest.fixture(scope="session")

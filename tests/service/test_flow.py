@@ -226,9 +226,12 @@ def test_pagination(service: Service, drive_log: dict[str, Any]) -> None:
         full = c.get("/v1/jobs", params={"limit": 500}).json()
         assert full["total"] >= 2
         first = c.get("/v1/jobs", params={"limit": 1}).json()
-        assert len(first["items"]) == 1 and first["next_offset"] == 1
-        second = c.get("/v1/jobs", params={"limit": 1, "offset": 1}).json()
+        assert len(first["items"]) == 1 and first["next_page_token"]
+        token = first["next_page_token"]
+        second = c.get("/v1/jobs", params={"limit": 1, "page_token": token}).json()
         assert second["items"][0]["id"] == full["items"][1]["id"]
+        logs = c.get("/v1/drive-logs", params={"limit": 1}).json()
+        assert logs["items"] and (logs["next_page_token"] is None) == (logs["total"] == 1)
         assert [j["created_at"] for j in full["items"]] == sorted(
             (j["created_at"] for j in full["items"]), reverse=True
         )

@@ -58,7 +58,7 @@ def test_openapi_is_complete(service: Service) -> None:
         assert path in paths, path
     upload = paths["/v1/drive-logs"]["post"]
     assert "application/gzip" in upload["requestBody"]["content"]
-    assert {"201", "413", "422"} <= set(upload["responses"])
+    assert {"202", "413", "422"} <= set(upload["responses"])
     schemas = spec["components"]["schemas"]
     assert schemas["JobCreate"]["examples"]
     assert schemas["JobOut"]["examples"]

@@ -1,5 +1,6 @@
-"""Hostile uploads: every case of the corpus is refused with a 4xx that names the problem,
-nothing lands outside the data directory, and no partial drive log becomes visible."""
+"""Hostile uploads: every case of the corpus ends ``invalid`` with a problem that names it
+(and a job on it a 4xx saying the same), nothing lands outside the data directory, and no
+partial drive log becomes visible."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.service.conftest import Service
+from tests.service.conftest import Service, post_log, wait_validated
 from tests.service.hostile import CASES, build_case
 
 pytestmark = pytest.mark.slow
@@ -21,24 +22,28 @@ MAX_GROWTH_BYTES = 100 << 20
 
 
 def _rss(pid: int) -> int:
-    """Resident bytes of ``pid`` and its children (the API and its workers), from /proc."""
+    """Memory of ``pid`` and its children (the API, its workers and their horses): each
+    process's proportional share (PSS), so pages a forked horse shares with its worker are
+    counted once, not once per process."""
     total = 0
     for p in [pid, *_children(pid)]:
         try:
-            for line in Path(f"/proc/{p}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
+            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
                     total += int(line.split()[1]) * 1024
-        except (FileNotFoundError, ProcessLookupError):
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
             continue
     return total
 
 
 def _children(pid: int) -> list[int]:
     found: list[int] = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        kids = (task / "children").read_text().split()
-        for kid in map(int, kids):
-            found += [kid, *_children(kid)]
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            for kid in map(int, (task / "children").read_text().split()):
+                found += [kid, *_children(kid)]
+    except (FileNotFoundError, ProcessLookupError):
+        pass  # it ended while being read (a horse that finished)
     return found
 
 
@@ -76,24 +81,33 @@ def _snapshot(service: Service) -> tuple[set[str], list[Path], set[str]]:
 def test_hostile_upload_is_refused_and_leaves_nothing(
     service: Service, tmp_path: Path, name: str
 ) -> None:
+    """Stored at once, the upload ends ``invalid`` on the validation queue: its record names
+    the problem in bounded words and never the data folder, nothing of it is kept, and a
+    job on it is refused with a 4xx problem saying the same."""
     body = build_case(name, tmp_path / "case")
     before = _snapshot(service)
     with service.client() as c:
-        listed = c.get("/v1/drive-logs", params={"limit": 500}).json()["total"]
         with _peak_growth(service.proc.pid) as growth:
             resp = c.post(
                 "/v1/drive-logs", content=body, headers={"Content-Type": "application/gzip"}
             )
+            assert resp.status_code == 202, (name, resp.status_code, resp.text[:500])
+            log = wait_validated(c, resp.json()["id"])
+        # No service process (the API, its validator and its horse) grew past the cap.
         assert growth[0] < MAX_GROWTH_BYTES, (name, growth[0])
-        assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.text[:500])
-        # A problem of bounded size that names the member, never where the service keeps it.
-        assert resp.headers["content-type"] == "application/problem+json", name
-        assert len(resp.content) < 16 << 10, (name, len(resp.content))
-        assert str(service.data_dir) not in resp.text, name
-        text = resp.text.lower()
-        for word in CASES[name].words:
-            assert word.lower() in text, (name, word, resp.text)
-        assert c.get("/v1/drive-logs", params={"limit": 500}).json()["total"] == listed
+        assert log["state"] == "invalid", (name, log)
+        refused = c.get(f"/v1/drive-logs/{log['id']}")
+        job = c.post("/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper"})
+        for answer in (refused, job):
+            assert len(answer.content) < 16 << 10, (name, len(answer.content))
+            assert str(service.data_dir) not in answer.text, name
+            text = answer.text.lower()
+            for word in CASES[name].words:
+                assert word.lower() in text, (name, word, answer.text[:2000])
+        assert job.status_code == 409 and job.headers["content-type"] == "application/problem+json"
+        kept = {p.name for p in service.storage.drive_log_dir(log["id"]).iterdir()}
+        assert kept <= {"record.json", "record.json.lock"}, (name, kept)
+        assert c.delete(f"/v1/drive-logs/{log['id']}").status_code == 204
     after = _snapshot(service)
     assert after[0] == before[0], name  # no drive log, partial or whole
     assert after[1] == [], name  # the staging area is cleaned up
@@ -111,9 +125,8 @@ def test_unnamed_extra_files_are_accepted_with_a_warning(service: Service, tmp_p
     root = write_tiny_log(tmp_path / "log")
     (root / "sensors" / "cam_left" / "notes.exe").write_bytes(b"MZ")
     with service.client() as c:
-        resp = c.post("/v1/drive-logs", content=tar_of(root),
-                      headers={"Content-Type": "application/gzip"})  # fmt: skip
-        assert resp.status_code == 201, resp.text
-        warnings = resp.json()["warnings"]
+        log = post_log(c, tar_of(root))
+        assert log["state"] == "ready", log
+        warnings = log["warnings"]
         assert any("sensors/cam_left/notes.exe" in w and "ignored" in w for w in warnings)
-        c.delete(f"/v1/drive-logs/{resp.json()['id']}")
+        c.delete(f"/v1/drive-logs/{log['id']}")

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from tests.service.conftest import TINY, Service, upload, wait_state
+from tests.service.conftest import TINY, Service, upload, wait_state, wait_validated
 
 pytestmark = pytest.mark.slow
 
@@ -65,28 +65,43 @@ def test_an_upload_retried_with_its_key_is_stored_once(
     logs_before = {r.id for r in service.storage.drive_logs("acme")}
     with service.client() as c:
         first = _post_log(c, body, "upload-7")
+        assert first.status_code == 202, first.text
         again = _post_log(c, body, "upload-7")
-        assert first.status_code == again.status_code == 201, again.text
-        assert again.json() == first.json()
+        # The same log, validating still (202) or validated since (200).
+        assert again.status_code in (200, 202), again.text
+        assert again.json()["id"] == first.json()["id"]
         assert again.headers["idempotent-replayed"] == "true"
+        assert wait_validated(c, first.json()["id"])["state"] == "ready"
+        replayed = _post_log(c, body, "upload-7")
+        assert replayed.status_code == 200 and replayed.json()["state"] == "ready"
         # Another body under the same key is refused and stores nothing.
         other = _post_log(c, body + b"\0" * 1024, "upload-7")
         assert other.status_code == 422 and "Idempotency-Key" in other.text
         # The key is the tenant's: another tenant's same key is its own upload.
         with service.new_tenant("idem-uploads") as o:
             theirs = _post_log(o, body, "upload-7")
-        assert theirs.status_code == 201 and theirs.json()["id"] != first.json()["id"]
+            assert theirs.status_code == 202 and theirs.json()["id"] != first.json()["id"]
+            wait_validated(o, theirs.json()["id"])
     added = {r.id for r in service.storage.drive_logs("acme")} - logs_before
     assert added == {first.json()["id"]}
     assert list((service.data_dir / "uploads").iterdir()) == []
 
 
-def test_a_refused_upload_frees_its_key_for_the_corrected_one(
+def test_a_refused_upload_frees_its_key_and_an_invalid_one_keeps_it(
     service: Service, log_archive: Path
 ) -> None:
     with service.client() as c:
-        bad = _post_log(c, b"not an archive" * 50, "upload-8")
-        assert bad.status_code == 422
+        # Refused before it is stored (nothing sent): the key is free for the real upload.
+        empty = _post_log(c, b"", "upload-8")
+        assert empty.status_code == 422
         good = _post_log(c, log_archive.read_bytes(), "upload-8")
-        assert good.status_code == 201, good.text
+        assert good.status_code == 202, good.text
         assert "idempotent-replayed" not in good.headers
+        # Stored, then found invalid: the key names that log, as a retry must see it.
+        bad = _post_log(c, b"not an archive" * 50, "upload-9")
+        assert bad.status_code == 202
+        assert wait_validated(c, bad.json()["id"])["state"] == "invalid"
+        again = _post_log(c, b"not an archive" * 50, "upload-9")
+        assert again.status_code == 200 and again.json()["state"] == "invalid"
+        assert again.json()["id"] == bad.json()["id"]
+        wait_validated(c, good.json()["id"])

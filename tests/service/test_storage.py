@@ -14,6 +14,7 @@ import pytest
 from service.auth import AuthError, KeyRing, create_key, read_keys
 from service.records import (
     DriveLogRecord,
+    DriveLogState,
     JobRecord,
     JobRequestRecord,
     JobState,
@@ -144,6 +145,21 @@ def _log_record(log_id: str, tenant: str = "acme", minutes: int = 0) -> DriveLog
     )
 
 
+def _save(st: Storage, record: DriveLogRecord, root: Path) -> None:
+    """A log stored as the service stores one: uploaded (``validating``), then validated."""
+    staging = root.parent / f"{root.name}-upload"
+    staging.mkdir()
+    (staging / "archive.tar").write_bytes(b"tar")
+    st.create_drive_log(
+        record.model_copy(update={"state": DriveLogState.validating, "summary": None}), staging
+    )
+
+    def validated(r: DriveLogRecord) -> None:
+        r.state, r.summary = DriveLogState.ready, record.summary
+
+    st.finish_drive_log(record.id, validated, root)
+
+
 def _unpacked(tmp_path: Path, name: str) -> Path:
     root = tmp_path / "staging" / name
     root.mkdir(parents=True)
@@ -171,9 +187,9 @@ def test_the_layout_is_made_on_start(tmp_path: Path) -> None:
 
 def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path) -> None:
     st = Storage(tmp_path / "data")
-    st.save_drive_log(_log_record("log_a", minutes=0), _unpacked(tmp_path, "a"))
-    st.save_drive_log(_log_record("log_b", minutes=5), _unpacked(tmp_path, "b"))
-    st.save_drive_log(_log_record("log_c", tenant="beta"), _unpacked(tmp_path, "c"))
+    _save(st, _log_record("log_a", minutes=0), _unpacked(tmp_path, "a"))
+    _save(st, _log_record("log_b", minutes=5), _unpacked(tmp_path, "b"))
+    _save(st, _log_record("log_c", tenant="beta"), _unpacked(tmp_path, "c"))
     assert (st.drive_log_root("log_a") / "manifest.json").read_text() == "{}"
     assert not (tmp_path / "staging" / "a").exists()
     assert st.drive_log("log_a").id == "log_a"
@@ -185,12 +201,50 @@ def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path) -> 
     assert [r.id for r in st.drive_logs("acme")] == ["log_b", "log_a"]
     assert [r.id for r in st.drive_logs("beta")] == ["log_c"]
     with pytest.raises(FileExistsError):
-        st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "again"))
+        _save(st, _log_record("log_a"), _unpacked(tmp_path, "again"))
+    assert not st.upload_dir("log_a").exists()  # validated: its upload is gone
+
+
+def test_a_validating_log_is_listed_and_an_invalid_one_keeps_only_its_record(
+    tmp_path: Path,
+) -> None:
+    st = Storage(tmp_path / "data")
+    staging = tmp_path / "staging"
+    staging.mkdir()
+    (staging / "archive.tar").write_bytes(b"tar")
+    waiting = _log_record("log_v").model_copy(
+        update={"state": DriveLogState.validating, "summary": None}
+    )
+    st.create_drive_log(waiting, staging)
+    assert not staging.exists() and (st.upload_dir("log_v") / "archive.tar").is_file()
+    assert [(r.id, r.state) for r in st.drive_logs("acme")] == [("log_v", "validating")]
+
+    def refused(r: DriveLogRecord) -> None:
+        r.state = DriveLogState.invalid
+
+    assert st.finish_drive_log("log_v", refused, None).state == "invalid"
+    assert sorted(p.name for p in st.drive_log_dir("log_v").iterdir() if p.suffix != ".lock") == [
+        "record.json"
+    ]
+
+
+def test_a_log_deleted_while_it_validates_stays_deleted(tmp_path: Path) -> None:
+    st = Storage(tmp_path / "data")
+    staging = tmp_path / "staging"
+    staging.mkdir()
+    st.create_drive_log(
+        _log_record("log_d").model_copy(update={"state": DriveLogState.validating}), staging
+    )
+    st.delete_drive_log("log_d")
+    with pytest.raises(NotFound):
+        st.finish_drive_log("log_d", lambda r: None, _unpacked(tmp_path, "d"))
+    assert not st.drive_log_dir("log_d").exists()
+    assert st.drive_logs("acme") == []
 
 
 def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> None:
     st = Storage(tmp_path / "data")
-    st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "a"))
+    _save(st, _log_record("log_a"), _unpacked(tmp_path, "a"))
     (tmp_path / "data" / "drive-logs" / "log_half").mkdir()  # no record.json yet
     bad = tmp_path / "data" / "drive-logs" / "log_bad"
     bad.mkdir()
@@ -201,8 +255,8 @@ def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> 
 
 def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path) -> None:
     st = Storage(tmp_path / "data")
-    st.save_drive_log(_log_record("log_a"), _unpacked(tmp_path, "a"))
-    st.save_drive_log(_log_record("log_b"), _unpacked(tmp_path, "b"))
+    _save(st, _log_record("log_a"), _unpacked(tmp_path, "a"))
+    _save(st, _log_record("log_b"), _unpacked(tmp_path, "b"))
     st.delete_drive_log("log_a")
     assert not st.drive_log_dir("log_a").exists()
     assert [r.id for r in st.drive_logs("acme")] == ["log_b"]

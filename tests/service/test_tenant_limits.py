@@ -13,9 +13,9 @@ import pytest
 
 from service.auth import create_key
 from service.storage import Storage
-from soac.log import unpack_archive
+from soac.log import pack_directory, unpack_archive
 from tests.service.cluster import Cluster, wait_for
-from tests.service.conftest import TINY, upload
+from tests.service.conftest import TINY, post_log, upload
 
 pytestmark = pytest.mark.slow
 
@@ -83,7 +83,7 @@ def test_uploads_in_flight_are_capped_per_tenant(cluster: Cluster, log_archive: 
         assert int(refused.headers["retry-after"]) > 0
     finally:
         t.join(120)
-    assert results == [201]
+    assert results == [202]
     # Its slot is back once it finished.
     with cluster.client() as http:
         wait_for(lambda: upload(http, log_archive)["id"], 30, "a second upload")
@@ -92,8 +92,11 @@ def test_uploads_in_flight_are_capped_per_tenant(cluster: Cluster, log_archive: 
 def test_stored_bytes_are_capped_per_tenant(tmp_path: Path, log_archive: Path) -> None:
     root = unpack_archive(log_archive, tmp_path / "unpacked")
     size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    # One log fits, two do not.
-    c = Cluster(tmp_path / "cluster", {"SOAC_MAX_STORED_BYTES_PER_TENANT": str(size * 3 // 2)})
+    # The same log with one more (unnamed, ignored) file: larger than the cap by itself.
+    (root / "extra.bin").write_bytes(bytes(64 << 10))
+    bigger = pack_directory(root, tmp_path / "bigger.tar.gz").read_bytes()
+    # Exactly one log fits.
+    c = Cluster(tmp_path / "cluster", {"SOAC_MAX_STORED_BYTES_PER_TENANT": str(size)})
     other_key = create_key(Storage(c.data_dir), "other")
     try:
         c.start(workers=0)
@@ -101,6 +104,7 @@ def test_stored_bytes_are_capped_per_tenant(tmp_path: Path, log_archive: Path) -
             first = upload(http, log_archive)
             assert first["stored_bytes"] == size
             assert first["size_bytes"] == log_archive.stat().st_size
+            # At the cap: refused before anything is stored.
             refused = http.post(
                 "/v1/drive-logs",
                 content=log_archive.read_bytes(),
@@ -112,10 +116,14 @@ def test_stored_bytes_are_capped_per_tenant(tmp_path: Path, log_archive: Path) -
             assert "SOAC_MAX_STORED_BYTES_PER_TENANT" in refused.json()["detail"]
             assert http.get("/v1/drive-logs").json()["total"] == 1
             assert list((c.data_dir / "uploads").iterdir()) == []
-            # The cap is the tenant's own: another tenant still has its room.
             with httpx.Client(
                 base_url=c.url, headers={"Authorization": f"Bearer {other_key}"}, timeout=30.0
             ) as other:
+                # A log that passes the cap only once unpacked ends invalid, keeping nothing.
+                over = post_log(other, bigger)
+                assert over["state"] == "invalid", over
+                assert "SOAC_MAX_STORED_BYTES_PER_TENANT" in over["problems"][0]["message"]
+                # The cap is the tenant's own: this tenant still has its room.
                 assert upload(other, log_archive)["stored_bytes"] == size
             # Deleting a log frees its room.
             assert http.delete(f"/v1/drive-logs/{first['id']}").status_code == 204

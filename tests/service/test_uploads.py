@@ -1,4 +1,5 @@
-"""Uploads: a bad log is refused with every problem and leaves nothing; a big one gets 413."""
+"""Uploads: stored at once (202), then validated on the validation queue; a bad log ends
+``invalid`` with every problem and keeps nothing but its record; a big one gets 413."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from soac.log import pack_directory, unpack_archive
-from tests.service.conftest import UPLOAD_CAP, Service
+from tests.service.conftest import UPLOAD_CAP, Service, post_log, wait_validated
 
 pytestmark = pytest.mark.slow
 
@@ -27,6 +28,18 @@ def _post(service: Service, body: bytes | Iterator[bytes], ctype: str = "applica
         return c.post("/v1/drive-logs", content=body, headers={"Content-Type": ctype})
 
 
+def _refused(service: Service, body: bytes, **headers: str) -> dict:
+    """``body`` uploaded, validated and found ``invalid``: only its record is kept."""
+    with service.client() as c:
+        log = post_log(c, body, **headers)
+    assert log["state"] == "invalid" and log["problems"], log
+    assert log["summary"] is None and log["validated_at"]
+    kept = {p.name for p in service.storage.drive_log_dir(log["id"]).iterdir()}
+    assert kept <= {"record.json", "record.json.lock"}, kept
+    assert list((service.data_dir / "uploads").iterdir()) == []
+    return log
+
+
 def test_invalid_log_lists_every_problem_and_keeps_nothing(
     service: Service, log_archive: Path, tmp_path: Path
 ) -> None:
@@ -37,29 +50,29 @@ def test_invalid_log_lists_every_problem_and_keeps_nothing(
     (root / "manifest.json").write_text(json.dumps(manifest))
     (root / "sensors" / "cam_front_left" / "frames.csv").write_text("t_us,image\nabc,x.png\n")
     archive = pack_directory(root, tmp_path / "bad.tar.gz")
-    before = _stored(service)
-
-    resp = _post(service, archive.read_bytes())
-    assert resp.status_code == 422, resp.text
-    assert resp.headers["content-type"] == "application/problem+json"
-    assert resp.json()["type"] == "/problems/invalid-drive-log"
-    where = [p["where"] for p in resp.json()["problems"]]
+    log = _refused(service, archive.read_bytes())
+    where = [p["where"] for p in log["problems"]]
     assert "sensors[1].intrinsics.fx" in where
     assert "sensors[2].width" in where
     assert any(w.startswith("sensors/cam_front_left/frames.csv") for w in where)
-    assert _stored(service) == (before[0], [])
+    # A job on it is refused with the same problems.
+    with service.client() as c:
+        resp = c.post("/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper"})
+    assert resp.status_code == 409, resp.text
+    assert resp.headers["content-type"] == "application/problem+json"
+    assert resp.json()["type"] == "/problems/invalid-drive-log"
+    assert [p["where"] for p in resp.json()["problems"]] == where
 
 
 @pytest.mark.parametrize(
     ("name", "body"),
     [
         ("junk", b"this is not an archive at all" * 10),
-        ("empty", b""),
         ("truncated", None),
         ("escape", "escape"),
     ],
 )
-def test_unusable_archives_are_422(
+def test_unusable_archives_end_invalid(
     service: Service, log_archive: Path, name: str, body: bytes | str | None
 ) -> None:
     if body is None:
@@ -72,12 +85,16 @@ def test_unusable_archives_are_422(
             info.size = len(data)
             tf.addfile(info, io.BytesIO(data))
         body = buf.getvalue()
-    before = _stored(service)
-    resp = _post(service, body)
-    assert resp.status_code == 422, (name, resp.text)
-    assert resp.json()["problems"], name
-    assert _stored(service) == (before[0], [])
+    _refused(service, body)
     assert not (service.data_dir.parent / "outside.json").exists()
+
+
+def test_an_empty_upload_is_422_at_once_and_stores_nothing(service: Service) -> None:
+    before = _stored(service)
+    resp = _post(service, b"")
+    assert resp.status_code == 422, resp.text
+    assert resp.json()["type"] == "/problems/invalid-drive-log"
+    assert _stored(service) == (before[0], [])
 
 
 def test_oversized_upload_is_413_with_or_without_content_length(service: Service) -> None:
@@ -107,8 +124,9 @@ def test_bag_upload_is_converted_then_validated(service: Service, tmp_path: Path
     with service.client() as c:
         resp = c.post("/v1/drive-logs", params=params, content=bag.path.read_bytes(),
                       headers={"Content-Type": "application/x-rosbag"})  # fmt: skip
-        assert resp.status_code == 201, resp.text
-        got = resp.json()
+        assert resp.status_code == 202, resp.text
+        got = wait_validated(c, resp.json()["id"])
+        assert got["state"] == "ready", got
         assert [s["id"] for s in got["summary"]["sensors"]] == ["cam_front", "cam_left", "lidar"]
 
         # A ROS 2 bag folder travels as an archive.
@@ -116,14 +134,14 @@ def test_bag_upload_is_converted_then_validated(service: Service, tmp_path: Path
         archive = pack_directory(folder, tmp_path / "ros2.tar.gz")
         resp = c.post("/v1/drive-logs", params=params, content=archive.read_bytes(),
                       headers={"Content-Type": "application/gzip"})  # fmt: skip
-        assert resp.status_code == 201, resp.text
+        assert resp.status_code == 202, resp.text
+        assert wait_validated(c, resp.json()["id"])["state"] == "ready"
 
-        before = _stored(service)
         bad = c.post("/v1/drive-logs", params={**params, "odometry": "/nope"},
                      content=bag.path.read_bytes())  # fmt: skip
-        assert bad.status_code == 422
-        assert "/nope" in bad.text
-        assert _stored(service) == (before[0], [])
+        assert bad.status_code == 202, bad.text
+        refused = wait_validated(c, bad.json()["id"])
+        assert refused["state"] == "invalid" and "/nope" in json.dumps(refused["problems"])
         assert c.post("/v1/drive-logs", params={"source": "bag"},
                       content=b"#ROSBAG V2.0").status_code == 422  # fmt: skip
 
@@ -147,9 +165,10 @@ def test_a_folder_packed_with_tar_dot_uploads(
     root = unpack_archive(log_archive, tmp_path / "log")
     archive = tmp_path / "dot.tar.gz"
     subprocess.run(["tar", "-czf", str(archive), "-C", str(root), "."], check=True)
-    resp = _post(service, archive.read_bytes())
-    assert resp.status_code == 201, resp.text
-    assert resp.json()["name"] == json.loads((root / "manifest.json").read_text())["name"]
+    with service.client() as c:
+        log = post_log(c, archive.read_bytes())
+    assert log["state"] == "ready", log
+    assert log["name"] == json.loads((root / "manifest.json").read_text())["name"]
 
 
 def test_a_multipart_form_upload_is_accepted(service: Service, log_archive: Path) -> None:
@@ -160,10 +179,11 @@ def test_a_multipart_form_upload_is_accepted(service: Service, log_archive: Path
             data={"note": "from a form"},  # another field beside the file is allowed
             files={"file": ("log.tar.gz", log_archive.read_bytes(), "application/octet-stream")},
         )
-    assert resp.status_code == 201, resp.text
-    assert resp.json()["vehicle_id"] == "synth-0002"
+        assert resp.status_code == 202, resp.text
+        log = wait_validated(c, resp.json()["id"])
+    assert log["state"] == "ready" and log["vehicle_id"] == "synth-0002"
     # The stored log is the archive's, byte for byte.
-    assert resp.json()["size_bytes"] == log_archive.stat().st_size
+    assert log["size_bytes"] == log_archive.stat().st_size
 
 
 def _multipart(parts: list[tuple[str, bytes]], boundary: str = "b0undary") -> tuple[bytes, str]:

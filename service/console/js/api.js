@@ -81,6 +81,20 @@ export function uploadLog(file, onProgress) {
   });
 }
 
+/**
+ * The log once the service has validated it (uploads answer `validating` at once): resolves
+ * with a `ready` log, rejects with an ApiError listing the problems of an `invalid` one.
+ */
+export async function waitValidated(log, signal, pollMs = 500) {
+  while (log.state === "validating") {
+    await new Promise((done) => setTimeout(done, pollMs));
+    if (signal && signal.aborted) throw new ApiError(0, "left the page");
+    log = await api(`/v1/drive-logs/${encodeURIComponent(log.id)}`, { signal });
+  }
+  if (log.state === "invalid") throw new ApiError(422, "it is not a valid drive log", log.problems || []);
+  return log;
+}
+
 const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
 export const isTerminal = (state) => TERMINAL.has(state);
 

@@ -1,7 +1,7 @@
 // Upload a drive-log archive (drop it or choose it), see what the validator found, then
 // start a job on it.
 
-import { api, uploadLog } from "../api.js";
+import { api, uploadLog, waitValidated } from "../api.js";
 import { announce, fmt, h, table } from "../dom.js";
 
 export async function uploadView(main, ctx) {
@@ -33,10 +33,12 @@ export async function uploadView(main, ctx) {
     bar.value = 0;
     barText.textContent = `Uploading ${file.name}…`;
     try {
-      const log = await uploadLog(file, (sent, total) => {
+      const stored = await uploadLog(file, (sent, total) => {
         bar.value = total ? sent / total : 0;
-        barText.textContent = sent >= total ? `Validating ${file.name}…` : `Uploading ${file.name}: ${Math.round(100 * sent / total)} %`;
+        barText.textContent = sent >= total ? `Storing ${file.name}…` : `Uploading ${file.name}: ${Math.round(100 * sent / total)} %`;
       });
+      barText.textContent = `Validating ${file.name}…`;
+      const log = await waitValidated(stored, ctx.signal);
       bar.value = 1;
       barText.textContent = `${file.name} uploaded and valid.`;
       announce("Upload accepted");
