@@ -48,7 +48,16 @@ def worker_command(index: int, gpus: int) -> list[str]:
     return cmd
 
 
-VALIDATION_COMMAND = [sys.executable, "-m", "soac.cli.main", "worker", "--validation"]
+VALIDATION_COMMAND = [
+    sys.executable,
+    "-m",
+    "soac.cli.main",
+    "worker",
+    "--validation",
+    "--die-with-parent",
+]
+"""A validator ends with the ``soac serve`` that started it, even one killed outright: it
+holds nothing a restart would lose (RQ retries a validation it abandoned)."""
 
 
 def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
@@ -66,6 +75,8 @@ def serve(settings: ServiceSettings, say: Callable[[str], None] = print) -> int:
         "SOAC_DATA_DIR": str(settings.data_dir.resolve()),
         "SOAC_QUEUE_NAME": settings.queue_name,
         "SOAC_VALIDATION_QUEUE_NAME": settings.validation_queue_name,
+        # Read by workers started with --die-with-parent (the validators).
+        "SOAC_SERVE_PID": str(os.getpid()),
         "SOAC_JOB_TIMEOUT_S": str(settings.job_timeout_s),
     }
     gpus = gpu_count() if settings.workers else 0

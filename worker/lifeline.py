@@ -17,11 +17,15 @@ import sys
 PR_SET_PDEATHSIG = 1
 
 
-def die_with_parent() -> bool:
-    """Ask for SIGKILL when the parent process dies; ``True`` where the kernel agreed."""
+def die_with_parent(parent: int | None = None) -> bool:
+    """Ask for SIGKILL when the parent process dies; ``True`` where the kernel agreed.
+
+    ``parent`` is the pid the parent had when it started this process, where known: a
+    parent that died before this call (while this one was still importing) is then noticed
+    too; without it, only a death during the call is."""
     if not sys.platform.startswith("linux"):
         return False
-    parent = os.getppid()
+    parent = os.getppid() if parent is None else parent
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
         return False

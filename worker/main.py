@@ -61,4 +61,6 @@ def run_validation_worker(
         worker_ttl=settings.worker_heartbeat_s * 3,
         job_monitoring_interval=min(30, settings.worker_heartbeat_s),
     )
-    return worker.work(burst=burst, with_scheduler=True, logging_level="INFO")
+    # No scheduler: a validation is retried at once, never at a time, and a scheduler
+    # would be a child process outliving a validator killed with its serve.
+    return worker.work(burst=burst, with_scheduler=False, logging_level="INFO")

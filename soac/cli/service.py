@@ -63,6 +63,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="work the validation queue (uploads unpacked and validated, on the CPU) instead",
     )
     p.add_argument(
+        "--die-with-parent",
+        action="store_true",
+        help="exit when the process that started this one dies (soac serve asks it)",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         help="CPU threads of each job (SOAC_WORKER_THREADS; default: every core)",
@@ -116,12 +121,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from exc
 
 
+def _expected_parent() -> int | None:
+    """The pid of the ``soac serve`` that started this worker (``SOAC_SERVE_PID``)."""
+    raw = os.environ.get("SOAC_SERVE_PID", "")
+    return int(raw) if raw.isdigit() else None
+
+
 def cmd_worker(args: argparse.Namespace) -> int:
     from worker.main import run_validation_worker, run_worker
 
     settings = _settings(args)
     if not settings.redis_url:
         raise CommandError("no Redis: pass --redis-url or set SOAC_REDIS_URL")
+    if args.die_with_parent:
+        from worker.lifeline import die_with_parent
+
+        die_with_parent(_expected_parent())
     if args.validation:
         if args.gpu is not None:
             raise CommandError("--validation runs on the CPU: leave out --gpu")

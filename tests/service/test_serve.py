@@ -87,3 +87,76 @@ def test_serve_starts_its_own_redis_with_a_password_and_is_ready_without_workers
     assert proc.returncode in (0, 128 + signal.SIGTERM), log_path.read_text()
     with pytest.raises(RedisConnectionError):
         Redis.from_url(said.group(1), password=password, socket_connect_timeout=2).ping()
+
+
+def _validators(pid: int) -> list[int]:
+    """Children of ``pid`` that are validation workers."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for kid in map(int, (task / "children").read_text().split()):
+            cmdline = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            if b"--validation" in cmdline:
+                found.append(kid)
+    return found
+
+
+def _wait_for_line(path: Path, text: str, within_s: float = 60.0) -> None:
+    import time
+
+    deadline = time.monotonic() + within_s
+    while text not in path.read_text(errors="replace"):
+        assert time.monotonic() < deadline, f"{text!r} never appeared in {path}"
+        time.sleep(0.1)
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+        except FileNotFoundError:
+            return True
+        if state == "Z":  # exited, not yet reaped by its (dead) parent's successor
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_serve_starts_a_validator_that_ends_with_it_even_killed(
+    tmp_path: Path, redis_url: str
+) -> None:
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SOAC_")}
+    env["SOAC_REDIS_URL"] = redis_url
+    log_path = tmp_path / "serve.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soac.cli.main", "serve", "--port", str(port),
+             "--workers", "0", "--data-dir", str(tmp_path / "data")],
+            env=env, stdout=log, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        wait_ready(f"http://127.0.0.1:{port}", proc, 90.0, workers=0)
+        (validator,) = _validators(proc.pid)
+        assert "validation worker 1/1" in log_path.read_text()
+        # Killed once it works its queue (and, in the next case, while it still imports).
+        _wait_for_line(log_path, "Listening on soac-validation")
+    finally:
+        proc.kill()  # no chance to stop its children: the kernel must end the validator
+        proc.wait(30)
+    assert _gone(validator, 15.0), f"validator {validator} outlived its serve"
+
+
+def test_a_validator_whose_serve_died_while_it_started_ends_at_once(tmp_path: Path) -> None:
+    # The parent it was told of is gone before it could ask the kernel: it must notice.
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    env = {**os.environ, "SOAC_SERVE_PID": str(dead.pid), "SOAC_REDIS_URL": "redis://127.0.0.1:1/0"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "soac.cli.main", "worker", "--validation", "--die-with-parent",
+         "--data-dir", str(tmp_path)],
+        env=env, capture_output=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
