@@ -18,28 +18,40 @@ from service import queue as jobqueue
 from service.settings import ServiceSettings
 
 
-def run_worker(
-    settings: ServiceSettings, gpu: int | None, name: str | None = None, burst: bool = False
-) -> bool:
-    """Work the calibration queue until told to stop; ``gpu=None`` runs on the CPU."""
+def _worker(
+    kind: type[Worker],
+    settings: ServiceSettings,
+    queue: str,
+    gpu: int | None,
+    name: str,
+    label: str,
+) -> Worker:
+    """A worker of ``kind`` on ``queue``: the environment its horses read set first (the
+    horse reads these, not the flags of this process), then logging and Redis."""
     os.environ["CUDA_VISIBLE_DEVICES"] = "" if gpu is None else str(gpu)
-    # The horse reads these, not the flags of this process.
     os.environ["SOAC_DATA_DIR"] = str(settings.data_dir.resolve())
     os.environ["SOAC_REDIS_URL"] = settings.redis_url_or_fail()
-    if settings.worker_threads is not None:
-        # Read by torch as the horse imports it; this process runs no torch work itself.
-        os.environ["OMP_NUM_THREADS"] = str(settings.worker_threads)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     conn = jobqueue.connect(settings.redis_url_or_fail())
-    device = "cpu" if gpu is None else f"gpu{gpu}"
-    worker = SpawnWorker(
-        [jobqueue.queue(conn, settings.queue_name)],
+    return kind(
+        [jobqueue.queue(conn, queue)],
         connection=conn,
-        name=name or f"soac-{socket.gethostname()}-{device}-{os.getpid()}",
+        name=name or f"soac-{socket.gethostname()}-{label}-{os.getpid()}",
         serializer="rq.serializers.JSONSerializer",
         worker_ttl=settings.worker_heartbeat_s * 3,
         job_monitoring_interval=min(30, settings.worker_heartbeat_s),
     )
+
+
+def run_worker(
+    settings: ServiceSettings, gpu: int | None, name: str | None = None, burst: bool = False
+) -> bool:
+    """Work the calibration queue until told to stop; ``gpu=None`` runs on the CPU."""
+    if settings.worker_threads is not None:
+        # Read by torch as the horse imports it; this process runs no torch work itself.
+        os.environ["OMP_NUM_THREADS"] = str(settings.worker_threads)
+    device = "cpu" if gpu is None else f"gpu{gpu}"
+    worker = _worker(SpawnWorker, settings, settings.queue_name, gpu, name or "", device)
     return worker.work(burst=burst, with_scheduler=True, logging_level="INFO")
 
 
@@ -48,18 +60,8 @@ def run_validation_worker(
 ) -> bool:
     """Work the validation queue until told to stop: uploads unpacked and validated on the
     CPU, each in a forked horse (no CUDA here, so a fork is safe and quick)."""
-    os.environ["CUDA_VISIBLE_DEVICES"] = ""
-    os.environ["SOAC_DATA_DIR"] = str(settings.data_dir.resolve())
-    os.environ["SOAC_REDIS_URL"] = settings.redis_url_or_fail()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    conn = jobqueue.connect(settings.redis_url_or_fail())
-    worker = Worker(
-        [jobqueue.queue(conn, settings.validation_queue_name)],
-        connection=conn,
-        name=name or f"soac-{socket.gethostname()}-validation-{os.getpid()}",
-        serializer="rq.serializers.JSONSerializer",
-        worker_ttl=settings.worker_heartbeat_s * 3,
-        job_monitoring_interval=min(30, settings.worker_heartbeat_s),
+    worker = _worker(
+        Worker, settings, settings.validation_queue_name, None, name or "", "validation"
     )
     # No scheduler: a validation is retried at once, never at a time, and a scheduler
     # would be a child process outliving a validator killed with its serve.
