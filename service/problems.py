@@ -132,6 +132,18 @@ def problem(
     )
 
 
+def invalid_request(detail: str, where: str, instance: str) -> JSONResponse:
+    """The 422 ``invalid-request`` problem of one request part ``where`` (``body``,
+    ``query.name``, ``header.Name``, ``body.field``)."""
+    return problem(
+        422,
+        detail,
+        kind="invalid-request",
+        problems=[{"where": where, "message": detail}],
+        instance=instance,
+    )
+
+
 def problem_bytes(status: int, detail: str, kind: str | None = None) -> bytes:
     """The body of :func:`problem` for code that answers below the app (middleware)."""
     return bytes(problem(status, detail, kind=kind).body)

@@ -16,7 +16,7 @@ from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.multipart import MultipartError, file_part, is_multipart
 from service.paging import query_page
-from service.problems import Problem, problem
+from service.problems import Problem, invalid_request, problem
 from service.records import DriveLogRecord, DriveLogState, JobState, utcnow
 from service.schemas import DriveLogOut, DriveLogPage
 from service.storage import NotFound
@@ -153,13 +153,7 @@ async def _upload(
     except UploadTooLarge as exc:
         return problem(413, str(exc), instance=path, headers={"Connection": "close"})
     except MultipartError as exc:
-        return problem(
-            422,
-            str(exc),
-            kind="invalid-request",
-            problems=[{"where": "body", "message": str(exc)}],
-            instance=path,
-        )
+        return invalid_request(str(exc), "body", path)
     log_id = new_log_id()
     if key is not None:
         options = dataclasses.asdict(bag) if bag is not None else None
@@ -170,13 +164,7 @@ async def _upload(
             )
         except idem.KeyReused as exc:
             staged.discard()
-            return problem(
-                422,
-                str(exc),
-                kind="invalid-request",
-                problems=[{"where": "header.Idempotency-Key", "message": str(exc)}],
-                instance=path,
-            )
+            return invalid_request(str(exc), "header.Idempotency-Key", path)
         if earlier is not None:
             staged.discard()
             return await _replay(p, who, earlier, response)

@@ -14,7 +14,7 @@ from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError, LogNotReady
 from service.paging import query_page
-from service.problems import Problem, problem
+from service.problems import Problem, invalid_request, problem
 from service.records import DriveLogState, JobState
 from service.schemas import (
     AcceptIn,
@@ -82,13 +82,7 @@ def create_job(
             headers=None if invalid else {"Retry-After": "5"},
         )
     except JobRequestError as exc:
-        return problem(
-            422,
-            str(exc),
-            kind="invalid-request",
-            problems=[{"where": f"body.{exc.field}", "message": str(exc)}],
-            instance=request.url.path,
-        )
+        return invalid_request(str(exc), f"body.{exc.field}", request.url.path)
     response.headers["Location"] = f"/v1/jobs/{rec.id}"
     return p.jobs.present(rec)
 
