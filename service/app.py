@@ -37,8 +37,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        storage = Storage(settings.data_dir)
         conn = jobqueue.connect(url)
+        storage = Storage(settings.data_dir, conn)
+        await asyncio.to_thread(storage.index.ensure_built, storage)
         app.state.parts = Parts(
             settings=settings,
             storage=storage,

@@ -1,8 +1,9 @@
 """Opaque page tokens for lists that are newest first.
 
 A token names the last item a page held, by its ``(created_at, id)``; the next page is the
-items strictly older. Jobs and logs that arrive while a client pages come before its first
-page and shift nothing after it, where an offset would repeat an item for every arrival.
+items strictly older, read from the record index (:mod:`service.record_index`). Jobs and
+logs that arrive while a client pages come before its first page and shift nothing after it,
+where an offset would repeat an item for every arrival.
 """
 
 from __future__ import annotations
@@ -10,11 +11,14 @@ from __future__ import annotations
 import base64
 import binascii
 import json
-from collections.abc import Sequence
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime
-from typing import Protocol, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 from fastapi.exceptions import RequestValidationError
+
+from service.record_index import Position, RecordIndex, score_of
 
 
 class Listed(Protocol):
@@ -39,41 +43,82 @@ def token_of(item: Listed) -> str:
     return base64.urlsafe_b64encode(raw).decode().rstrip("=")
 
 
-def _position(token: str) -> tuple[datetime, str]:
+def position_of(token: str) -> tuple[datetime, str]:
+    """The ``(created_at, id)`` a token names.
+
+    Raises:
+        BadPageToken: ``token`` is not one :func:`token_of` wrote.
+    """
     if len(token) > MAX_TOKEN_CHARS:
         raise BadPageToken("not a page token of this service (too long)")
     try:
         raw = base64.urlsafe_b64decode(token + "=" * (-len(token) % 4))
         created, item_id = json.loads(raw)
-        return datetime.fromisoformat(created), str(item_id)
+        when = datetime.fromisoformat(created)
     except (binascii.Error, ValueError, TypeError) as exc:
         raise BadPageToken("not a page token of this service") from exc
+    if when.tzinfo is None:
+        raise BadPageToken("not a page token of this service (a time without its zone)")
+    return when, str(item_id)
 
 
-def page(items: Sequence[T], token: str | None, limit: int) -> tuple[list[T], str | None]:
-    """The ``limit`` items after ``token`` (from the start without one) of ``items``, which
-    are sorted newest first, and the token of the page after, ``None`` at the end.
+@dataclass
+class Page(Generic[T]):
+    items: list[T]
+    next_token: str | None
+    total: int
+    """Entries the index holds for the list (one being written or deleted included)."""
+
+
+def index_page(
+    index: RecordIndex,
+    keys: list[str],
+    token: str | None,
+    limit: int,
+    load: Callable[[str], T | None],
+) -> Page[T]:
+    """The ``limit`` items after ``token`` of the list the intersection of ``keys`` holds,
+    newest first, and the token of the page after (``None`` at the end). ``load`` reads one
+    id's record, ``None`` to skip it (gone, or no longer matching the list); only the page's
+    records (and skipped ones) are read.
 
     Raises:
         BadPageToken: ``token`` is not one :func:`token_of` wrote.
     """
-    start = 0
+    position: Position | None = None
     if token is not None:
-        created, item_id = _position(token)
-        try:
-            after = [(i.created_at, i.id) < (created, item_id) for i in items]
-        except TypeError as exc:  # a naive time in a forged token
-            raise BadPageToken("not a page token of this service") from exc
-        start = after.index(True) if True in after else len(items)
-    chosen = list(items[start : start + limit])
-    more = start + limit < len(items)
-    return chosen, (token_of(chosen[-1]) if more and chosen else None)
+        created, item_id = position_of(token)
+        position = (score_of(created), item_id)
+    total = index.count(keys)
+    chosen: list[T] = []
+    more = False
+    while not more:
+        batch = index.after(keys, position, limit + 1 - len(chosen))
+        if not batch:
+            break
+        for entry in batch:
+            position = entry
+            item = load(entry[1])
+            if item is None:
+                continue
+            if len(chosen) == limit:
+                more = True
+                break
+            chosen.append(item)
+    return Page(chosen, token_of(chosen[-1]) if more else None, total)
 
 
-def query_page(items: Sequence[T], token: str | None, limit: int) -> tuple[list[T], str | None]:
-    """:func:`page` for a route: a bad token is the request's ``query.page_token`` problem."""
+def query_index_page(
+    index: RecordIndex,
+    keys: list[str],
+    token: str | None,
+    limit: int,
+    load: Callable[[str], T | None],
+) -> Page[T]:
+    """:func:`index_page` for a route: a bad token is the request's ``query.page_token``
+    problem."""
     try:
-        return page(items, token, limit)
+        return index_page(index, keys, token, limit, load)
     except BadPageToken as exc:
         problem = {"loc": ("query", "page_token"), "msg": str(exc), "type": "value_error"}
         raise RequestValidationError([problem]) from exc

@@ -43,7 +43,7 @@ def expire(
     ``jobs_after_s`` is set, every ended job older than that which is neither accepted nor
     still delivering a webhook. ``None`` keeps that part for ever."""
     out = Expired()
-    for rec in storage.jobs():
+    for rec in storage.scan_jobs():
         if jobs_after_s is not None and _deletable(rec, now, jobs_after_s):
 
             def check(current: JobRecord) -> None:

@@ -2,6 +2,7 @@
 
 Layout::
 
+    storage-id                        random id naming this directory's index in Redis
     keys.json                         API keys (hashes only)
     tenants/<tenant>.json             tenant record (webhook signing secret)
     drive-logs/<id>/record.json       accepted drive log: record + unpacked ``log/``
@@ -23,18 +24,22 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import os
 import re
 import shutil
 import tempfile
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
 from pydantic import BaseModel
+from redis import Redis
 
-from service.records import DriveLogRecord, DriveLogState, JobRecord, TenantRecord, VehicleRecord
+from service.record_index import PREFIX, RecordIndex
+from service.records import DriveLogRecord, JobRecord, TenantRecord, VehicleRecord
 
 M = TypeVar("M", bound=BaseModel)
 ID_PATTERN = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
@@ -92,10 +97,39 @@ def _vehicle_file(vehicle_id: str) -> str:
 
 
 class Storage:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, redis: Redis | None = None) -> None:
+        """``redis`` keeps the lists of jobs and drive logs (:mod:`service.record_index`),
+        under keys named for this data directory's id; without it (the key commands)
+        records are written unlisted, and lists refuse."""
         self.root = Path(root)
         for sub in ("drive-logs", "jobs", "vehicles", "tenants", "uploads"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
+        self._index = None if redis is None else RecordIndex(redis, f"{PREFIX}:{self.storage_id}")
+
+    @functools.cached_property
+    def storage_id(self) -> str:
+        """A random id made once per data directory: every process that shares the directory
+        shares its index, and two directories that share a Redis never mix theirs."""
+        path = self.root / "storage-id"
+        with contextlib.suppress(FileNotFoundError):
+            return path.read_text().strip()
+        fd, tmp = tempfile.mkstemp(prefix=".storage-id.", dir=self.root)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(uuid.uuid4().hex)
+            fh.flush()
+            os.fsync(fh.fileno())
+        with contextlib.suppress(FileExistsError):
+            os.link(tmp, path)  # the first process to link wins; the others read its id
+        Path(tmp).unlink()
+        return path.read_text().strip()
+
+    @property
+    def index(self) -> RecordIndex:
+        """The record index, rebuilt from the files first where Redis lost it."""
+        if self._index is None:
+            raise RuntimeError("storage was opened without its record index")
+        self._index.ensure_built(self)
+        return self._index
 
     # -- generic -------------------------------------------------------------------------
     @staticmethod
@@ -171,7 +205,11 @@ class Storage:
         folder = self.drive_log_dir(record.id)
         folder.mkdir(parents=True, exist_ok=False)
         shutil.move(str(staging), str(self.upload_dir(record.id)))
-        self._write(folder / "record.json", record)
+        path = folder / "record.json"
+        with locked(path):
+            if self._index is not None:
+                self._index.log_added(record)
+            self._write(path, record)
 
     def finish_drive_log(
         self, log_id: str, change: Callable[[DriveLogRecord], None], unpacked_root: Path | None
@@ -189,6 +227,8 @@ class Storage:
                     if unpacked_root is not None:
                         shutil.move(str(unpacked_root), str(folder / "log"))
                     change(rec)
+                    if self._index is not None:
+                        self._index.log_changed(rec)
                     self._write(path, rec)
         if rec is None:
             shutil.rmtree(folder, ignore_errors=True)
@@ -204,24 +244,25 @@ class Storage:
             raise NotFound(f"drive log {log_id!r} not found")
         return rec
 
-    def drive_logs(self, tenant: str) -> list[DriveLogRecord]:
-        out = []
+    def scan_drive_logs(self) -> Iterator[DriveLogRecord]:
+        """Every drive log's record, read from the files (the index's rebuild)."""
         for path in (self.root / "drive-logs").glob("*/record.json"):
             with contextlib.suppress(OSError, ValueError):
-                rec = DriveLogRecord.model_validate_json(path.read_text())
-                if rec.tenant == tenant:
-                    out.append(rec)
-        return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
+                yield DriveLogRecord.model_validate_json(path.read_text())
 
     def stored_bytes(self, tenant: str) -> int:
-        """Bytes the tenant's drive logs take: a ready log's unpacked bytes, a validating
-        one's upload; an invalid one keeps nothing but its record."""
-        total = 0
-        for r in self.drive_logs(tenant):
-            if r.state is DriveLogState.invalid:
-                continue
-            total += r.size_bytes if r.stored_bytes is None else r.stored_bytes
-        return total
+        """Bytes the tenant's drive logs keep in storage (see ``RecordIndex.kept_bytes``)."""
+        return self.index.stored_bytes(tenant)
+
+    def repair_log_index(self, log_id: str, keys: list[str]) -> None:
+        """Drop ``log_id`` from ``keys`` if its record is gone; under the record's lock, so a
+        log being created (entry first, record next) keeps its entry."""
+        path = self.drive_log_dir(log_id) / "record.json"
+        if path.parent.is_dir():
+            with locked(path):
+                if path.is_file():
+                    return
+        self.index.forget(keys, log_id)
 
     def delete_drive_log(self, log_id: str) -> None:
         folder = self.drive_log_dir(log_id)
@@ -229,7 +270,12 @@ class Storage:
         # so that a validation ending now finds it gone instead of moving a log in.
         path = folder / "record.json"
         with locked(path):
+            rec = None
+            with contextlib.suppress(NotFound):
+                rec = self._read(path, DriveLogRecord, f"drive log {log_id!r}")
             path.unlink(missing_ok=True)
+            if rec is not None and self._index is not None:
+                self._index.log_removed(rec)
         shutil.rmtree(folder, ignore_errors=True)
 
     # -- jobs ----------------------------------------------------------------------------
@@ -238,6 +284,8 @@ class Storage:
         with locked(path):
             if path.exists():
                 raise FileExistsError(f"job {record.id} exists")
+            if self._index is not None:
+                self._index.job_added(record)
             self._write(path, record)
 
     def job(self, job_id: str, tenant: str | None = None) -> JobRecord:
@@ -252,27 +300,53 @@ class Storage:
         folder = self.job_dir(job_id)
         path = folder / "job.json"
         with locked(path):
-            check(self._read(path, JobRecord, f"job {job_id!r}"))
+            rec = self._read(path, JobRecord, f"job {job_id!r}")
+            check(rec)
             # The record goes first: a half-deleted job is never listed or served.
             path.unlink()
+            if self._index is not None:
+                self._index.job_removed(rec)
         shutil.rmtree(folder, ignore_errors=True)
 
     def update_job(self, job_id: str, change: Callable[[JobRecord], None]) -> JobRecord:
         path = self.job_dir(job_id) / "job.json"
         with locked(path):
             rec = self._read(path, JobRecord, f"job {job_id!r}")
+            before = rec.state
             change(rec)
+            moved = rec.state is not before and self._index is not None
+            if moved:
+                self._index.job_entering(rec, rec.state)  # type: ignore[union-attr]
             self._write(path, rec)
+            if moved:
+                self._index.job_left(rec, before)  # type: ignore[union-attr]
             return rec
 
-    def jobs(self, tenant: str | None = None) -> list[JobRecord]:
-        out = []
+    def has_job(self, job_id: str) -> bool:
+        return (self.job_dir(job_id) / "job.json").is_file()
+
+    def scan_jobs(self) -> Iterator[JobRecord]:
+        """Every job's record, read from the files (retention, the index's rebuild)."""
         for path in (self.root / "jobs").glob("*/job.json"):
             with contextlib.suppress(OSError, ValueError):
-                rec = JobRecord.model_validate_json(path.read_text())
-                if tenant is None or rec.tenant == tenant:
-                    out.append(rec)
-        return sorted(out, key=lambda r: (r.created_at, r.id), reverse=True)
+                yield JobRecord.model_validate_json(path.read_text())
+
+    def repair_job_index(self, job_id: str, keys: list[str]) -> None:
+        """Drop ``job_id`` from those of ``keys`` that no longer hold it: all of them if its
+        record is gone, a state's key it has left. Under the record's lock, so an entry a
+        writer has made for the record it is about to write stays."""
+        path = self.job_dir(job_id) / "job.json"
+        rec = None
+        if path.parent.is_dir():
+            with locked(path):
+                with contextlib.suppress(NotFound):
+                    rec = self._read(path, JobRecord, f"job {job_id!r}")
+                if rec is not None:
+                    keep = self.index.jobs_key(rec.tenant, state=rec.state)[0]
+                    stale = [k for k in keys if ":jobs:state:" in k and k != keep]
+                    self.index.forget(stale, job_id)
+                    return
+        self.index.forget(keys, job_id)
 
     # -- vehicles ------------------------------------------------------------------------
     def vehicle(self, tenant: str, vehicle_id: str) -> VehicleRecord:

@@ -107,8 +107,8 @@ class _Superseded(Exception):
 def run_calibration(job_id: str) -> dict[str, Any]:
     die_with_parent()
     settings = ServiceSettings()
-    storage = Storage(settings.data_dir)
     conn = jobqueue.connect(settings.redis_url_or_fail())
+    storage = Storage(settings.data_dir, conn)
     job = get_current_job()
 
     def begin(rec: JobRecord) -> None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from redis import Redis
+
 from service import queue as jobqueue
 from service.metrics import count_upload
 from service.records import DriveLogRecord, DriveLogState, LogProblem, utcnow
@@ -41,7 +43,17 @@ def _bag_options(bag: dict[str, Any] | None) -> BagOptions | None:
 def validate_drive_log(log_id: str, bag: dict[str, Any] | None = None) -> str:
     """Validate stored upload ``log_id``; the state it ended in (``gone`` if it was deleted)."""
     settings = ServiceSettings()
-    storage = Storage(settings.data_dir)
+    conn = jobqueue.connect(settings.redis_url_or_fail())
+    try:
+        return _validate(settings, conn, log_id, bag)
+    finally:
+        conn.close()
+
+
+def _validate(
+    settings: ServiceSettings, conn: Redis, log_id: str, bag: dict[str, Any] | None
+) -> str:
+    storage = Storage(settings.data_dir, conn)
     try:
         before = storage.drive_log(log_id).state
         if before is not DriveLogState.validating:
@@ -70,9 +82,5 @@ def validate_drive_log(log_id: str, bag: dict[str, Any] | None = None) -> str:
             return "gone"
         return DriveLogState.invalid.value
     if rec.state is DriveLogState.ready:
-        conn = jobqueue.connect(settings.redis_url_or_fail())
-        try:
-            count_upload(conn, rec.size_bytes)
-        finally:
-            conn.close()
+        count_upload(conn, rec.size_bytes)
     return rec.state.value

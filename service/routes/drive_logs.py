@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import time
 from typing import Literal
@@ -15,7 +16,7 @@ from service import queue as jobqueue
 from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.multipart import MultipartError, file_part, is_multipart
-from service.paging import query_page
+from service.paging import query_index_page
 from service.problems import Problem, invalid_request, problem
 from service.records import DriveLogRecord, DriveLogState, JobState, utcnow
 from service.schemas import DriveLogOut, DriveLogPage
@@ -266,12 +267,20 @@ def list_logs(
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogPage:
-    logs = [r for r in p.storage.drive_logs(who) if vehicle_id in (None, r.vehicle_id)]
-    chosen, nxt = query_page(logs, page_token, limit)
+    keys = p.storage.index.logs_key(who, vehicle_id)
+
+    def load(log_id: str) -> DriveLogRecord | None:
+        try:
+            return p.storage.drive_log(log_id, who)
+        except NotFound:
+            p.storage.repair_log_index(log_id, keys)
+            return None
+
+    found = query_index_page(p.storage.index, keys, page_token, limit, load)
     return DriveLogPage(
-        items=[DriveLogOut.model_validate(r.model_dump()) for r in chosen],
-        total=len(logs),
-        next_page_token=nxt,
+        items=[DriveLogOut.model_validate(r.model_dump()) for r in found.items],
+        total=found.total,
+        next_page_token=found.next_token,
     )
 
 
@@ -299,11 +308,11 @@ def delete_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
         p.storage.drive_log(log_id, who)
     except NotFound as exc:
         raise HTTPException(404, str(exc)) from exc
-    busy = [
-        j.id
-        for j in p.storage.jobs(who)
-        if j.drive_log_id == log_id and j.state in (JobState.queued, JobState.running)
-    ]
+    busy = []
+    for job_id in p.storage.index.ids(p.storage.index.jobs_key(who, drive_log_id=log_id)):
+        with contextlib.suppress(NotFound):
+            if p.storage.job(job_id, who).state in (JobState.queued, JobState.running):
+                busy.append(job_id)
     if busy:
         raise HTTPException(409, f"drive log {log_id} is in use by job(s) {', '.join(busy)}")
     p.storage.delete_drive_log(log_id)

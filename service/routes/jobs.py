@@ -13,9 +13,9 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError, LogNotReady
-from service.paging import query_page
+from service.paging import query_index_page
 from service.problems import Problem, invalid_request, problem
-from service.records import DriveLogState, JobState
+from service.records import DriveLogState, JobRecord, JobState
 from service.schemas import (
     AcceptIn,
     JobCreate,
@@ -102,16 +102,24 @@ def list_jobs(
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> JobPage:
-    recs = [p.jobs.reconcile(r) for r in p.storage.jobs(who)]
-    recs = [
-        r
-        for r in recs
-        if (state is None or r.state is state)
-        and vehicle_id in (None, r.vehicle_id)
-        and drive_log_id in (None, r.drive_log_id)
-    ]
-    chosen, nxt = query_page(recs, page_token, limit)
-    return JobPage(items=[p.jobs.present(r) for r in chosen], total=len(recs), next_page_token=nxt)
+    keys = p.storage.index.jobs_key(who, state, vehicle_id, drive_log_id)
+
+    def load(job_id: str) -> JobRecord | None:
+        try:
+            rec = p.jobs.reconcile(p.storage.job(job_id, who))
+        except NotFound:
+            rec = None
+        if rec is None or (state is not None and rec.state is not state):
+            p.storage.repair_job_index(job_id, keys)
+            return None
+        return rec
+
+    found = query_index_page(p.storage.index, keys, page_token, limit, load)
+    return JobPage(
+        items=[p.jobs.present(r) for r in found.items],
+        total=found.total,
+        next_page_token=found.next_token,
+    )
 
 
 @router.get("/{job_id}", response_model=JobOut, responses=_404, summary="A job's state")

@@ -33,7 +33,8 @@ def vehicle_calibrations(
         vehicle = p.storage.vehicle(who, vehicle_id)
     except NotFound as exc:
         raise HTTPException(404, str(exc)) from exc
-    jobs = [j.id for j in p.storage.jobs(who) if j.vehicle_id == vehicle_id]
+    ids = p.storage.index.ids(p.storage.index.jobs_key(who, vehicle_id=vehicle_id))
+    jobs = [i for i in ids if p.storage.has_job(i)]
     if vehicle.current is None and not vehicle.history and not jobs:
         raise HTTPException(404, f"vehicle {vehicle_id!r} not found")
     current_id = vehicle.current.job_id if vehicle.current else None

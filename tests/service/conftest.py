@@ -50,7 +50,7 @@ class Service:
 
     @property
     def storage(self) -> Storage:
-        return Storage(self.data_dir)
+        return Storage(self.data_dir, self.redis)
 
     def new_tenant(self, name: str) -> httpx.Client:
         """A client of a tenant made for one test: what it stores cannot show up in the
@@ -59,6 +59,13 @@ class Service:
         return httpx.Client(
             base_url=self.url, headers={"Authorization": f"Bearer {key}"}, timeout=60.0
         )
+
+
+@pytest.fixture
+def redis(redis_url: str) -> Iterator[Redis]:
+    """A connection to the session's Redis (a storage opened with it keeps its own index)."""
+    with Redis.from_url(redis_url) as conn:
+        yield conn
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,7 @@ def test_same_key_same_job_other_body_422(
     service: Service, drive_log: dict[str, Any], log_archive: Path
 ) -> None:
     body = {"drive_log_id": drive_log["id"], "preset": "paper", "config": TINY}
-    before = len(service.storage.jobs("acme"))
+    before = len([j for j in service.storage.scan_jobs() if j.tenant == "acme"])
     with service.client() as c:
         first = c.post("/v1/jobs", json=body, headers={"Idempotency-Key": "run-42"})
         again = c.post("/v1/jobs", json=body, headers={"Idempotency-Key": "run-42"})
@@ -48,7 +48,7 @@ def test_same_key_same_job_other_body_422(
 
         plain = c.post("/v1/jobs", json=body)
         assert plain.json()["id"] != first.json()["id"]
-        assert len(service.storage.jobs("acme")) == before + 2
+        assert len([j for j in service.storage.scan_jobs() if j.tenant == "acme"]) == before + 2
         for job_id in (first.json()["id"], plain.json()["id"]):
             assert wait_state(c, job_id, ("succeeded", "failed"))["state"] == "succeeded"
 
@@ -62,7 +62,7 @@ def test_an_upload_retried_with_its_key_is_stored_once(
     service: Service, log_archive: Path, tmp_path: Path
 ) -> None:
     body = log_archive.read_bytes()
-    logs_before = {r.id for r in service.storage.drive_logs("acme")}
+    logs_before = {r.id for r in service.storage.scan_drive_logs() if r.tenant == "acme"}
     with service.client() as c:
         first = _post_log(c, body, "upload-7")
         assert first.status_code == 202, first.text
@@ -82,7 +82,7 @@ def test_an_upload_retried_with_its_key_is_stored_once(
             theirs = _post_log(o, body, "upload-7")
             assert theirs.status_code == 202 and theirs.json()["id"] != first.json()["id"]
             wait_validated(o, theirs.json()["id"])
-    added = {r.id for r in service.storage.drive_logs("acme")} - logs_before
+    added = {r.id for r in service.storage.scan_drive_logs() if r.tenant == "acme"} - logs_before
     assert added == {first.json()["id"]}
     assert list((service.data_dir / "uploads").iterdir()) == []
 

@@ -64,7 +64,7 @@ def test_old_ended_jobs_are_deleted_unless_accepted_or_still_delivering(tmp_path
     gone = expire(storage, NOW, checkpoints_after_s=None, jobs_after_s=48 * HOUR)
     assert sorted(gone.jobs) == ["job_delivered", "job_plain"]
     assert gone.checkpoints == []  # None keeps every checkpoint
-    left = sorted(r.id for r in storage.jobs())
+    left = sorted(r.id for r in storage.scan_jobs())
     assert left == ["job_accepted", "job_delivering", "job_queued", "job_young"]
     assert not storage.job_dir("job_plain").exists()
     assert storage.checkpoint_dir("job_accepted").is_dir()
@@ -97,6 +97,6 @@ def test_the_reaper_applies_the_retention_on_its_own(tmp_path: Path, redis_url: 
         conn.close()
 
     asyncio.run(run_a_while())
-    assert sorted(r.id for r in storage.jobs()) == ["job_now", "job_two_hours"]
+    assert sorted(r.id for r in storage.scan_jobs()) == ["job_now", "job_two_hours"]
     assert not storage.checkpoint_dir("job_two_hours").exists()
     assert storage.checkpoint_dir("job_now").is_dir()

@@ -10,6 +10,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
+from redis import Redis
 
 from service.auth import AuthError, KeyRing, create_key, read_keys
 from service.records import (
@@ -34,13 +35,21 @@ def _job(job_id: str, tenant: str = "acme") -> JobRecord:
     )
 
 
-def test_jobs_are_scoped_to_their_tenant(tmp_path: Path) -> None:
-    st = Storage(tmp_path)
+def _job_ids(st: Storage, tenant: str) -> list[str]:
+    return st.index.ids(st.index.jobs_key(tenant))
+
+
+def _log_ids(st: Storage, tenant: str) -> list[str]:
+    return st.index.ids(st.index.logs_key(tenant))
+
+
+def test_jobs_are_scoped_to_their_tenant(tmp_path: Path, redis: Redis) -> None:
+    st = Storage(tmp_path, redis)
     st.create_job(_job("job_a"))
     assert st.job("job_a", "acme").id == "job_a"
     with pytest.raises(NotFound):
         st.job("job_a", "other")
-    assert [j.id for j in st.jobs("other")] == []
+    assert _job_ids(st, "other") == []
     with pytest.raises(FileExistsError):
         st.create_job(_job("job_a"))
 
@@ -185,8 +194,8 @@ def test_the_layout_is_made_on_start(tmp_path: Path) -> None:
     )
 
 
-def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path) -> None:
-    st = Storage(tmp_path / "data")
+def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path, redis: Redis) -> None:
+    st = Storage(tmp_path / "data", redis)
     _save(st, _log_record("log_a", minutes=0), _unpacked(tmp_path, "a"))
     _save(st, _log_record("log_b", minutes=5), _unpacked(tmp_path, "b"))
     _save(st, _log_record("log_c", tenant="beta"), _unpacked(tmp_path, "c"))
@@ -198,17 +207,19 @@ def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path) -> 
         st.drive_log("log_a", "beta")
     with pytest.raises(NotFound, match="drive log 'log_z' not found"):
         st.drive_log("log_z")
-    assert [r.id for r in st.drive_logs("acme")] == ["log_b", "log_a"]
-    assert [r.id for r in st.drive_logs("beta")] == ["log_c"]
+    assert _log_ids(st, "acme") == ["log_b", "log_a"]
+    assert _log_ids(st, "beta") == ["log_c"]
+    assert st.index.ids(st.index.logs_key("acme", "veh-1")) == ["log_b", "log_a"]
+    assert st.stored_bytes("acme") == 20
     with pytest.raises(FileExistsError):
         _save(st, _log_record("log_a"), _unpacked(tmp_path, "again"))
     assert not st.upload_dir("log_a").exists()  # validated: its upload is gone
 
 
 def test_a_validating_log_is_listed_and_an_invalid_one_keeps_only_its_record(
-    tmp_path: Path,
+    tmp_path: Path, redis: Redis
 ) -> None:
-    st = Storage(tmp_path / "data")
+    st = Storage(tmp_path / "data", redis)
     staging = tmp_path / "staging"
     staging.mkdir()
     (staging / "archive.tar").write_bytes(b"tar")
@@ -217,19 +228,20 @@ def test_a_validating_log_is_listed_and_an_invalid_one_keeps_only_its_record(
     )
     st.create_drive_log(waiting, staging)
     assert not staging.exists() and (st.upload_dir("log_v") / "archive.tar").is_file()
-    assert [(r.id, r.state) for r in st.drive_logs("acme")] == [("log_v", "validating")]
+    assert _log_ids(st, "acme") == ["log_v"] and st.stored_bytes("acme") == 10
 
     def refused(r: DriveLogRecord) -> None:
         r.state = DriveLogState.invalid
 
     assert st.finish_drive_log("log_v", refused, None).state == "invalid"
+    assert _log_ids(st, "acme") == ["log_v"] and st.stored_bytes("acme") == 0
     assert sorted(p.name for p in st.drive_log_dir("log_v").iterdir() if p.suffix != ".lock") == [
         "record.json"
     ]
 
 
-def test_a_log_deleted_while_it_validates_stays_deleted(tmp_path: Path) -> None:
-    st = Storage(tmp_path / "data")
+def test_a_log_deleted_while_it_validates_stays_deleted(tmp_path: Path, redis: Redis) -> None:
+    st = Storage(tmp_path / "data", redis)
     staging = tmp_path / "staging"
     staging.mkdir()
     st.create_drive_log(
@@ -239,10 +251,10 @@ def test_a_log_deleted_while_it_validates_stays_deleted(tmp_path: Path) -> None:
     with pytest.raises(NotFound):
         st.finish_drive_log("log_d", lambda r: None, _unpacked(tmp_path, "d"))
     assert not st.drive_log_dir("log_d").exists()
-    assert st.drive_logs("acme") == []
+    assert _log_ids(st, "acme") == [] and st.stored_bytes("acme") == 0
 
 
-def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> None:
+def test_an_unfinished_or_unreadable_drive_log_is_not_scanned(tmp_path: Path) -> None:
     st = Storage(tmp_path / "data")
     _save(st, _log_record("log_a"), _unpacked(tmp_path, "a"))
     (tmp_path / "data" / "drive-logs" / "log_half").mkdir()  # no record.json yet
@@ -250,21 +262,23 @@ def test_an_unfinished_or_unreadable_drive_log_is_not_listed(tmp_path: Path) -> 
     bad.mkdir()
     (bad / "record.json").write_text("{not json")
     (tmp_path / "data" / "drive-logs" / "log_odd" / "record.json").mkdir(parents=True)
-    assert [r.id for r in st.drive_logs("acme")] == ["log_a"]
+    assert [r.id for r in st.scan_drive_logs()] == ["log_a"]
 
 
-def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path) -> None:
-    st = Storage(tmp_path / "data")
+def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path, redis: Redis) -> None:
+    st = Storage(tmp_path / "data", redis)
     _save(st, _log_record("log_a"), _unpacked(tmp_path, "a"))
     _save(st, _log_record("log_b"), _unpacked(tmp_path, "b"))
     st.delete_drive_log("log_a")
     assert not st.drive_log_dir("log_a").exists()
-    assert [r.id for r in st.drive_logs("acme")] == ["log_b"]
+    assert _log_ids(st, "acme") == ["log_b"]
+    assert st.index.ids(st.index.logs_key("acme", "veh-1")) == ["log_b"]
+    assert st.stored_bytes("acme") == 10
     st.delete_drive_log("log_a")  # deleting twice is not an error
 
 
-def test_jobs_are_listed_newest_first_per_tenant(tmp_path: Path) -> None:
-    st = Storage(tmp_path)
+def test_jobs_are_listed_newest_first_per_tenant(tmp_path: Path, redis: Redis) -> None:
+    st = Storage(tmp_path, redis)
     base = datetime(2026, 1, 1, tzinfo=UTC)
     for i, (job_id, tenant) in enumerate([("job_a", "acme"), ("job_b", "beta"), ("job_c", "acme")]):
         rec = _job(job_id, tenant)
@@ -272,8 +286,9 @@ def test_jobs_are_listed_newest_first_per_tenant(tmp_path: Path) -> None:
         st.create_job(rec)
     (tmp_path / "jobs" / "job_bad").mkdir()
     (tmp_path / "jobs" / "job_bad" / "job.json").write_text("[]")
-    assert [j.id for j in st.jobs("acme")] == ["job_c", "job_a"]
-    assert [j.id for j in st.jobs()] == ["job_c", "job_b", "job_a"]
+    assert _job_ids(st, "acme") == ["job_c", "job_a"]
+    assert _job_ids(st, "beta") == ["job_b"]
+    assert sorted(j.id for j in st.scan_jobs() if j.tenant) == ["job_a", "job_b", "job_c"]
     with pytest.raises(NotFound, match="job 'job_z' not found"):
         st.job("job_z")
     with pytest.raises(NotFound, match="job 'job_b' not found"):
@@ -307,7 +322,7 @@ def test_a_refused_delete_keeps_the_job_and_an_allowed_one_takes_its_folder(tmp_
     assert seen == ["job_a"] and st.job("job_a").id == "job_a"
     st.delete_job("job_a", lambda rec: None)
     assert not st.job_dir("job_a").exists()
-    assert st.jobs() == []
+    assert list(st.scan_jobs()) == []
     with pytest.raises(NotFound, match=r"^job 'job_a' not found$"):
         st.delete_job("job_a", lambda rec: None)
 
@@ -419,14 +434,13 @@ def test_a_vehicle_id_with_a_leading_dot_is_written_escaped(tmp_path: Path) -> N
     assert st.vehicle_path("acme", "a.b") == folder / "a.b.json"
 
 
-def test_a_job_record_that_cannot_be_read_is_not_listed(tmp_path: Path) -> None:
+def test_a_job_record_that_cannot_be_read_is_not_scanned(tmp_path: Path) -> None:
     st = Storage(tmp_path)
     st.create_job(_job("job_a"))
     (tmp_path / "jobs" / "job_dir" / "job.json").mkdir(parents=True)  # a folder, not a file
     (tmp_path / "jobs" / "job_bad").mkdir()
     (tmp_path / "jobs" / "job_bad" / "job.json").write_text("{not json")
-    assert [j.id for j in st.jobs()] == ["job_a"]
-    assert [j.id for j in st.jobs("acme")] == ["job_a"]
+    assert [j.id for j in st.scan_jobs()] == ["job_a"]
 
 
 def test_an_atomic_write_makes_its_folders_and_stages_beside_its_target(
