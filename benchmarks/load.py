@@ -1,12 +1,13 @@
 """Load on one machine: pollers and uploads together, then one 2 GB upload's memory.
 
-    .venv/bin/python benchmarks/load.py [--pollers 50] [--rate-hz 0] [--uploaders 4]
+    .venv/bin/python benchmarks/load.py [--pollers 50] [--rate-hz 0] [--burst] [--uploaders 4]
                                         [--seconds 60] [--big-gb 2] [--no-big]
 
 Starts a private redis-server and ``soac serve --workers 0`` in a temporary directory, then
 
 1. for ``--seconds``: ``--pollers`` clients poll ``GET /v1/jobs/{id}`` (each at most
-   ``--rate-hz`` times a second; 0: back to back) and ``--uploaders``
+   ``--rate-hz`` times a second, out of step with each other unless ``--burst``; 0: back
+   to back) and ``--uploaders``
    clients post a small valid drive log (and delete it) in a loop; prints per kind the
    request count, errors (non-2xx or transport failures), median and 99th percentile;
 2. streams one ``--big-gb`` archive (the small log plus an unnamed padding member, which the
@@ -29,12 +30,18 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
+import aiohttp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.private_service import Served, percentile, serve, small_archive, upload_ready
 from tests.service.hostile import Filler
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_bytes(pid: int) -> int:
@@ -52,6 +59,7 @@ async def mixed_load(
     uploaders: int,
     seconds: float,
     rate_hz: float = 0.0,
+    burst: bool = False,
 ) -> dict[str, dict[str, float]]:
     stats: dict[str, list[float]] = {"poll": [], "upload": []}
     errors = {"poll": 0, "upload": 0}
@@ -61,21 +69,31 @@ async def mixed_load(
         errors[kind] += 1
         kinds[kind][what] = kinds[kind].get(what, 0) + 1
 
-    async with srv.async_client(pollers + uploaders + 4, 120.0) as c:
+    # aiohttp, not httpx: httpx's pool spends milliseconds of CPU per request once dozens of
+    # requests are in flight, so on a shared machine it measured its own queueing.
+    connector = aiohttp.TCPConnector(limit=pollers + uploaders + 4)
+    timeout = aiohttp.ClientTimeout(total=120.0)
+    async with aiohttp.ClientSession(
+        srv.url, headers=srv.auth, connector=connector, timeout=timeout
+    ) as c:
         stop = time.monotonic() + seconds
 
-        async def poller() -> None:
+        async def poller(phase: float) -> None:
             period = 1.0 / rate_hz if rate_hz > 0 else 0.0
-            next_at = time.monotonic()
+            # Independent clients poll out of step: each starts at its own phase of the period.
+            next_at = time.monotonic() + phase * period
+            if period and not burst:
+                await asyncio.sleep(phase * period)
             while time.monotonic() < stop:
                 if period:
                     next_at += period
                 t0 = time.perf_counter()
                 try:
-                    r = await c.get(f"/v1/jobs/{job_id}")
-                    if r.status_code != 200:
-                        failed("poll", f"HTTP {r.status_code}")
-                except httpx.HTTPError as exc:
+                    async with c.get(f"/v1/jobs/{job_id}") as r:
+                        await r.read()
+                        if r.status != 200:
+                            failed("poll", f"HTTP {r.status}")
+                except (aiohttp.ClientError, TimeoutError) as exc:
                     failed("poll", type(exc).__name__)
                 stats["poll"].append(time.perf_counter() - t0)
                 if period:
@@ -85,17 +103,21 @@ async def mixed_load(
             while time.monotonic() < stop:
                 t0 = time.perf_counter()
                 try:
-                    r = await c.post("/v1/drive-logs", content=archive,
-                                     headers={"Content-Type": "application/gzip"})  # fmt: skip
-                    if r.status_code == 202:
-                        await c.delete(f"/v1/drive-logs/{r.json()['id']}")
+                    gz = {"Content-Type": "application/gzip"}
+                    async with c.post("/v1/drive-logs", data=archive, headers=gz) as r:
+                        body = await r.json(content_type=None)
+                        status = r.status
+                    if status == 202:
+                        async with c.delete(f"/v1/drive-logs/{body['id']}") as d:
+                            await d.read()
                     else:
-                        failed("upload", f"HTTP {r.status_code}")
-                except httpx.HTTPError as exc:
+                        failed("upload", f"HTTP {status}")
+                except (aiohttp.ClientError, TimeoutError) as exc:
                     failed("upload", type(exc).__name__)
                 stats["upload"].append(time.perf_counter() - t0)
 
-        await asyncio.gather(*(poller() for _ in range(pollers)),
+        phases = [0.0 if burst else i / pollers for i in range(pollers)]
+        await asyncio.gather(*(poller(phase) for phase in phases),
                              *(uploader() for _ in range(uploaders)))  # fmt: skip
     out = {}
     for kind, lat in stats.items():
@@ -132,6 +154,11 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pollers", type=int, default=50)
     ap.add_argument("--rate-hz", type=float, default=0.0, help="polls per second per poller")
+    ap.add_argument(
+        "--burst",
+        action="store_true",
+        help="every poller polls at the same instant (default: spread over the period)",
+    )
     ap.add_argument("--uploaders", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--big-gb", type=float, default=2.0)
@@ -144,8 +171,10 @@ def main() -> int:
             log = upload_ready(c, archive)
             # No worker runs, so the job stays queued: polls read a live, queued job.
             job = c.post("/v1/jobs", json={"drive_log_id": log["id"]}).json()
-            load = (args.pollers, args.uploaders, args.seconds, args.rate_hz)
+            load = (args.pollers, args.uploaders, args.seconds, args.rate_hz, args.burst)
+            api0, client0 = cpu_s(srv.proc.pid), time.process_time()
             res = asyncio.run(mixed_load(srv, job["id"], archive, *load))
+            api, client = cpu_s(srv.proc.pid) - api0, time.process_time() - client0
             for kind, r in res.items():
                 print(
                     f"{kind}: {r['requests']} requests in {args.seconds:.0f} s "
@@ -154,6 +183,12 @@ def main() -> int:
                     f"median {r['median_ms']:.1f} ms, "
                     f"p99 {r['p99_ms']:.1f} ms"
                 )
+            done_requests = sum(r["requests"] for r in res.values())
+            print(
+                f"CPU: API process {api:.1f} s ({api / max(done_requests, 1) * 1e3:.2f} ms a "
+                f"request), the clients {client:.1f} s, over {args.seconds:.0f} s on "
+                f"{os.cpu_count()} cores"
+            )
             if args.no_big:
                 return 0
             size = int(args.big_gb * (1 << 30))

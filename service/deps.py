@@ -35,11 +35,13 @@ class Parts:
     jobs: Jobs
 
 
-def parts(request: Request) -> Parts:
+# Both are async: they never block (a stat of the key file at most), and a sync dependency
+# would cost every request a hop through the thread pool each.
+async def parts(request: Request) -> Parts:
     return request.app.state.parts
 
 
-def tenant(
+async def tenant(
     creds: HTTPAuthorizationCredentials | None = Depends(_bearer),
     p: Parts = Depends(parts),
 ) -> str:

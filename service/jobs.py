@@ -8,8 +8,10 @@ import secrets
 import time
 from dataclasses import dataclass
 
+from fastapi.concurrency import run_in_threadpool
 from redis import Redis
-from rq.job import Job, JobStatus
+from redis import asyncio as aredis
+from rq.job import JobStatus
 
 from service import endings, fleet, tenant_limits, webhooks
 from service import queue as jobqueue
@@ -62,6 +64,10 @@ class Jobs:
     settings: ServiceSettings
     storage: Storage
     conn: Redis
+
+    @property
+    def _queue(self) -> str:
+        return self.settings.queue_name
 
     # -- create --------------------------------------------------------------------------
     def _normalise(self, tenant: str, body: JobCreate) -> tuple[JobRequestRecord, DriveLogRecord]:
@@ -177,36 +183,42 @@ class Jobs:
                 time.sleep(0.05)
 
     # -- read ----------------------------------------------------------------------------
-    def reconcile(self, rec: JobRecord, job: Job | None = None) -> JobRecord:
+    def reconcile(self, rec: JobRecord) -> JobRecord:
         """Catch up a record whose worker died without writing it (killed horse, lost
-        machine): RQ knows the job failed, or that it is waiting for a retry.
-
-        ``job`` is the RQ job when the caller fetched it already (one Redis read per poll).
-        """
+        machine): RQ knows the job failed."""
         if rec.state.terminal:
             return rec
-        if job is None:
+        if jobqueue.live(self.conn, self._queue, rec.id).status == JobStatus.FAILED:
             job = jobqueue.fetch(self.conn, rec.id)
-        status = jobqueue.rq_status(job, refresh=False)
-        if status == JobStatus.FAILED:
             reason = endings.rq_failure(job) or "the worker stopped without finishing the job"
             rec = endings.fail_lost(self.conn, self.storage, rec.id, reason) or rec
         return rec
 
     def present(self, rec: JobRecord, base: str = "") -> JobOut:
-        job = None if rec.state.terminal else jobqueue.fetch(self.conn, rec.id)
-        rec = self.reconcile(rec, job)
+        """The API's view of a job: its record, and while it has not ended what RQ knows."""
+        live = None if rec.state.terminal else jobqueue.live(self.conn, self._queue, rec.id)
+        if live is not None and live.status == JobStatus.FAILED:
+            rec = self.reconcile(rec)
+        return self.view(rec, live, base)
+
+    async def apresent(self, rec: JobRecord, aconn: aredis.Redis) -> JobOut:
+        """:meth:`present` on the event loop (a poll then needs no thread)."""
+        live = None if rec.state.terminal else await jobqueue.alive(aconn, self._queue, rec.id)
+        if live is not None and live.status == JobStatus.FAILED:
+            rec = await run_in_threadpool(self.reconcile, rec)
+        return self.view(rec, live)
+
+    def view(self, rec: JobRecord, live: jobqueue.Live | None, base: str = "") -> JobOut:
+        """The view of ``rec`` given what RQ said of it (``None``: not asked, it ended)."""
         progress = rec.progress
         position = None
         state = rec.state
-        if not state.terminal:
-            meta_progress = (job.meta if job else {}).get("progress")
-            if meta_progress:
-                progress = Progress.model_validate(meta_progress)
-            status = jobqueue.rq_status(job, refresh=False)
-            if status in (JobStatus.QUEUED, JobStatus.SCHEDULED, JobStatus.DEFERRED):
+        if not state.terminal and live is not None:
+            if live.progress:
+                progress = Progress.model_validate(live.progress)
+            if live.status in (JobStatus.QUEUED, JobStatus.SCHEDULED, JobStatus.DEFERRED):
                 state = JobState.queued
-                position = jobqueue.queue_position(self.conn, self.settings.queue_name, rec.id)
+                position = live.position
         succeeded = state is JobState.succeeded
         return JobOut(
             id=rec.id,

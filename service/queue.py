@@ -7,6 +7,7 @@ stream of progress and state events (what ``GET /v1/jobs/{id}/events`` relays).
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
@@ -138,9 +139,49 @@ def rq_status(job: Job | None, refresh: bool = True) -> JobStatus | None:
         return None
 
 
-def queue_position(conn: Redis, name: str, job_id: str) -> int | None:
-    pos = queue(conn, name).get_job_position(job_id)
-    return None if pos is None else int(pos)
+@dataclass(frozen=True)
+class Live:
+    """What RQ knows of a job that has not ended, read in one round trip."""
+
+    status: JobStatus | None
+    """``None`` where RQ has no such job (gone, or never enqueued)."""
+    progress: dict[str, Any] | None
+    """The worker's last progress report (the job's meta), if any."""
+    position: int | None
+    """Its place in the queue, ``None`` when not queued."""
+
+
+def _live_commands(pipe: Any, queue_name: str, job_id: str) -> None:
+    pipe.hmget(Job.key_for(job_id), "status", "meta")
+    pipe.lpos(Queue.redis_queue_namespace_prefix + queue_name, job_id)
+
+
+def _live_of(replies: list[Any]) -> Live:
+    (status, meta), position = replies
+    try:
+        progress = json.loads(meta).get("progress") if meta else None
+    except (ValueError, AttributeError):
+        progress = None  # a meta this service did not write
+    try:
+        state = JobStatus(status.decode() if isinstance(status, bytes) else status)
+    except ValueError:
+        state = None
+    return Live(state, progress, None if position is None else int(position))
+
+
+def live(conn: Redis, queue_name: str, job_id: str) -> Live:
+    """A job's RQ status, progress and queue position: two reads in one round trip, where
+    ``Job.fetch`` reads and decodes the whole job."""
+    pipe = conn.pipeline(transaction=False)
+    _live_commands(pipe, queue_name, job_id)
+    return _live_of(pipe.execute())
+
+
+async def alive(aconn: aredis.Redis, queue_name: str, job_id: str) -> Live:
+    """:func:`live` on the event loop."""
+    pipe = aconn.pipeline(transaction=False)
+    _live_commands(pipe, queue_name, job_id)
+    return _live_of(await pipe.execute())
 
 
 def request_cancel(conn: Redis, job_id: str, ttl_s: int) -> None:

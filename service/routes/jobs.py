@@ -123,8 +123,11 @@ def list_jobs(
 
 
 @router.get("/{job_id}", response_model=JobOut, responses=_404, summary="A job's state")
-def get_job(job_id: str, who: str = Depends(tenant), p: Parts = Depends(parts)) -> JobOut:
-    return p.jobs.present(_job(p, who, job_id))
+async def get_job(
+    job_id: str, request: Request, who: str = Depends(tenant), p: Parts = Depends(parts)
+) -> JobOut:
+    # The route clients poll: on the event loop, one record read and one Redis round trip.
+    return await p.jobs.apresent(_job(p, who, job_id), request.app.state.aconn)
 
 
 @router.post(
