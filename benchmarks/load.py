@@ -69,13 +69,7 @@ async def mixed_load(
         errors[kind] += 1
         kinds[kind][what] = kinds[kind].get(what, 0) + 1
 
-    # aiohttp, not httpx: httpx's pool spends milliseconds of CPU per request once dozens of
-    # requests are in flight, so on a shared machine it measured its own queueing.
-    connector = aiohttp.TCPConnector(limit=pollers + uploaders + 4)
-    timeout = aiohttp.ClientTimeout(total=120.0)
-    async with aiohttp.ClientSession(
-        srv.url, headers=srv.auth, connector=connector, timeout=timeout
-    ) as c:
+    async with srv.async_client(pollers + uploaders + 4, 120.0) as c:
         stop = time.monotonic() + seconds
 
         async def poller(phase: float) -> None:

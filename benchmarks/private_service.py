@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import aiohttp
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -34,11 +35,15 @@ class Served:
     def client(self, timeout_s: float = 60.0) -> httpx.Client:
         return httpx.Client(base_url=self.url, headers=self.auth, timeout=timeout_s)
 
-    def async_client(self, connections: int, timeout_s: float) -> httpx.AsyncClient:
-        """One pooled client for many concurrent coroutines, a connection each."""
-        limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
-        return httpx.AsyncClient(
-            base_url=self.url, headers=self.auth, limits=limits, timeout=timeout_s
+    def async_client(self, connections: int, timeout_s: float) -> aiohttp.ClientSession:
+        """One pooled client for many concurrent coroutines, a connection each. aiohttp, not
+        httpx: httpx's pool spends milliseconds of CPU per request once dozens are in
+        flight, so on a shared machine a benchmark measured its own client's queueing."""
+        return aiohttp.ClientSession(
+            self.url,
+            headers=self.auth,
+            connector=aiohttp.TCPConnector(limit=connections),
+            timeout=aiohttp.ClientTimeout(total=timeout_s),
         )
 
     @property

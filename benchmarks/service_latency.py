@@ -48,7 +48,8 @@ async def poll(srv: Served, job_id: str, n: int, seconds: float) -> list[float]:
         async def one() -> None:
             while time.monotonic() < stop:
                 t0 = time.perf_counter()
-                r = await c.get(f"/v1/jobs/{job_id}")
+                async with c.get(f"/v1/jobs/{job_id}") as r:
+                    await r.read()
                 lat.append(time.perf_counter() - t0)
                 r.raise_for_status()
 
@@ -94,11 +95,14 @@ def main() -> int:
             )
             lat = asyncio.run(poll(srv, job["id"], args.pollers, args.seconds))
             report(lat, args, "a finished job, idle worker")
-            long = {**TINY, "epochs": 10_000, "steps_per_epoch": 5}
-            job = c.post(
+            # Long enough to outlast the polling, within the service's bounds on a request.
+            long = {**TINY, "epochs": 80, "steps_per_epoch": 25}
+            resp = c.post(
                 "/v1/jobs", json={"drive_log_id": log["id"], "preset": "paper",
                                   "config": long},
-            ).json()  # fmt: skip
+            )  # fmt: skip
+            resp.raise_for_status()
+            job = resp.json()
             wait_state(c, job["id"], {"running"})
             lat = asyncio.run(poll(srv, job["id"], args.pollers, args.seconds))
             c.post(f"/v1/jobs/{job['id']}:cancel")
