@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import shutil
 import stat
 import subprocess
 import sys
@@ -200,6 +201,24 @@ def test_an_archive_of_the_folder_itself_unpacks(tiny_log: Path, tmp_path: Path)
             if path.is_file():
                 zf.write(path, "./" + path.relative_to(tiny_log).as_posix())
     assert unpack_archive(zipped, tmp_path / "out-zip") == tmp_path / "out-zip"
+
+
+@pytest.mark.skipif(shutil.which("zip") is None, reason="Info-ZIP's zip is not installed")
+def test_a_folder_zipped_by_info_zip_with_its_directory_entries_unpacks(
+    tiny_log: Path, tmp_path: Path
+) -> None:
+    """``cd LOGDIR && zip -r log.zip .``, as Info-ZIP (and most zip tools) writes it: an
+    entry per folder (``sensors/``) beside the files."""
+    archive = tmp_path / "log.zip"
+    subprocess.run(["zip", "-qr", str(archive), "."], cwd=tiny_log, check=True)
+    with zipfile.ZipFile(archive) as zf:
+        assert any(n.endswith("/") for n in zf.namelist())
+    root = unpack_archive(archive, tmp_path / "out")
+    assert read_log(root).frames == read_log(tiny_log).frames
+    # And zipped from outside, the log's folder as the archive's one top-level folder.
+    outer = tmp_path / "outer.zip"
+    subprocess.run(["zip", "-qr", str(outer), tiny_log.name], cwd=tiny_log.parent, check=True)
+    assert read_log(unpack_archive(outer, tmp_path / "out-outer")).frames
 
 
 def test_a_file_member_without_a_path_is_still_refused(tmp_path: Path) -> None:

@@ -156,15 +156,27 @@ def test_a_gzip_body_is_named_a_tar_gz_whatever_its_content_type() -> None:
     assert _suffix("application/x-tar", b"manifest.json\x00") == ".tar"
 
 
-def test_a_folder_packed_with_tar_dot_uploads(
-    service: Service, log_archive: Path, tmp_path: Path
+@pytest.mark.parametrize(
+    "packer",
+    [
+        ("tar", "-czf", "{archive}", "."),  # writes a "./" entry
+        ("zip", "-qr", "{archive}", "."),  # Info-ZIP: an entry per folder ("sensors/")
+    ],
+    ids=["tar-czf-C-dot", "zip-r-dot"],
+)
+def test_a_folder_packed_the_usual_way_uploads(
+    service: Service, log_archive: Path, tmp_path: Path, packer: tuple[str, ...]
 ) -> None:
-    """The usual ``tar -czf log.tar.gz -C LOGDIR .`` is accepted (it writes a ``./`` entry)."""
+    """``tar -czf log.tar.gz -C LOGDIR .`` and ``cd LOGDIR && zip -r log.zip .`` are
+    accepted as the tools write them."""
+    import shutil
     import subprocess
 
+    if shutil.which(packer[0]) is None:
+        pytest.skip(f"{packer[0]} is not installed")
     root = unpack_archive(log_archive, tmp_path / "log")
-    archive = tmp_path / "dot.tar.gz"
-    subprocess.run(["tar", "-czf", str(archive), "-C", str(root), "."], check=True)
+    archive = tmp_path / ("dot.tar.gz" if packer[0] == "tar" else "dot.zip")
+    subprocess.run([a.format(archive=archive) for a in packer], cwd=root, check=True)
     with service.client() as c:
         log = post_log(c, archive.read_bytes())
     assert log["state"] == "ready", log
