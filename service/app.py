@@ -39,7 +39,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         conn = jobqueue.connect(url)
         storage = Storage(settings.data_dir, conn)
-        await asyncio.to_thread(storage.index.ensure_built, storage)
+        # Reading the index rebuilds it where Redis lost it: once here, not in a first request.
+        await asyncio.to_thread(lambda: storage.index)
         app.state.parts = Parts(
             settings=settings,
             storage=storage,

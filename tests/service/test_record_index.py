@@ -75,7 +75,9 @@ def test_an_entry_a_crash_left_is_skipped_then_repaired(tmp_path: Path, redis: R
     st.repair_job_index("j2", st.index.jobs_key("acme"))
     st.repair_job_index("j2", queued)
     assert _ids(st, state=JobState.queued) == [] and _ids(st) == ["j1"]
-    assert _ids(st, state=JobState.running) == ["j1"]  # the state it is in stays
+    # A repair asked of the key of the state the job is in, and of its vehicle's, keeps both.
+    st.repair_job_index("j1", st.index.jobs_key("acme", JobState.running, "veh-1"))
+    assert _ids(st, state=JobState.running) == ["j1"] and "j1" in _ids(st, vehicle_id="veh-1")
 
 
 def test_a_repair_waits_for_a_record_being_written(tmp_path: Path, redis: Redis) -> None:
