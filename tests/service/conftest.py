@@ -68,6 +68,15 @@ def redis(redis_url: str) -> Iterator[Redis]:
         yield conn
 
 
+def indexed(root: Path, redis: Redis) -> Storage:
+    """Storage whose record index is built before anything is written, as the API's start
+    builds it: every entry after that is the storage hooks' own. (A storage read first after
+    its writes would rebuild the index from the files and hide a broken hook.)"""
+    storage = Storage(root, redis)
+    assert storage.index.ids(storage.index.jobs_key("any")) == []
+    return storage
+
+
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[Service]:
     data_dir = tmp_path_factory.mktemp("service-data")

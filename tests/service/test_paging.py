@@ -12,7 +12,7 @@ from redis import Redis
 from service.paging import BadPageToken, Page, index_page, position_of, token_of
 from service.records import JobRecord, JobRequestRecord
 from service.storage import NotFound, Storage
-from tests.service.conftest import TINY, Service, upload
+from tests.service.conftest import TINY, Service, indexed, upload
 
 T0 = datetime(2026, 12, 23, tzinfo=UTC)
 
@@ -30,7 +30,7 @@ def _job(job_id: str, created_at: datetime, tenant: str = "acme") -> JobRecord:
 
 def _stored(tmp_path: Path, redis: Redis, n: int) -> tuple[Storage, list[JobRecord]]:
     """``n`` jobs, two to a time, so that the id breaks ties; newest first."""
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     made = [_job(f"i{k:02d}", T0 + timedelta(seconds=k // 2)) for k in range(n)]
     for rec in made:
         st.create_job(rec)

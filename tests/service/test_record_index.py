@@ -11,8 +11,9 @@ from pathlib import Path
 from redis import Redis
 
 from service.record_index import RecordIndex
-from service.records import JobRecord, JobRequestRecord, JobState
+from service.records import DriveLogRecord, DriveLogState, JobRecord, JobRequestRecord, JobState
 from service.storage import Storage, locked
+from tests.service.conftest import indexed
 
 T0 = datetime(2026, 12, 23, tzinfo=UTC)
 
@@ -37,7 +38,7 @@ def _set_state(st: Storage, job_id: str, state: JobState) -> None:
 
 
 def test_lists_follow_every_write(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     st.create_job(_job("j1", 1))
     st.create_job(_job("j2", 2, vehicle="veh-2"))
     st.create_job(_job("j3", 3, log="log_2"))
@@ -61,7 +62,7 @@ def test_lists_follow_every_write(tmp_path: Path, redis: Redis) -> None:
 
 
 def test_an_entry_a_crash_left_is_skipped_then_repaired(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     st.create_job(_job("j1", 1))
     st.create_job(_job("j2", 2))
     # A writer that died between writing j1 as running and dropping its queued entry, and
@@ -80,8 +81,32 @@ def test_an_entry_a_crash_left_is_skipped_then_repaired(tmp_path: Path, redis: R
     assert _ids(st, state=JobState.running) == ["j1"] and "j1" in _ids(st, vehicle_id="veh-1")
 
 
+def test_a_log_entry_without_its_record_is_dropped(tmp_path: Path, redis: Redis) -> None:
+    st = indexed(tmp_path, redis)
+
+    def log(log_id: str, minutes: int) -> DriveLogRecord:
+        created = T0 + timedelta(minutes=minutes)
+        return DriveLogRecord(
+            id=log_id, tenant="acme", state=DriveLogState.validating, size_bytes=10,
+            created_at=created,
+        )  # fmt: skip
+
+    for i in (1, 2):
+        staging = tmp_path / f"upload-{i}"
+        staging.mkdir()
+        st.create_drive_log(log(f"l{i}", i), staging)
+    (st.drive_log_dir("l1") / "record.json").unlink()  # its folder is still there
+    st.index.log_added(log("l3", 3))  # an entry whose log never got a folder
+    keys = st.index.logs_key("acme")
+    assert st.index.ids(keys) == ["l3", "l2", "l1"]
+    for log_id in ("l1", "l2", "l3"):
+        st.repair_log_index(log_id, keys)
+    assert st.index.ids(keys) == ["l2"]
+    assert st.has_job("j1") is False
+
+
 def test_a_repair_waits_for_a_record_being_written(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     rec = _job("j1", 1)
     path = st.job_dir("j1") / "job.json"
     entered = threading.Event()
@@ -101,7 +126,7 @@ def test_a_repair_waits_for_a_record_being_written(tmp_path: Path, redis: Redis)
         assert not repaired.is_set()  # the repair waits on the record's lock
         path.write_text(rec.model_dump_json())
     helper.join(10)
-    assert repaired.is_set() and _ids(st) == ["j1"]
+    assert repaired.is_set() and _ids(st) == ["j1"] and st.has_job("j1")
 
 
 def test_a_lost_index_is_rebuilt_from_the_files(tmp_path: Path, redis: Redis) -> None:
@@ -122,7 +147,7 @@ def test_a_lost_index_is_rebuilt_from_the_files(tmp_path: Path, redis: Redis) ->
 def test_a_rebuild_is_done_by_one_reader_while_the_others_wait(
     tmp_path: Path, redis: Redis
 ) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     st.create_job(_job("j1", 1))
     index = RecordIndex(redis, st.index.prefix)
     redis.delete(f"{index.prefix}:built")

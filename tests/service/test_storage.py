@@ -23,6 +23,7 @@ from service.records import (
     TenantRecord,
 )
 from service.storage import NotFound, Storage, locked, write_bytes_atomic, write_json_atomic
+from tests.service.conftest import indexed
 
 
 def _job(job_id: str, tenant: str = "acme") -> JobRecord:
@@ -44,7 +45,7 @@ def _log_ids(st: Storage, tenant: str) -> list[str]:
 
 
 def test_jobs_are_scoped_to_their_tenant(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     st.create_job(_job("job_a"))
     assert st.job("job_a", "acme").id == "job_a"
     with pytest.raises(NotFound):
@@ -195,7 +196,7 @@ def test_the_layout_is_made_on_start(tmp_path: Path) -> None:
 
 
 def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path / "data", redis)
+    st = indexed(tmp_path / "data", redis)
     _save(st, _log_record("log_a", minutes=0), _unpacked(tmp_path, "a"))
     _save(st, _log_record("log_b", minutes=5), _unpacked(tmp_path, "b"))
     _save(st, _log_record("log_c", tenant="beta"), _unpacked(tmp_path, "c"))
@@ -219,7 +220,7 @@ def test_a_saved_drive_log_is_its_tenants_alone_newest_first(tmp_path: Path, red
 def test_a_validating_log_is_listed_and_an_invalid_one_keeps_only_its_record(
     tmp_path: Path, redis: Redis
 ) -> None:
-    st = Storage(tmp_path / "data", redis)
+    st = indexed(tmp_path / "data", redis)
     staging = tmp_path / "staging"
     staging.mkdir()
     (staging / "archive.tar").write_bytes(b"tar")
@@ -241,7 +242,7 @@ def test_a_validating_log_is_listed_and_an_invalid_one_keeps_only_its_record(
 
 
 def test_a_log_deleted_while_it_validates_stays_deleted(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path / "data", redis)
+    st = indexed(tmp_path / "data", redis)
     staging = tmp_path / "staging"
     staging.mkdir()
     st.create_drive_log(
@@ -266,7 +267,7 @@ def test_an_unfinished_or_unreadable_drive_log_is_not_scanned(tmp_path: Path) ->
 
 
 def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path / "data", redis)
+    st = indexed(tmp_path / "data", redis)
     _save(st, _log_record("log_a"), _unpacked(tmp_path, "a"))
     _save(st, _log_record("log_b"), _unpacked(tmp_path, "b"))
     st.delete_drive_log("log_a")
@@ -278,7 +279,7 @@ def test_a_deleted_drive_log_is_gone_with_its_files(tmp_path: Path, redis: Redis
 
 
 def test_jobs_are_listed_newest_first_per_tenant(tmp_path: Path, redis: Redis) -> None:
-    st = Storage(tmp_path, redis)
+    st = indexed(tmp_path, redis)
     base = datetime(2026, 1, 1, tzinfo=UTC)
     for i, (job_id, tenant) in enumerate([("job_a", "acme"), ("job_b", "beta"), ("job_c", "acme")]):
         rec = _job(job_id, tenant)
