@@ -335,6 +335,7 @@ class Storage:
         """Drop ``job_id`` from those of ``keys`` that no longer hold it: all of them if its
         record is gone, a state's key it has left. Under the record's lock, so an entry a
         writer has made for the record it is about to write stays."""
+        index = self.index
         path = self.job_dir(job_id) / "job.json"
         rec = None
         if path.parent.is_dir():
@@ -342,11 +343,10 @@ class Storage:
                 with contextlib.suppress(NotFound):
                     rec = self._read(path, JobRecord, f"job {job_id!r}")
                 if rec is not None:
-                    keep = self.index.jobs_key(rec.tenant, state=rec.state)[0]
-                    stale = [k for k in keys if ":jobs:state:" in k and k != keep]
-                    self.index.forget(stale, job_id)
+                    keep = index.jobs_key(rec.tenant, state=rec.state)[0]
+                    index.forget([k for k in keys if ":jobs:state:" in k and k != keep], job_id)
                     return
-        self.index.forget(keys, job_id)
+        index.forget(keys, job_id)
 
     # -- vehicles ------------------------------------------------------------------------
     def vehicle(self, tenant: str, vehicle_id: str) -> VehicleRecord:

@@ -267,7 +267,8 @@ def list_logs(
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> DriveLogPage:
-    keys = p.storage.index.logs_key(who, vehicle_id)
+    index = p.storage.index
+    keys = index.logs_key(who, vehicle_id)
 
     def load(log_id: str) -> DriveLogRecord | None:
         try:
@@ -276,7 +277,7 @@ def list_logs(
             p.storage.repair_log_index(log_id, keys)
             return None
 
-    found = query_index_page(p.storage.index, keys, page_token, limit, load)
+    found = query_index_page(index, keys, page_token, limit, load)
     return DriveLogPage(
         items=[DriveLogOut.model_validate(r.model_dump()) for r in found.items],
         total=found.total,
@@ -309,7 +310,8 @@ def delete_log(log_id: str, who: str = Depends(tenant), p: Parts = Depends(parts
     except NotFound as exc:
         raise HTTPException(404, str(exc)) from exc
     busy = []
-    for job_id in p.storage.index.ids(p.storage.index.jobs_key(who, drive_log_id=log_id)):
+    index = p.storage.index
+    for job_id in index.ids(index.jobs_key(who, drive_log_id=log_id)):
         with contextlib.suppress(NotFound):
             if p.storage.job(job_id, who).state in (JobState.queued, JobState.running):
                 busy.append(job_id)

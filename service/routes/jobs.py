@@ -102,7 +102,8 @@ def list_jobs(
     who: str = Depends(tenant),
     p: Parts = Depends(parts),
 ) -> JobPage:
-    keys = p.storage.index.jobs_key(who, state, vehicle_id, drive_log_id)
+    index = p.storage.index
+    keys = index.jobs_key(who, state, vehicle_id, drive_log_id)
 
     def load(job_id: str) -> JobRecord | None:
         try:
@@ -114,7 +115,7 @@ def list_jobs(
             return None
         return rec
 
-    found = query_index_page(p.storage.index, keys, page_token, limit, load)
+    found = query_index_page(index, keys, page_token, limit, load)
     return JobPage(
         items=[p.jobs.present(r) for r in found.items],
         total=found.total,

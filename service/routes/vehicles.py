@@ -33,7 +33,8 @@ def vehicle_calibrations(
         vehicle = p.storage.vehicle(who, vehicle_id)
     except NotFound as exc:
         raise HTTPException(404, str(exc)) from exc
-    ids = p.storage.index.ids(p.storage.index.jobs_key(who, vehicle_id=vehicle_id))
+    index = p.storage.index
+    ids = index.ids(index.jobs_key(who, vehicle_id=vehicle_id))
     jobs = [i for i in ids if p.storage.has_job(i)]
     if vehicle.current is None and not vehicle.history and not jobs:
         raise HTTPException(404, f"vehicle {vehicle_id!r} not found")
