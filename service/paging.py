@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Generic, Protocol, TypeVar
 
-from fastapi.exceptions import RequestValidationError
-
 from service.record_index import Position, RecordIndex, score_of
 
 
@@ -35,7 +33,8 @@ MAX_TOKEN_CHARS = 200
 
 
 class BadPageToken(ValueError):
-    """A ``page_token`` this service did not write."""
+    """A ``page_token`` this service did not write (the API answers it as the request's
+    ``query.page_token`` problem, :func:`service.problems.install`)."""
 
 
 def token_of(item: Listed) -> str:
@@ -106,19 +105,3 @@ def index_page(
                 break
             chosen.append(item)
     return Page(chosen, token_of(chosen[-1]) if more else None, total)
-
-
-def query_index_page(
-    index: RecordIndex,
-    keys: list[str],
-    token: str | None,
-    limit: int,
-    load: Callable[[str], T | None],
-) -> Page[T]:
-    """:func:`index_page` for a route: a bad token is the request's ``query.page_token``
-    problem."""
-    try:
-        return index_page(index, keys, token, limit, load)
-    except BadPageToken as exc:
-        problem = {"loc": ("query", "page_token"), "msg": str(exc), "type": "value_error"}
-        raise RequestValidationError([problem]) from exc

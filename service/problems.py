@@ -22,6 +22,8 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.paging import BadPageToken
+
 MEDIA_TYPE = "application/problem+json"
 MAX_DETAIL_CHARS = 2000
 """A ``detail`` or a problem's message is cut to this: a name echoed from a hostile upload
@@ -203,7 +205,7 @@ def install(app: FastAPI) -> None:
             exc.status_code, detail, instance=request.url.path, headers=exc.headers or None
         )
 
-    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = exc.errors()
         items = [{"where": where_of(e.get("loc", ())), "message": e.get("msg", "")} for e in errors]
         return problem(
@@ -214,6 +216,9 @@ def install(app: FastAPI) -> None:
             instance=request.url.path,
         )
 
+    async def bad_page_token(request: Request, exc: BadPageToken) -> JSONResponse:
+        return invalid_request(str(exc), "query.page_token", request.url.path)
+
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return problem(
@@ -221,7 +226,8 @@ def install(app: FastAPI) -> None:
         )
 
     app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
-    app.add_exception_handler(RequestValidationError, invalid_request)  # type: ignore[arg-type]
+    app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(BadPageToken, bad_page_token)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, unexpected)
 
     @app.get("/problems/{slug}", include_in_schema=False, response_class=HTMLResponse)

@@ -16,7 +16,7 @@ from service import queue as jobqueue
 from service import upload_idempotency as idem
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.multipart import MultipartError, file_part, is_multipart
-from service.paging import query_index_page
+from service.paging import index_page
 from service.problems import Problem, invalid_request, problem
 from service.records import DriveLogRecord, DriveLogState, JobState, utcnow
 from service.schemas import DriveLogOut, DriveLogPage
@@ -277,7 +277,7 @@ def list_logs(
             p.storage.repair_log_index(log_id, keys)
             return None
 
-    found = query_index_page(index, keys, page_token, limit, load)
+    found = index_page(index, keys, page_token, limit, load)
     return DriveLogPage(
         items=[DriveLogOut.model_validate(r.model_dump()) for r in found.items],
         total=found.total,

@@ -13,7 +13,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from service import queue as jobqueue
 from service.deps import UNAUTHORIZED, Parts, parts, tenant
 from service.jobs import Conflict, JobRequestError, LogNotReady
-from service.paging import query_index_page
+from service.paging import index_page
 from service.problems import Problem, invalid_request, problem
 from service.records import DriveLogState, JobRecord, JobState
 from service.schemas import (
@@ -115,7 +115,7 @@ def list_jobs(
             return None
         return rec
 
-    found = query_index_page(index, keys, page_token, limit, load)
+    found = index_page(index, keys, page_token, limit, load)
     return JobPage(
         items=[p.jobs.present(r) for r in found.items],
         total=found.total,

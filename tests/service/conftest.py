@@ -10,6 +10,7 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ import pytest
 from redis import Redis
 
 from service.auth import create_key
+from service.records import JobRecord, JobRequestRecord
 from service.redis_server import free_port
 from service.serve import wait_ready
 from service.storage import Storage
@@ -66,6 +68,24 @@ def redis(redis_url: str) -> Iterator[Redis]:
     """A connection to the session's Redis (a storage opened with it keeps its own index)."""
     with Redis.from_url(redis_url) as conn:
         yield conn
+
+
+def job_record(
+    job_id: str,
+    tenant: str = "acme",
+    created_at: datetime | None = None,
+    vehicle_id: str | None = "veh-1",
+    drive_log_id: str = "log_1",
+) -> JobRecord:
+    """A queued job's record as the service writes one (``created_at`` now if not given)."""
+    return JobRecord(
+        id=job_id,
+        tenant=tenant,
+        drive_log_id=drive_log_id,
+        vehicle_id=vehicle_id,
+        request=JobRequestRecord(drive_log_id=drive_log_id),
+        **({} if created_at is None else {"created_at": created_at}),
+    )
 
 
 def indexed(root: Path, redis: Redis) -> Storage:

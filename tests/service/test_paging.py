@@ -10,22 +10,15 @@ import pytest
 from redis import Redis
 
 from service.paging import BadPageToken, Page, index_page, position_of, token_of
-from service.records import JobRecord, JobRequestRecord
+from service.records import JobRecord
 from service.storage import NotFound, Storage
-from tests.service.conftest import TINY, Service, indexed, upload
+from tests.service.conftest import TINY, Service, indexed, job_record, upload
 
 T0 = datetime(2026, 12, 23, tzinfo=UTC)
 
 
 def _job(job_id: str, created_at: datetime, tenant: str = "acme") -> JobRecord:
-    return JobRecord(
-        id=job_id,
-        tenant=tenant,
-        drive_log_id="log_1",
-        vehicle_id="veh-1",
-        request=JobRequestRecord(drive_log_id="log_1"),
-        created_at=created_at,
-    )
+    return job_record(job_id, tenant, created_at)
 
 
 def _stored(tmp_path: Path, redis: Redis, n: int) -> tuple[Storage, list[JobRecord]]:

@@ -11,22 +11,15 @@ from pathlib import Path
 from redis import Redis
 
 from service.record_index import RecordIndex
-from service.records import DriveLogRecord, DriveLogState, JobRecord, JobRequestRecord, JobState
+from service.records import DriveLogRecord, DriveLogState, JobRecord, JobState
 from service.storage import Storage, locked
-from tests.service.conftest import indexed
+from tests.service.conftest import indexed, job_record
 
 T0 = datetime(2026, 12, 23, tzinfo=UTC)
 
 
 def _job(job_id: str, minutes: int, vehicle: str | None = "veh-1", log: str = "log_1") -> JobRecord:
-    return JobRecord(
-        id=job_id,
-        tenant="acme",
-        drive_log_id=log,
-        vehicle_id=vehicle,
-        request=JobRequestRecord(drive_log_id=log),
-        created_at=T0 + timedelta(minutes=minutes),
-    )
+    return job_record(job_id, "acme", T0 + timedelta(minutes=minutes), vehicle, log)
 
 
 def _ids(st: Storage, **filters: object) -> list[str]:

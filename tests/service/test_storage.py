@@ -17,23 +17,16 @@ from service.records import (
     DriveLogRecord,
     DriveLogState,
     JobRecord,
-    JobRequestRecord,
     JobState,
     LogSummaryOut,
     TenantRecord,
 )
 from service.storage import NotFound, Storage, locked, write_bytes_atomic, write_json_atomic
-from tests.service.conftest import indexed
+from tests.service.conftest import indexed, job_record
 
 
 def _job(job_id: str, tenant: str = "acme") -> JobRecord:
-    return JobRecord(
-        id=job_id,
-        tenant=tenant,
-        drive_log_id="log_1",
-        vehicle_id="veh-1",
-        request=JobRequestRecord(drive_log_id="log_1"),
-    )
+    return job_record(job_id, tenant)
 
 
 def _job_ids(st: Storage, tenant: str) -> list[str]:
