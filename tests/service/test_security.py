@@ -106,6 +106,7 @@ def test_no_key_or_secret_reaches_the_logs(service: Service, drive_log: dict[str
     text = service.log_path.read_text(errors="replace")
     for tenant, key in service.keys.items():
         assert key not in text, tenant
-        assert key.rsplit("_", 1)[-1] not in text, tenant
+        # soac_<key id>_<secret>: the secret itself may hold underscores.
+        assert key.split("_", 2)[2] not in text, tenant
     assert secret not in text and "whsec_" not in text
     assert "notavalidsecret" not in text
