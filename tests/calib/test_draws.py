@@ -235,32 +235,49 @@ def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
         assert centre_by_loss(cal, c, [here, off], nerfs, usable) == 0
 
 
+#: Overrides under which the tiny run's NeRFs are sharp enough that a probe's Gauss-Newton
+#: step lowers its loss (at the tiny config's six steps of four patches none does, and every
+#: step is zero); time known, as a six-frame drive cannot place a time step inside its
+#: trajectory.
+SHARPER = {"steps_per_epoch": 20, "patches_per_camera": 16, "lr_field": 3e-2, "learn_time": False}
+
+
+@pytest.fixture(scope="module")
+def sharper(small_log: DriveLog) -> dict[str, object]:
+    """``trained``, with NeRFs trained long enough that a probe's optimum step is not zero."""
+    cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_steps=0, **SHARPER)))
+    cal.run()
+    return cal.state()
+
+
 def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draws(
-    small_log: DriveLog, trained: dict[str, object]
+    small_log: DriveLog, sharper: dict[str, object]
 ) -> None:
     # What the assessment reports as the distance to the probe's optimum: measured from
     # the mean of the ends, through every kept draw's NeRF at once (soac/calib/drawn_probe.py).
-    cal = _at(small_log, trained, polish_reference_draws=2, quality=True)
+    cal = _at(small_log, sharper, polish_reference_draws=2, quality=True, **SHARPER)
     assert polish(cal)
-    _, nerfs = _ends_and_nerfs(small_log, trained, 2, polish_reference_draws=1)
-    again = _at(small_log, trained, quality=True)
+    _, nerfs = _ends_and_nerfs(small_log, sharper, 2, polish_reference_draws=1, **SHARPER)
     cameras = [c for c in cal.draws if c in cal.cameras]
     assert cameras
+    ref, run_nerf = cal.reference, (cal.renderers[cal.reference], cal.grids[cal.reference])
     for c in cameras:
         spread = cal.draws[c]
         assert spread.summed_probe_step is not None
-        kept = [k for k in range(2) if k not in spread.left_out]
-        mean = end_of(cal, c)
-        again.calib.set_rotation(c, mean.rotation)
-        again.calib.set_translation(c, mean.translation)
-        again.calib.set_time_offset(c, mean.time_offset_s)
-        with frozen_and_unseen(again):
-            want = summed_probe_step(again, c, nerfs, kept)  # type: ignore[arg-type]
-        # These NeRFs are nearly flat (six frames, six training steps): no step length
-        # lowers the probe's loss, and the steps are zero. The linear case is in
-        # tests/calib/test_probes.py, the bench's in docs/trust.md.
-        assert want == pytest.approx(spread.summed_probe_step, abs=1e-5)
-    off = _at(small_log, trained, polish_reference_draws=2)
+        assert spread.left_out == []
+        # From the mean, where the polish left the camera (the step is sensitive to where it
+        # starts: the mean set again through the bounded corrections moves it by 1e-4).
+        with frozen_and_unseen(cal):
+            want = summed_probe_step(cal, c, nerfs, [0, 1])  # type: ignore[arg-type]
+            alone = [summed_probe_step(cal, c, nerfs, [k]) for k in (0, 1)]  # type: ignore[arg-type]
+        cal.renderers[ref], cal.grids[ref] = run_nerf
+        assert want is not None and len(want) == 6
+        assert max(abs(x) for x in want) > 1e-3, want
+        assert spread.summed_probe_step == pytest.approx(want, rel=1e-6, abs=1e-9)
+        # Both draws' NeRFs count: through either alone the optimum lies elsewhere.
+        for one in alone:
+            assert one is not None and one != pytest.approx(want, rel=1e-3, abs=1e-6)
+    off = _at(small_log, sharper, polish_reference_draws=2, **SHARPER)
     assert polish(off)
     assert all(off.draws[c].summed_probe_step is None for c in cameras)
 
