@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import roma
 import torch
 
-from soac.calib.dataset import CameraData, camera_rays, sample_patches
+from soac.calib.dataset import CameraData, PatchBatch, camera_rays, sample_patches
 from soac.calib.hop import HopStopped
 from soac.calib.progress import StopCallback
 from soac.calib.recipe import FieldRecipe
@@ -144,6 +144,35 @@ class DrawInputs:
         return cls(cal.recipe, camera, poses)
 
 
+def field_step(
+    recipe: FieldRecipe,
+    renderer: VolumeRenderer,
+    opt: torch.optim.Optimizer,
+    grid: VisibilityGrid,
+    poses: torch.Tensor,
+    camera: CameraData,
+    patches: PatchBatch,
+    step: int,
+) -> None:
+    """Training ``step`` of one camera's NeRF on ``patches`` seen from ``poses`` ``(N, 4,
+    4)`` (``T_world_cam`` per frame): the schedules at ``step``, the photometric, DSSIM,
+    smoothness and proposal losses, one optimiser step, the visibility grid marked. It
+    reads nothing back to the host (tests/calib/test_host_sync.py), so a GPU runs it
+    without waiting."""
+    cfg = recipe.cfg
+    for group in opt.param_groups:
+        group["lr"] = recipe.lr(step)
+    recipe.set_coarse_to_fine(step, [renderer])
+    renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
+    opt.zero_grad(set_to_none=True)
+    o, d = camera_rays(poses, camera, patches)
+    out = renderer(o, d, train=True, interlevel=True)
+    loss, _ = recipe.patch_loss(out, patches)
+    (loss + recipe.regularizer(out)).backward()
+    opt.step()
+    grid.mark(out.points, out.transmittance)
+
+
 def train_reference_draw(
     inputs: DrawInputs,
     torch_seed: int,
@@ -168,20 +197,10 @@ def train_reference_draw(
     for step in range(total):
         if should_stop is not None and should_stop():
             raise HopStopped
-        for group in opt.param_groups:
-            group["lr"] = recipe.lr(step)
-        recipe.set_coarse_to_fine(step, [renderer])
-        renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
         if step > 0 and step % rebuild == 0:
             grid.reset()
         patches = sample_patches(camera, cfg.patches_per_camera, cfg.patch_size, gen)
-        opt.zero_grad(set_to_none=True)
-        o, d = camera_rays(inputs.poses, camera, patches)
-        out = renderer(o, d, train=True, interlevel=True)
-        loss, _ = recipe.patch_loss(out, patches)
-        (loss + recipe.regularizer(out)).backward()
-        opt.step()
-        grid.mark(out.points, out.transmittance)
+        field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
     recipe.set_coarse_to_fine(None, [renderer])
     renderer.requires_grad_(False)
     return renderer, grid

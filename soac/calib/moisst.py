@@ -41,13 +41,13 @@ class MoisstCalibrator(Calibrator):
         # One NeRF holds every sensor, its own rays included: that is how MOISST registers.
         return [Target("nerf", self.renderer, None)]
 
-    def train_step(self, step: int) -> dict[str, float]:
+    def train_step(self, step: int) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         calibrating = self.epoch_of(step) >= cfg.warmup_epochs
         self.field_opt.zero_grad(set_to_none=True)
         self.calib_opt.zero_grad(set_to_none=True)
         total = torch.zeros((), device=self.device)
-        log: dict[str, float] = {}
+        log: dict[str, torch.Tensor] = {}
         for cid, cam in self.cameras.items():
             batch = sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
             out = self.render_patches(self.renderer, cid, batch, detach_pose=not calibrating)
@@ -61,11 +61,11 @@ class MoisstCalibrator(Calibrator):
             out = self.renderer(o, d, train=True, guide_m=rng)
             ld = losses.depth_l1(out.depth, rng)
             total = total + cfg.w_depth * ld + cfg.w_interlevel * out.interlevel
-            log[f"depth/{lid}"] = float(ld.detach())
+            log[f"depth/{lid}"] = ld.detach()
             scan = self.lidar_scan_term(lid, batch) if calibrating else None
             if scan is not None:
                 total = total + scan
-                log[f"scan/{lid}"] = float(scan.detach())
+                log[f"scan/{lid}"] = scan.detach()
         total.backward()
         self.field_opt.step()
         if calibrating:

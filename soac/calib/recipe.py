@@ -101,8 +101,9 @@ class FieldRecipe:
         batch: PatchBatch,
         valid: torch.Tensor | None = None,
         w_dssim: float | None = None,
-    ) -> tuple[torch.Tensor, float]:
-        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2).
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Photometric + DSSIM + depth smoothness on a patch batch; returns (loss, L2), the
+        L2 detached and left on the device (reading it is the caller's host sync).
         ``w_dssim`` replaces the config's DSSIM weight (the polish weighs it more)."""
         cfg = self.cfg
         w_dssim = cfg.w_dssim if w_dssim is None else w_dssim
@@ -114,4 +115,4 @@ class FieldRecipe:
         # sky line and would swamp every other loss.
         disparity = cfg.unit_m / out.depth.clamp_min(cfg.near_m)
         sm = losses.depth_smoothness(disparity.view(b, p, p))
-        return cfg.w_photo * l2 + w_dssim * ds + cfg.w_smooth * sm, float(l2.detach())
+        return cfg.w_photo * l2 + w_dssim * ds + cfg.w_smooth * sm, l2.detach()

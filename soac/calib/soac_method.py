@@ -40,8 +40,8 @@ from soac.nerf.renderer import VolumeRenderer, guide_half_width, surface_width
 class Registration:
     loss: torch.Tensor
     """Scalar loss summed over the NeRFs registered against."""
-    per_nerf: dict[str, float]
-    """``reg/{camera}@{nerf}`` photometric L2 of each."""
+    per_nerf: dict[str, torch.Tensor]
+    """``reg/{camera}@{nerf}`` photometric L2 of each, detached on the device."""
     rays: int
     """Rays that crossed seen space, over all those NeRFs."""
 
@@ -181,13 +181,13 @@ class SoacCalibrator(Calibrator):
         usable: list[str],
         gen: torch.Generator,
         with_scans: bool = True,
-    ) -> tuple[torch.Tensor, dict[str, float]] | None:
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]] | None:
         """LiDAR ``lid``'s registration loss (Eq. 7) on ``batch`` through each of its NeRFs
         among ``usable``, plus (``with_scans``) its scans' consistency (partners drawn from
         ``gen``), and each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``);
         the gradient reaches only its calibration while the fields are frozen."""
         total: torch.Tensor | None = None
-        terms: dict[str, float] = {}
+        terms: dict[str, torch.Tensor] = {}
         for nid in self.lidar_nerfs:
             if nid not in usable:
                 continue
@@ -202,11 +202,11 @@ class SoacCalibrator(Calibrator):
             )
             if ld is not None:
                 total = ld if total is None else total + ld
-                terms[f"reg/{lid}@{nid}"] = float(ld.detach())
+                terms[f"reg/{lid}@{nid}"] = ld.detach()
         scan = self.lidar_scan_term(lid, batch, gen) if with_scans else None
         if scan is not None:
             total = scan if total is None else total + scan
-            terms[f"scan/{lid}"] = float(scan.detach())
+            terms[f"scan/{lid}"] = scan.detach()
         return None if total is None else (total, terms)
 
     def usable_nerfs(self, epoch: int) -> list[str]:
@@ -222,7 +222,7 @@ class SoacCalibrator(Calibrator):
         replaces the config's DSSIM weight."""
         cfg = self.cfg
         total: torch.Tensor | None = None
-        per_nerf: dict[str, float] = {}
+        per_nerf: dict[str, torch.Tensor] = {}
         rays = 0
         for nid in self.camera_nerfs[cid]:
             if nid not in usable:
@@ -282,7 +282,7 @@ class SoacCalibrator(Calibrator):
             return polish(self, should_stop)
         return True
 
-    def train_step(self, step: int) -> dict[str, float]:
+    def train_step(self, step: int) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         epoch = self.epoch_of(step)
         if epoch > 0 and step % (cfg.steps_per_epoch * cfg.visibility_rebuild_epochs) == 0:
@@ -306,7 +306,7 @@ class SoacCalibrator(Calibrator):
             for lid in lidar_batches
             if cfg.lidar_teaches and epoch >= self.delays[lid] + cfg.lidar_depth_delay_epochs
         ]
-        log: dict[str, float] = {}
+        log: dict[str, torch.Tensor] = {}
 
         # Scene representation training (Sec. 3.2, 3.4).
         self._set_fields_trainable(True)

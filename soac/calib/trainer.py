@@ -157,7 +157,9 @@ class Calibrator(ABC):
                 for lid, data in self.lidars.items()
             }
         self.step = 0
-        self.losses: dict[str, float] = {}
+        # The last step's loss terms, detached on the device: read (a host sync) only when
+        # progress is reported.
+        self.losses: dict[str, torch.Tensor] = {}
         self.hops: list[Hop] = []
         """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
         self.draws: dict[str, DrawSpread] = {}
@@ -249,8 +251,9 @@ class Calibrator(ABC):
     # --- the loop -------------------------------------------------------------------------
 
     @abstractmethod
-    def train_step(self, step: int) -> dict[str, float]:
-        """Defined by each method."""
+    def train_step(self, step: int) -> dict[str, torch.Tensor]:
+        """One step; returns its loss terms by name, detached 0-d tensors on the device.
+        Defined by each method."""
 
     @abstractmethod
     def field_state(self) -> dict[str, Any]:
@@ -395,7 +398,7 @@ class Calibrator(ABC):
             self.step,
             self.cfg.total_steps,
             elapsed_s,
-            dict(self.losses),
+            {k: float(v) for k, v in self.losses.items()},
             self.estimates_json(),
             message,
         )
@@ -469,9 +472,13 @@ class Calibrator(ABC):
             if self.background is not None:
                 self.background.tick()
             self.prepare_step(self.step)
-            self.losses = self.train_step(self.step)
+            with self.trajectory.deferred_coverage():
+                self.losses = self.train_step(self.step)
             self.step += 1
             if self.step % cfg.steps_per_epoch == 0:
+                # A pose asked for outside the trajectory fails the run here, before the
+                # epoch's checkpoint, rather than at the step (which would wait on the device).
+                self.trajectory.check_deferred()
                 self.pending_epoch_end = self.epoch_of(self.step) - 1
                 self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
                 if checkpoint_dir is not None:

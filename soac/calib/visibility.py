@@ -16,7 +16,15 @@ SEEN_TRANSMITTANCE = 0.1
 class VisibilityGrid:
     def __init__(self, resolution: int, device: torch.device) -> None:
         self.resolution = resolution
-        self.grid = torch.zeros(resolution**3, dtype=torch.bool, device=device)
+        # One cell more than the grid: unseen samples are marked there, so that marking
+        # indexes by a tensor of fixed shape, with no boolean selection that would read
+        # the count back to the host.
+        self._cells = torch.zeros(resolution**3 + 1, dtype=torch.bool, device=device)
+
+    @property
+    def grid(self) -> torch.Tensor:
+        """``(resolution³,)`` bool: the cells seen."""
+        return self._cells[:-1]
 
     def _index(self, x: torch.Tensor) -> torch.Tensor:
         r = self.resolution
@@ -29,7 +37,7 @@ class VisibilityGrid:
     def mark(self, points: torch.Tensor, transmittance: torch.Tensor) -> None:
         """Mark the cells of ``(..., 3)`` contracted points seen with ``(...)`` transmittance."""
         seen = transmittance >= SEEN_TRANSMITTANCE
-        self.grid[self._index(points[seen])] = True
+        self._cells[torch.where(seen, self._index(points), self.grid.numel())] = True
 
     def query(self, points: torch.Tensor) -> torch.Tensor:
         """``(...)`` bool: each contracted point lies in seen space."""

@@ -8,6 +8,9 @@ are learned.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import torch
 
@@ -65,6 +68,11 @@ class Trajectory:
         self._pos = pos.to(device=self.device, dtype=dtype)
         self._R = R.to(device=self.device, dtype=dtype)
         self._seg_rotvec = seg_rotvec.to(device=self.device, dtype=dtype)
+        self._end_s = float(self._times[-1])
+        # While deferred (training steps), the earliest and latest times asked for, on the
+        # device: checked once an epoch instead of read back to the host at every call.
+        self._deferred: list[torch.Tensor] | None = None
+        self._pending: list[torch.Tensor] = []
 
     def __len__(self) -> int:
         return int(self._times.shape[0])
@@ -75,7 +83,41 @@ class Trajectory:
 
     @property
     def end_s(self) -> float:
-        return float(self._times[-1])
+        return self._end_s
+
+    @contextmanager
+    def deferred_coverage(self) -> Iterator[None]:
+        """Inside, a time outside the trajectory is not refused at once, which would read a
+        flag back to the host at every call (a GPU would wait for it each time), but
+        recorded on the device and its pose taken at the nearest end; :meth:`check_deferred`
+        refuses it later. Nested use keeps the outer record."""
+        if self._deferred is not None:
+            yield
+            return
+        self._deferred = []
+        try:
+            yield
+        finally:
+            self._pending += self._deferred
+            self._deferred = None
+
+    def check_deferred(self) -> None:
+        """Raise :class:`TrajectoryCoverageError` for the times asked for under
+        :meth:`deferred_coverage` since the last check that lay outside the trajectory."""
+        pending, self._pending = self._pending, []
+        # By dtype: the ends' slack allows for the rounding of each.
+        for dtype in {x.dtype for x in pending}:
+            t = torch.cat([x for x in pending if x.dtype == dtype])
+            outside = ~self.covers(t)
+            if bool(outside.any()):
+                self._refuse(t[outside])
+
+    def _refuse(self, t: torch.Tensor) -> None:
+        bad = t.detach().flatten()[:3].tolist()
+        raise TrajectoryCoverageError(
+            f"trajectory covers [0, {self.end_s:.6f}] s (relative to t_us={self.origin_us}); "
+            f"asked for {', '.join(f'{v:.6f}' for v in bad)} s"
+        )
 
     def time_s(self, t_us: np.ndarray | int) -> torch.Tensor:
         """Absolute stamps in microseconds to this trajectory's relative seconds (float64)."""
@@ -107,13 +149,14 @@ class Trajectory:
         """
         if not torch.is_tensor(t):
             t = torch.as_tensor(t, dtype=self.dtype, device=self.device)
-        outside = ~self.covers(t)
-        if not extrapolate and bool(outside.any()):
-            bad = t.detach()[outside].flatten()[:3].tolist()
-            raise TrajectoryCoverageError(
-                f"trajectory covers [0, {self.end_s:.6f}] s (relative to t_us={self.origin_us}); "
-                f"asked for {', '.join(f'{v:.6f}' for v in bad)} s"
-            )
+        if not extrapolate:
+            if self._deferred is not None:
+                td = t.detach().reshape(-1)
+                self._deferred.append(torch.stack([td.min(), td.max()]))
+            else:
+                outside = ~self.covers(t)
+                if bool(outside.any()):
+                    self._refuse(t[outside])
         td = t.detach().to(self._times.dtype).contiguous()
         idx = torch.searchsorted(self._times, td, right=True) - 1
         idx = idx.clamp(0, len(self) - 2)

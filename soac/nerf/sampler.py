@@ -8,7 +8,7 @@ field is evaluated, as in nerfacto, keeping the expensive samples per ray low.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -18,23 +18,28 @@ class Spacing:
     near_m: float
     far_m: float
     unit_m: float
+    _ends: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def _f(self, t: torch.Tensor | float) -> torch.Tensor:
         t = torch.as_tensor(t, dtype=torch.float32) / self.unit_m
         return torch.where(t < 1.0, t, 2.0 - 1.0 / t)
 
+    def __post_init__(self) -> None:
+        # The near and far ends in the warped spacing (float32, as every sample is), as
+        # Python floats computed once: a step then reads no tensor back to the host.
+        ends = (float(self._f(self.near_m)), float(self._f(self.far_m)))
+        object.__setattr__(self, "_ends", ends)
+
     def to_s(self, t: torch.Tensor) -> torch.Tensor:
         """Metres along the ray to ``s`` in [0, 1] (inverse of :meth:`to_t`)."""
-        f0 = float(self._f(self.near_m))
-        f1 = float(self._f(self.far_m))
+        f0, f1 = self._ends
         u = (t / self.unit_m).clamp_min(1e-6)
         f = torch.where(u < 1.0, u, 2.0 - 1.0 / u)
         return ((f - f0) / (f1 - f0)).clamp(0.0, 1.0)
 
     def to_t(self, s: torch.Tensor) -> torch.Tensor:
         """``s`` in [0, 1] to metres along the ray."""
-        f0 = float(self._f(self.near_m))
-        f1 = float(self._f(self.far_m))
+        f0, f1 = self._ends
         f = s * (f1 - f0) + f0
         return torch.where(f < 1.0, f, 1.0 / (2.0 - f).clamp_min(1e-6)) * self.unit_m
 

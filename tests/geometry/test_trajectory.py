@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -76,6 +77,37 @@ def test_times_outside_coverage_raise() -> None:
         traj(torch.tensor([traj.end_s + 0.01], dtype=torch.float64))
     with pytest.raises(TrajectoryCoverageError):
         traj(torch.tensor([-0.5], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_a_deferred_check_refuses_later_what_the_immediate_one_refuses(dtype: torch.dtype) -> None:
+    """Training steps defer the check, which would read a flag back from the device at every
+    call, to the epoch's end; what they let through is what the immediate check lets through."""
+    t_us = 1_369_735_351_995_373 + np.arange(50) * 100_000
+    xyz = np.stack([np.arange(50.0), np.zeros(50), np.zeros(50)], axis=1)
+    traj = Trajectory(t_us, xyz, np.tile([1.0, 0, 0, 0], (50, 1)), dtype=dtype)
+    on_ends = traj.time_s(t_us[[0, -1]]).to(dtype)  # float32's end 95 ns past float64's
+    past = torch.tensor([1.0, traj.end_s + 1e-3], dtype=dtype)
+    with traj.deferred_coverage():
+        traj(on_ends)
+        with traj.deferred_coverage():  # nested: the outer record keeps it
+            T = traj(past)
+        traj(torch.tensor([2.0], dtype=dtype))
+    # Meanwhile a time past the end gets the end's pose, as within the ends' slack.
+    assert float(T[1, 0, 3]) == pytest.approx(49.0)
+    with pytest.raises(
+        TrajectoryCoverageError, match=re.escape(f"asked for {traj.end_s + 1e-3:.6f}")
+    ):
+        traj.check_deferred()
+    traj.check_deferred()  # refused once: the record is emptied
+    with traj.deferred_coverage():
+        traj(on_ends)
+        traj(torch.tensor([-0.5], dtype=torch.float64))  # float64 whatever the trajectory's
+    with pytest.raises(TrajectoryCoverageError, match=re.escape("asked for -0.500000")):
+        traj.check_deferred()
+    # Outside the block the check is immediate again.
+    with pytest.raises(TrajectoryCoverageError):
+        traj(past)
 
 
 def test_bad_inputs() -> None:
