@@ -121,6 +121,8 @@ def _parts(q: dict[str, Any]) -> dict[str, Any]:
     draws = q.get("reference_draws") or {}
     if draws.get("standard_error") is not None:
         parts["draws_standard_error"] = draws["standard_error"]
+    if draws.get("disagreement") is not None:
+        parts["draws_disagreement"] = draws["disagreement"]
     return parts
 
 

@@ -97,6 +97,21 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         translation_cm=d.translation_cm,
         time_ms=d.time_ms if learn_time else None,
     )
+    # Leaving one stray end out is what the outlier test is for; most of them left out
+    # means the kept end is one placement among several (on a 12-frame log one camera
+    # kept 1 of 5, ended 68 cm off and claimed 3σ 26 cm without this:
+    # benchmarks/results/2026-12-23-cpu-preset-small-logs/).
+    most_left_out = 2 * len(d.left_out) > d.draws and d.centred_by != "summed"
+    sigmas = cal.cfg.quality_restart_sigmas
+    disagreement = (
+        Spread(
+            rotation_deg=d.farthest_deg / sigmas,
+            translation_cm=d.farthest_cm / sigmas,
+            time_ms=0.0 if learn_time else None,
+        )
+        if most_left_out
+        else None
+    )
     run_end = _run_end(cal, sid)
     return ReferenceDraws(
         draws=d.draws,
@@ -108,6 +123,7 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
         centre=d.centre,
         centred_by=d.centred_by,
         optimum_over="run-nerf" if d.summed_probe_step is None else "draws",
+        disagreement=disagreement,
     )
 
 
@@ -296,7 +312,8 @@ def assess(
         rivals = restarts.spread if restarts is not None else None
         draws = _reference_draws(cal, sid, learn_time)
         drawn = draws.standard_error if draws is not None else None
-        extra = [t for t in (hidden, rivals, bound, drawn) if t is not None]
+        apart = draws.disagreement if draws is not None else None
+        extra = [t for t in (hidden, rivals, bound, drawn, apart) if t is not None]
         terms = (probe_spread(statistical, offset), moved, *extra)
         uncertainty = combine(*terms, scale=cfg.uncertainty_scale)
         time_note = (
@@ -340,6 +357,13 @@ def assess(
             reasons = [*reasons, hops[sid].describe()]
         if sid in cal.draws:
             reasons = [*reasons, cal.draws[sid].describe()]
+        if apart is not None:
+            reasons = [
+                *reasons,
+                f"most draws' ends lay elsewhere: the farthest's distance over "
+                f"{cfg.quality_restart_sigmas:g} ({apart.rotation_deg:.2g}° / "
+                f"{apart.translation_cm:.3g} cm at 1σ) is part of the uncertainty",
+            ]
         q = SensorQuality(
             verdict=verdict,  # type: ignore[arg-type]
             reasons=reasons,

@@ -69,6 +69,11 @@ class ReferenceDraws(_Model):
     is the end of lowest registration loss averaged over every draw's NeRF; ``summed``: a
     LiDAR's height searched once over the loss summed over the draws, its standard error
     the leave-one-draw-out jackknife's."""
+    disagreement: Spread | None = None
+    """Where most draws' ends were left out: the farthest one's distance from the centre
+    over ``quality_restart_sigmas``, read as a restart's rival is (a lower bound on one
+    standard deviation, part of the uncertainty). Equally good NeRFs then place the sensor
+    apart, and the one end kept says nothing of how far. ``None`` while most were kept."""
 
 
 class SensorQuality(_Model):

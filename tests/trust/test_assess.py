@@ -216,6 +216,42 @@ def test_a_drawn_cameras_optimum_offset_is_the_probe_optimum_over_the_draws(
     assert o.time_ms == pytest.approx(1e3 * abs(v[6]))
 
 
+def test_where_most_draws_ends_were_left_out_their_spread_enters_the_uncertainty(
+    drawn_run: SoacCalibrator,
+) -> None:
+    cal = drawn_run
+    sid = next(s for s in cal.draws if s in cal.cameras)
+    kept = cal.draws[sid]
+    # Five draws: 1 kept, 4 left out up to 6° / 45 cm away; then 4 kept, 1 left out.
+    most = dataclasses.replace(
+        kept, draws=5, left_out=[1, 2, 3, 4], farthest_deg=6.0, farthest_cm=45.0, centre=0
+    )
+    one = dataclasses.replace(most, left_out=[3])
+
+    def quality(d: object) -> SensorQuality:
+        cal.draws[sid] = d  # type: ignore[assignment]
+        try:
+            return SensorQuality.model_validate(assess(cal)[0][sid])
+        finally:
+            cal.draws[sid] = kept
+
+    apart, stray = quality(most), quality(one)
+    assert apart.reference_draws is not None and stray.reference_draws is not None
+    assert stray.reference_draws.disagreement is None
+    d = apart.reference_draws.disagreement
+    assert d is not None and d.rotation_deg == pytest.approx(2.0)
+    assert d.translation_cm == pytest.approx(15.0) and d.time_ms == 0.0
+    assert any("most draws' ends lay elsewhere" in r for r in apart.reasons)
+    assert not any("most draws' ends lay elsewhere" in r for r in stray.reasons)
+    # The rest of the evidence is the same, so the term adds in quadrature. (This tiny run's
+    # σ is hundreds of metres: the term moves it by a few parts in a billion, hence rel.)
+    assert apart.prior_bound == stray.prior_bound
+    for group, extra in (("rotation_deg", 2.0), ("translation_cm", 15.0)):
+        a, b = getattr(apart.uncertainty, group), getattr(stray.uncertainty, group)
+        assert a == pytest.approx(math.hypot(b, extra), rel=1e-13), group
+        assert a != pytest.approx(b, rel=1e-13), group
+
+
 def test_without_the_summed_step_the_offset_is_taken_from_the_run_nerfs_end(
     drawn_run: SoacCalibrator,
 ) -> None:
