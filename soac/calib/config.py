@@ -426,15 +426,38 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+MOISST_SETTINGS: dict[str, Any] = {
+    # SOAC's supplementary (Sec. "Implementation details"): MOISST's spatial and temporal
+    # learning rate, fine-tuned to 5e-4, one rate for all (no per-group scaling).
+    "lr_calib_start": 5e-4,
+    "lr_calib_end": 5e-4,
+    "lr_translation_scale": 1.0,
+    "lr_time_scale": 1.0,
+}
+"""What MOISST runs with in every preset, in place of the preset's SOAC-tuned values; a
+job's or a file's overrides still win. Epochs, steps and rays stay the preset's budget."""
+
+MOISST_FOCAL_FACTOR = 3.0
+"""With the image scale taken from the log (``downscale`` ``None``), MOISST gets this many
+times the preset's ``focal_px``: the paper ran it at 3-4 times SOAC's resolution (KITTI-360
+undownscaled against 4, nuScenes 2 against 6), where it does better."""
+
+
 class ConfigError(ValueError):
     pass
 
 
 def make_config(preset: str = "cpu", overrides: dict[str, Any] | None = None) -> CalibConfig:
-    """A preset with ``overrides`` applied; errors name the offending field."""
+    """A preset with ``overrides`` applied; errors name the offending field. For
+    ``method="moisst"``, :data:`MOISST_SETTINGS` and :data:`MOISST_FOCAL_FACTOR` come
+    between the two: the baseline runs with its own paper's rates, not SOAC's."""
     if preset not in PRESETS:
         raise ConfigError(f"preset {preset!r}: choose one of {', '.join(PRESETS)}")
-    values = {**PRESETS[preset], **(overrides or {})}
+    values = dict(PRESETS[preset])
+    if (overrides or {}).get("method", values.get("method")) == "moisst":
+        focal = values.get("focal_px", CalibConfig.model_fields["focal_px"].default)
+        values.update(MOISST_SETTINGS, focal_px=MOISST_FOCAL_FACTOR * focal)
+    values.update(overrides or {})
     try:
         return CalibConfig(**values)
     except ValidationError as exc:
@@ -453,7 +476,10 @@ def read_overrides_file(path: Path) -> dict[str, Any]:
     return data
 
 
-def load_config_file(path: Path, preset: str = "cpu") -> CalibConfig:
-    """A JSON file of overrides on top of ``preset`` (``"preset"`` inside the file wins)."""
+def load_config_file(
+    path: Path, preset: str = "cpu", extra: dict[str, Any] | None = None
+) -> CalibConfig:
+    """A JSON file of overrides on top of ``preset`` (``"preset"`` inside the file wins),
+    then ``extra`` (a command line's) on top of the file's."""
     data = read_overrides_file(path)
-    return make_config(data.pop("preset", preset), data)
+    return make_config(data.pop("preset", preset), {**data, **(extra or {})})

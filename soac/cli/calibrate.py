@@ -39,13 +39,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.resume and args.checkpoint_dir is None:
         raise CommandError("--resume needs --checkpoint-dir")
     try:
-        config = (
-            load_config_file(args.config) if args.config is not None else make_config(args.preset)
-        )
         overrides = {k: v for k, v in (("method", args.method), ("device", args.device)) if v}
-        if overrides:
-            # model_copy does not validate; going through make_config does.
-            config = make_config("paper", {**config.model_dump(), **overrides})
+        # Through make_config, so that --method moisst gets MOISST's settings.
+        config = (
+            load_config_file(args.config, args.preset, overrides)
+            if args.config is not None
+            else make_config(args.preset, overrides)
+        )
     except ConfigError as exc:
         raise CommandError(str(exc)) from exc
     log = open_log(args.log, time_bound_s=0.0)
