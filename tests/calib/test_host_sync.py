@@ -70,6 +70,27 @@ def test_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
     assert 0.0 < grid.filled < 1.0
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_on_cuda_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
+    """The device's own check: under sync debug mode "error" any synchronising call raises."""
+    cal = SoacCalibrator(small_log, tiny_config(quality=False, device="cuda"))
+    inputs = DrawInputs.of(cal)
+    recipe, camera = inputs.recipe, inputs.camera
+    renderer = recipe.make_renderer()
+    opt = recipe.optimizer([renderer])
+    grid = VisibilityGrid(recipe.cfg.visibility_resolution, recipe.device)
+    gen = torch.Generator().manual_seed(0)
+    for step in range(3):
+        patches = sample_patches(camera, recipe.cfg.patches_per_camera, 4, gen)
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    assert 0.0 < grid.filled < 1.0
+
+
 #: What a SOAC training step still reads back to the host, each with why; the list may only
 #: shrink (docs/optimizer.md, "Host synchronisation").
 SOAC_STEP_SYNCS = {
