@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Checks the CUDA path and times one calibration on a CUDA machine, in at most 5 minutes.
+# Checks the CUDA path on a CUDA machine in at most 5 minutes: CPU/CUDA parity, field
+# throughput, 200 profiled gpu-preset steps, a two-epoch gpu-preset calibration.
 #
 # Run from the repository root on a machine whose python3 has CUDA PyTorch. Packages that
 # image lacks (roma, pydantic and its parts, pydantic-settings, rich, pillow if missing)
@@ -47,8 +48,16 @@ PY
 python3 -m soac.cli.main bench --throughput-only --device cuda --out "$OUT/bench" | tee "$OUT/throughput.txt"
 python3 -m soac.cli.main synth "$OUT/log" --frames 40 --size 320x192 --seed 0
 python3 -m soac.cli.main perturb "$OUT/log" --seed 0 --out "$OUT/log-perturbed"
-/usr/bin/time -v python3 -m soac.cli.main calibrate "$OUT/log-perturbed" --preset gpu \
-  --device cuda --out "$OUT/result.json" 2> "$OUT/time.txt" | tee "$OUT/calibrate.txt"
+# 200 steps of the gpu preset with every term on, timed, then 20 profiled: the host syncs
+# per step and the time the host waits in them (benchmarks/step_profile.py).
+python3 -m benchmarks.step_profile "$OUT/log-perturbed" --preset gpu --device cuda \
+  --steps 200 --json "$OUT/step_profile.json" | tee "$OUT/step_profile.txt"
+# Two epochs of the gpu preset end to end (polish and assessment included): the path a job
+# takes, in minutes rather than the full run's.
+echo '{"preset": "gpu", "epochs": 2}' > "$OUT/two-epochs.json"
+/usr/bin/time -v python3 -m soac.cli.main calibrate "$OUT/log-perturbed" \
+  --config "$OUT/two-epochs.json" --device cuda --out "$OUT/result.json" \
+  2> "$OUT/time.txt" | tee "$OUT/calibrate.txt"
 grep -E "Elapsed|Maximum resident" "$OUT/time.txt" || true
 python3 -m soac.cli.main evaluate "$OUT/result.json" "$OUT/log-perturbed" --json \
   | tee "$OUT/errors.json"
