@@ -152,7 +152,8 @@ class Trajectory:
         if not extrapolate:
             if self._deferred is not None:
                 td = t.detach().reshape(-1)
-                self._deferred.append(torch.stack([td.min(), td.max()]))
+                if td.numel():
+                    self._deferred.append(torch.stack([td.min(), td.max()]))
             else:
                 outside = ~self.covers(t)
                 if bool(outside.any()):

@@ -90,6 +90,7 @@ def test_a_deferred_check_refuses_later_what_the_immediate_one_refuses(dtype: to
     past = torch.tensor([1.0, traj.end_s + 1e-3], dtype=dtype)
     with traj.deferred_coverage():
         traj(on_ends)
+        traj(on_ends[:0])  # no time asked for: nothing to record
         with traj.deferred_coverage():  # nested: the outer record keeps it
             T = traj(past)
         traj(torch.tensor([2.0], dtype=dtype))
