@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
 import pytest
 import torch
 
@@ -51,44 +55,45 @@ def test_the_checker_passes_device_side_work_and_other_packages_reads() -> None:
     assert seen == []
 
 
-def test_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
-    cal = SoacCalibrator(small_log, tiny_config(quality=False))
+def _nerf_steps(log: DriveLog, device: str, check: Callable[[], Any]) -> None:
+    """Three training steps of a fresh reference NeRF on ``device``, each inside
+    ``check()`` (the patches drawn before it, as the draws' loop draws them); then that it
+    trained: the weights moved and the grid marked what the camera saw."""
+    cal = SoacCalibrator(log, tiny_config(quality=False, device=device))
     inputs = DrawInputs.of(cal)
     recipe, camera = inputs.recipe, inputs.camera
     renderer = recipe.make_renderer()
+    before = [p.detach().clone() for p in renderer.parameters()]
     opt = recipe.optimizer([renderer])
     grid = VisibilityGrid(recipe.cfg.visibility_resolution, recipe.device)
     gen = torch.Generator().manual_seed(0)
-    before = [p.detach().clone() for p in renderer.parameters()]
     for step in range(3):
         patches = sample_patches(camera, recipe.cfg.patches_per_camera, 4, gen)
         # The first step is the steady state's too: nothing is read on first use.
-        with no_host_sync():
+        with check():
             field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
-    # It trained: the weights moved and the grid marked what the camera saw.
     assert any(not torch.equal(a, p) for a, p in zip(before, renderer.parameters(), strict=True))
     assert 0.0 < grid.filled < 1.0
 
 
+def test_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
+    _nerf_steps(small_log, "cpu", no_host_sync)
+
+
+@contextmanager
+def _cuda_sync_errors() -> Iterator[None]:
+    """The device's own check: under sync debug mode "error" any synchronising call raises."""
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        yield
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_on_cuda_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
-    """The device's own check: under sync debug mode "error" any synchronising call raises."""
-    cal = SoacCalibrator(small_log, tiny_config(quality=False, device="cuda"))
-    inputs = DrawInputs.of(cal)
-    recipe, camera = inputs.recipe, inputs.camera
-    renderer = recipe.make_renderer()
-    opt = recipe.optimizer([renderer])
-    grid = VisibilityGrid(recipe.cfg.visibility_resolution, recipe.device)
-    gen = torch.Generator().manual_seed(0)
-    for step in range(3):
-        patches = sample_patches(camera, recipe.cfg.patches_per_camera, 4, gen)
-        torch.cuda.synchronize()
-        torch.cuda.set_sync_debug_mode("error")
-        try:
-            field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
-        finally:
-            torch.cuda.set_sync_debug_mode("default")
-    assert 0.0 < grid.filled < 1.0
+    _nerf_steps(small_log, "cuda", _cuda_sync_errors)
 
 
 #: What a SOAC training step still reads back to the host, each with why; the list may only
