@@ -427,7 +427,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 MOISST_SETTINGS: dict[str, Any] = {
-    # SOAC's supplementary (Sec. "Implementation details"): MOISST's spatial and temporal
+    # SOAC's supplementary (Technical Details, Hyperparameters): MOISST's spatial and temporal
     # learning rate, fine-tuned to 5e-4, one rate for all (no per-group scaling).
     "lr_calib_start": 5e-4,
     "lr_calib_end": 5e-4,
