@@ -182,6 +182,17 @@ def test_the_spread_of_the_reference_draws_enters_the_uncertainty(curve_log: Dri
     assert drawn >= 1
 
 
+def _assessed_with(cal: SoacCalibrator, sid: str, spread: object) -> SensorQuality:
+    """``sid``'s quality block with ``spread`` in place of its draws' spread, which is put
+    back after."""
+    kept = cal.draws[sid]
+    cal.draws[sid] = spread  # type: ignore[assignment]
+    try:
+        return SensorQuality.model_validate(assess(cal)[0][sid])
+    finally:
+        cal.draws[sid] = kept
+
+
 @pytest.fixture(scope="module")
 def drawn_run(curve_log: DriveLog) -> SoacCalibrator:
     """A finished tiny run whose cameras were polished against two reference NeRF draws."""
@@ -203,11 +214,7 @@ def test_a_drawn_cameras_optimum_offset_is_the_probe_optimum_over_the_draws(
     sid = cameras[0]
     drawn = cal.draws[sid]
     v = [0.01, -0.02, 0.005, 0.06, 0.0, -0.08, 0.003]
-    cal.draws[sid] = dataclasses.replace(drawn, summed_probe_step=v)
-    try:
-        q = SensorQuality.model_validate(assess(cal)[0][sid])
-    finally:
-        cal.draws[sid] = drawn
+    q = _assessed_with(cal, sid, dataclasses.replace(drawn, summed_probe_step=v))
     # The summed step is the offset whatever draw 0's own end and probe say.
     assert q.reference_draws is not None and q.reference_draws.optimum_over == "draws"
     o = q.optimum_offset
@@ -227,15 +234,7 @@ def test_where_most_draws_ends_were_left_out_their_spread_enters_the_uncertainty
         kept, draws=5, left_out=[1, 2, 3, 4], farthest_deg=6.0, farthest_cm=45.0, centre=0
     )
     one = dataclasses.replace(most, left_out=[3])
-
-    def quality(d: object) -> SensorQuality:
-        cal.draws[sid] = d  # type: ignore[assignment]
-        try:
-            return SensorQuality.model_validate(assess(cal)[0][sid])
-        finally:
-            cal.draws[sid] = kept
-
-    apart, stray = quality(most), quality(one)
+    apart, stray = _assessed_with(cal, sid, most), _assessed_with(cal, sid, one)
     assert apart.reference_draws is not None and stray.reference_draws is not None
     assert stray.reference_draws.disagreement is None
     d = apart.reference_draws.disagreement
@@ -267,21 +266,22 @@ def test_without_the_summed_step_the_offset_is_taken_from_the_run_nerfs_end(
     assert drawn.run_end_delta is not None
     v = [0.01, -0.02, 0.005, 0.06, 0.0, -0.08, 0.003]
 
-    def offset(delta: list[float] | None) -> tuple[float, float, float]:
-        cal.draws[sid] = dataclasses.replace(drawn, run_end_delta=delta)
-        q = SensorQuality.model_validate(assess(cal)[0][sid])
+    def offset(q: SensorQuality) -> tuple[float, float, float]:
         o = q.optimum_offset
         assert o.rotation_deg is not None and o.translation_cm is not None
         assert o.time_ms is not None
         return o.rotation_deg, o.translation_cm, o.time_ms
 
-    raw = offset(None)
-    plus, minus = offset([-x for x in v]), offset(v)
+    def with_delta(delta: list[float] | None) -> SensorQuality:
+        return _assessed_with(cal, sid, dataclasses.replace(drawn, run_end_delta=delta))
+
+    shifted = with_delta(v)
+    raw, plus = offset(with_delta(None)), offset(with_delta([-x for x in v]))
+    minus = offset(shifted)
     sizes = (math.degrees(math.hypot(*v[:3])), 100 * math.hypot(*v[3:6]), 1e3 * abs(v[6]))
     for s, p, m, size in zip(raw, plus, minus, sizes, strict=True):
         assert p**2 + m**2 == pytest.approx(2 * s**2 + 2 * size**2, rel=1e-6)
-    reported = SensorQuality.model_validate(assess(cal)[0][sid]).reference_draws
-    cal.draws[sid] = kept
+    reported = shifted.reference_draws
     assert reported is not None and reported.run_end_offset is not None
     assert reported.optimum_over == "run-nerf"
     assert reported.run_end_offset.translation_cm == pytest.approx(100 * math.hypot(*v[3:6]))
