@@ -25,10 +25,9 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from soac.calib.config import PRESETS, CalibConfig, load_config_file, make_config
-from soac.calib.moisst import MoisstCalibrator
-from soac.calib.soac_method import SoacCalibrator
 from soac.calib.trainer import Calibrator
 from soac.log import read_log
+from soac.pipeline import calibrator_for
 
 SYNC_OPS = (
     "aten::_local_scalar_dense",
@@ -109,9 +108,7 @@ def profile_steps(cal: Calibrator, steps: int, warmup: int, profiled: int = 20) 
 
 def calibrator(log_path: Path, cfg: CalibConfig) -> Calibrator:
     # As a calibration reads it: the frames its time-offset reach leaves are dropped by it.
-    log = read_log(log_path, time_bound_s=0.0)
-    cls = SoacCalibrator if cfg.method == "soac" else MoisstCalibrator
-    return cls(log, cfg)
+    return calibrator_for(read_log(log_path, time_bound_s=0.0), cfg)
 
 
 def main(argv: list[str] | None = None) -> int:

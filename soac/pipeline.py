@@ -14,10 +14,19 @@ from soac.calib.config import CalibConfig, make_config
 from soac.calib.moisst import MoisstCalibrator
 from soac.calib.progress import ProgressCallback, StopCallback
 from soac.calib.soac_method import SoacCalibrator
+from soac.calib.trainer import Calibrator
 from soac.calibration import build_result
 from soac.log.drivelog import DriveLog
 from soac.log.schema import CalibrationResult, SensorPose
 from soac.trust.assess import assess
+
+
+def calibrator_for(
+    log: DriveLog, config: CalibConfig, priors: dict[str, SensorPose] | None = None
+) -> Calibrator:
+    """The optimizer of ``config.method`` set up on ``log`` (``priors`` override its own)."""
+    cls = SoacCalibrator if config.method == "soac" else MoisstCalibrator
+    return cls(log, config, priors)
 
 
 def calibrate(
@@ -41,9 +50,8 @@ def calibrate(
     and the result's ``verdict``, ``observability`` and ``warnings`` summarise the run.
     """
     config = config or make_config("cpu")
-    cls = SoacCalibrator if config.method == "soac" else MoisstCalibrator
     start = time.perf_counter()
-    calibrator = cls(log, config, priors)
+    calibrator = calibrator_for(log, config, priors)
     estimate = calibrator.run(progress, should_stop, checkpoint_dir, resume)
     quality: dict[str, dict[str, Any]] = {}
     trust: dict[str, Any] = {}
