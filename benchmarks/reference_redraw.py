@@ -6,7 +6,7 @@ reaches it. So the polish's end, given where training left the cameras, is set b
 NeRF. This script trains one bench seed (``soac bench``'s log, priors and preset, the
 assessment off, one thread) and keeps its state before the polish; then, for each draw,
 trains a fresh reference NeRF on the reference images with the run's schedule and that
-torch seed (``soac.calib.draws.train_reference_draw``, which the polish's own draws use),
+torch seed (``soac.calib.reference_draws.train_reference_draw``, which the polish's own draws use),
 puts it in place of the run's, polishes against it alone, and prints every camera's error.
 The README's table of draws was measured before that function moved into the library, with
 its learning rate falling over ``total`` steps rather than ``total - 1``: the same draws now
@@ -32,14 +32,16 @@ import torch
 
 from soac.bench.protocol import BenchSpec
 from soac.calib import make_config
-from soac.calib.draws import DRAW_PATCH_SEED_OFFSET, DrawInputs, train_reference_draw
-from soac.calib.polish import polish
+from soac.calib.frozen_registration import register_all
 from soac.calib.progress import ProgressEvent
+from soac.calib.reference_draws import DRAW_PATCH_SEED_OFFSET, DrawInputs, train_reference_draw
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import Calibration, calibration_from
 from soac.evaluate import calibration_errors
 from soac.log import DriveLog, copy_log, read_log
 from soac.perturb import perturb_manifest
+from soac.pipeline import run_stages
 from soac.synth import generate
 
 BENCH = BenchSpec()
@@ -90,7 +92,7 @@ def train_keeping_prepolish(
         if ev.step == cal.cfg.total_steps:
             shutil.copy(ckpt_dir / "checkpoint.pt", out / f"prepolish_{tag}.pt")
 
-    cal.run(keep, None, ckpt_dir)
+    run_stages(cal, RunControl(keep, checkpoint_dir=ckpt_dir), assessment=False)
     return cal
 
 
@@ -147,7 +149,7 @@ def main() -> None:
         cal = calibrator(log, args.seed)
         cal.load_state(state)
         redraw_reference(cal, draw)
-        polish(cal)
+        register_all(cal)
         report(f"{tag}, reference NeRF drawn from {draw}", cal, truth)
 
 

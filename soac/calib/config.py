@@ -191,7 +191,7 @@ class CalibConfig(BaseModel):
     until then the LiDAR is not used at all."""
     polish_steps: int = Field(0, ge=0)
     """SOAC: after the last epoch, each non-reference camera is registered this many steps
-    more against the final NeRFs, frozen (``soac/calib/polish.py``): during training it
+    more against the final NeRFs, frozen (``soac/calib/frozen_registration.py``): during training it
     trails NeRFs that every step changes. 0 ends with the last training step."""
     polish_lidar_height_m: float = Field(0.0, ge=0, le=1.5)
     """SOAC: after the cameras' polish, each LiDAR is moved along the axis the drive turns
@@ -210,20 +210,21 @@ class CalibConfig(BaseModel):
     """SOAC: how many reference NeRFs the polish registers each camera against, one after
     another from the same start (the cameras registered against the reference camera's
     NeRF): the run's, and fresh ones trained on the reference images alone. Their ends are
-    combined (``soac/calib/draws.py``) and their spread enters the uncertainty: where the
+    combined (``soac/calib/reference_draws.py``) and their spread enters the uncertainty: where the
     reference's NeRF is the only one a camera registers against, the draw of that NeRF
     sets where the polish ends. Each draw costs one NeRF's training and one polish."""
     polish_outlier_deg: float = Field(1.0, gt=0)
     """An end whose rotation lies this far from the central one of the draws' ends is left
     out of their mean: it settled in another minimum. The
     central end is their medoid, or, where the medoid leaves one out, the end of lowest
-    registration loss over every draw's NeRF (``soac.calib.polish.centre_by_loss``)."""
+    registration loss over every draw's NeRF
+    (``soac.calib.frozen_registration.centre_by_loss``)."""
     polish_outlier_cm: float = Field(20.0, gt=0)
     """An end whose translation lies this far from the central end is left out likewise."""
     polish_draws_beside: bool = True
     """Train the polish's fresh reference NeRF draws from the run's start, in a process of
     their own beside it, where the run is on a CPU with two threads or more (it lends that
-    process one: ``soac/calib/background.py``). Off, the polish trains them in turn. The
+    process one: ``soac/calib/draw_process.py``). Off, the polish trains them in turn. The
     draws are the same either way but for how one thread's float sums differ from two's."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the

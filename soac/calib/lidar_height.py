@@ -7,10 +7,11 @@ is narrow, with shallow second minima that descending the summed loss does not l
 polish searches that axis alone, by the NeRF terms alone: every :data:`COARSE_STEP_M` over the
 span, then every :data:`FINE_STEP_M` around the best.
 
-Where the polish draws the reference NeRF more than once (:mod:`soac.calib.draws`), the height
-is searched once over the loss summed over the draws (:func:`search_height_over`) rather than
-averaged from each draw's own search: the draws are not alike, and a flat draw's loss moves the
-sum's minimum little. The evidence is in docs/optimizer.md ("LiDAR").
+Where the registration against the frozen fields draws the reference NeRF more than once
+(:mod:`soac.calib.reference_draws`), the height is searched once over the loss summed over the
+draws (:func:`search_height_over`) rather than averaged from each draw's own search: the draws
+are not alike, and a flat draw's loss moves the sum's minimum little. The evidence is in
+docs/optimizer.md ("LiDAR").
 """
 
 from __future__ import annotations

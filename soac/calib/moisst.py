@@ -51,8 +51,8 @@ class MoisstCalibrator(Calibrator):
         for cid, cam in self.cameras.items():
             batch = sample_patches(cam, cfg.patches_per_camera, cfg.patch_size, self.gen)
             out = self.render_patches(self.renderer, cid, batch, detach_pose=not calibrating)
-            loss, l2 = self.recipe.patch_loss(out, batch)
-            total = total + loss + self.recipe.regularizer(out)
+            loss, l2 = self.field_setup.patch_loss(out, batch)
+            total = total + loss + self.field_setup.regularizer(out)
             log[f"nerf/{cid}"] = l2
         for lid, lidar in self.lidars.items():
             batch = sample_lidar(lidar, cfg.lidar_rays, self.gen)

@@ -13,7 +13,7 @@ points fall on the NeRFs' surfaces) where ``lidar_registration_loss`` says so. W
 (:mod:`soac.calib.scan_match`), which fixes what the NeRFs leave loose: its position along
 the street and its time offset. With ``hop_fraction`` each camera is, once, registered again
 from starts around its estimate and moved where one ends clearly better
-(:mod:`soac.calib.hop`).
+(:mod:`soac.calib.multistart`).
 """
 
 from __future__ import annotations
@@ -23,13 +23,13 @@ from typing import Any
 
 import torch
 
-from soac.calib.background import BackgroundDraws
 from soac.calib.dataset import LidarBatch, PatchBatch, lidar_rays, sample_lidar, sample_patches
-from soac.calib.draws import DrawInputs, draw_seeds
-from soac.calib.hop import basin_hop
-from soac.calib.polish import polish, polish_draws
+from soac.calib.draw_process import DrawProcess
+from soac.calib.frozen_registration import draws_needed
+from soac.calib.multistart import multistart
 from soac.calib.probes import Target
 from soac.calib.progress import StopCallback
+from soac.calib.reference_draws import DrawInputs, draw_seeds
 from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
@@ -235,7 +235,7 @@ class SoacCalibrator(Calibrator):
             n = int(valid.sum())
             if n == 0:
                 continue
-            loss, l2 = self.recipe.patch_loss(out, patches, valid, w_dssim)
+            loss, l2 = self.field_setup.patch_loss(out, patches, valid, w_dssim)
             total = loss if total is None else total + loss
             per_nerf[f"reg/{cid}@{nid}"] = l2
             rays += n
@@ -243,43 +243,31 @@ class SoacCalibrator(Calibrator):
             return None
         return Registration(total, per_nerf, rays)
 
-    def make_background(self) -> BackgroundDraws | None:
+    def start_draw_process(self) -> DrawProcess | None:
         cfg = self.cfg
-        count = polish_draws(self)
-        polish_ahead = self.step < cfg.total_steps or self.pending_epoch_end == cfg.epochs - 1
-        if not (count and polish_ahead and cfg.polish_draws_beside):
+        count = draws_needed(self)
+        if not (count and not self.frozen_registered and cfg.polish_draws_beside):
             return None
-        if not BackgroundDraws.wanted(self.device):
+        if not DrawProcess.wanted(self.device):
             return None
         seeds = [draw_seeds(cfg.seed, k) for k in range(1, count + 1)]
-        return BackgroundDraws(DrawInputs.of(self), seeds)
+        return DrawProcess(DrawInputs.of(self), seeds)
+
+    @property
+    def registers_frozen(self) -> bool:
+        return self.cfg.polishes
 
     def epoch_end_work(self, epoch: int) -> str:
-        work = []
         if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
-            work.append("basin hop: each camera registered again from starts around it")
-        if epoch == self.cfg.epochs - 1 and self.cfg.polishes:
-            draws = self.cfg.polish_reference_draws
-            who = []
-            if self.cfg.polish_steps:
-                who.append("each camera")
-            if self.cfg.polish_lidar_height_m and self.lidars:
-                who.append("each LiDAR's height")
-            polish = f"polish: {' and '.join(who)} registered against the frozen NeRFs"
-            if draws > 1:
-                where = "beside the run" if self.background is not None else "now"
-                polish += f", {draws} draws of the reference NeRF ({draws - 1} trained {where})"
-            work.append(polish)
-        return "; ".join(work)
+            return "multi-start: each camera registered again from starts around it"
+        return ""
 
     def after_epoch(self, epoch: int, should_stop: StopCallback | None) -> bool:
         if self.cfg.hop_epoch is not None and epoch == self.cfg.hop_epoch:
-            hops = basin_hop(self, epoch, should_stop)
-            if hops is None:
+            moves = multistart(self, epoch, should_stop)
+            if moves is None:
                 return False
-            self.hops.extend(hops)
-        if epoch == self.cfg.epochs - 1 and self.cfg.polishes:
-            return polish(self, should_stop)
+            self.multistart_moves.extend(moves)
         return True
 
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
@@ -316,8 +304,8 @@ class SoacCalibrator(Calibrator):
         for cid in self.trained_nerfs:
             renderer = self.renderers[cid]
             out = self.render_patches(renderer, cid, patches[cid], detach_pose=True)
-            loss, l2 = self.recipe.patch_loss(out, patches[cid])
-            total = total + loss + self.recipe.regularizer(out)
+            loss, l2 = self.field_setup.patch_loss(out, patches[cid])
+            total = total + loss + self.field_setup.regularizer(out)
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
             for lid in depth_teachers if cid in self.lidar_nerfs else ():

@@ -1,11 +1,11 @@
-"""What SOAC and MOISST share: data, calibration model, schedules, checkpoints, the loop."""
+"""What SOAC and MOISST share: data, calibration model, schedules, checkpoint state, epochs."""
 
 from __future__ import annotations
 
 import json
-import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,13 +23,13 @@ from soac.calib.dataset import (
     load_camera,
     load_lidar,
 )
-from soac.calib.draws import DrawSpread
-from soac.calib.hop import Hop
+from soac.calib.field_setup import FieldSetup, decayed_lr
+from soac.calib.multistart import Move
 from soac.calib.overlap import camera_overlap, default_delay
 from soac.calib.params import CalibrationModel
 from soac.calib.probes import Target
-from soac.calib.progress import CalibrationStopped, ProgressCallback, ProgressEvent, StopCallback
-from soac.calib.recipe import FieldRecipe, decayed_lr
+from soac.calib.progress import ProgressEvent, StopCallback
+from soac.calib.reference_draws import DrawSpread
 from soac.calib.scan_match import (
     NEIGHBOURS,
     ScanTargets,
@@ -48,9 +48,7 @@ from soac.nerf.sampler import Spacing
 from soac.nerf.scenebox import SceneBox, margins_for, up_axis
 
 if TYPE_CHECKING:
-    from soac.calib.background import BackgroundDraws
-
-PROGRESS_EVERY_S = 1.0
+    from soac.calib.draw_process import DrawProcess
 
 
 def resolve_device(name: str) -> torch.device:
@@ -132,7 +130,7 @@ class Calibrator(ABC):
         margins = margins_for(up, config.box_margin_m[:2], config.box_margin_m[2])
         self.box = SceneBox.around(torch.from_numpy(s.translations), margins)
         self.spacing = Spacing(config.near_m, config.far_m, config.unit_m)
-        self.recipe = FieldRecipe(config, self.box, self.spacing, self.device)
+        self.field_setup = FieldSetup(config, self.box, self.spacing, self.device)
         scales = {
             "rotation": 1.0,
             "translation": config.lr_translation_scale,
@@ -160,14 +158,17 @@ class Calibrator(ABC):
         # The last step's loss terms, detached on the device: read (a host sync) only when
         # progress is reported.
         self.losses: dict[str, torch.Tensor] = {}
-        self.hops: list[Hop] = []
-        """Cameras that moved to a better minimum in a basin hop (SOAC's ``hop_fraction``)."""
+        self.multistart_moves: list[Move] = []
+        """Cameras the multi-start moved to a better minimum (SOAC's ``hop_fraction``)."""
         self.draws: dict[str, DrawSpread] = {}
-        """Per camera, what SOAC's polish against several reference NeRFs left uncertain."""
-        self.background: BackgroundDraws | None = None
+        """Per sensor, what SOAC's registration against several reference NeRF draws left
+        uncertain (stage 2)."""
+        self.draw_process: DrawProcess | None = None
         """SOAC's reference NeRF draws, training in a process beside the run."""
         self.pending_epoch_end: int | None = None
         """An ended epoch whose :meth:`after_epoch` work has not run (or was interrupted)."""
+        self.frozen_registered = False
+        """Whether the registration against the frozen fields (stage 2) has run."""
         self.epoch_estimates: list[dict[str, dict[str, Any]]] = []
         """The estimates at the end of the last two epochs, for the last-epoch movement."""
 
@@ -203,10 +204,10 @@ class Calibrator(ABC):
         return out
 
     def make_renderer(self) -> VolumeRenderer:
-        return self.recipe.make_renderer()
+        return self.field_setup.make_renderer()
 
     def field_optimizer(self, renderers: list[VolumeRenderer]) -> torch.optim.Optimizer:
-        return self.recipe.optimizer(renderers)
+        return self.field_setup.optimizer(renderers)
 
     def epoch_of(self, step: int) -> int:
         return step // self.cfg.steps_per_epoch
@@ -275,7 +276,7 @@ class Calibrator(ABC):
 
     def field_lr(self, step: int) -> float:
         """The fields' learning rate at ``step``: ``lr_field`` falling to a tenth."""
-        return self.recipe.lr(step)
+        return self.field_setup.lr(step)
 
     @abstractmethod
     def field_optimizers(self) -> list[torch.optim.Optimizer]:
@@ -287,7 +288,7 @@ class Calibrator(ABC):
 
     def coarse_to_fine_alpha(self, step: int | None) -> float:
         """How many encoding levels are on at ``step`` (``None``: after training, all)."""
-        return self.recipe.coarse_to_fine_alpha(step)
+        return self.field_setup.coarse_to_fine_alpha(step)
 
     def prepare_step(self, step: int) -> None:
         """What each step's schedule sets: learning rates, encoding levels, and how far
@@ -301,7 +302,7 @@ class Calibrator(ABC):
         self, step: int | None, renderers: list[VolumeRenderer] | None = None
     ) -> None:
         """The encoding levels on at ``step`` in ``renderers`` (``None``: the method's)."""
-        self.recipe.set_coarse_to_fine(
+        self.field_setup.set_coarse_to_fine(
             step, self.all_renderers() if renderers is None else renderers
         )
 
@@ -315,16 +316,23 @@ class Calibrator(ABC):
         it, and runs again on resume)."""
         return True
 
-    def make_background(self) -> BackgroundDraws | None:
-        """Work started to run beside the training (SOAC: the polish's draws); the run
-        asks once, after any resume. ``None``: none."""
+    @property
+    def registers_frozen(self) -> bool:
+        """Whether the method registers its sensors once more against the frozen fields
+        after training (:mod:`soac.calib.frozen_registration`)."""
+        return False
+
+    def start_draw_process(self) -> DrawProcess | None:
+        """Work started to run beside the stages (SOAC: the reference NeRF draws that the
+        registration against the frozen fields uses); asked once, after any resume.
+        ``None``: none."""
         return None
 
-    def stop_background(self) -> None:
-        """End what :meth:`make_background` started, whether the run finished or not."""
-        if self.background is not None:
-            self.background.close()
-            self.background = None
+    def stop_draw_process(self) -> None:
+        """End what :meth:`start_draw_process` started, whether the run finished or not."""
+        if self.draw_process is not None:
+            self.draw_process.close()
+            self.draw_process = None
 
     def epoch_end_work(self, epoch: int) -> str:
         """Words for what :meth:`after_epoch` is about to do at ``epoch``'s end, where it
@@ -371,6 +379,7 @@ class Calibrator(ABC):
             "generator": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
             "pending_epoch_end": self.pending_epoch_end,
+            "frozen_registered": self.frozen_registered,
             "draws": {cid: d.as_dict() for cid, d in self.draws.items()},
         }
 
@@ -383,6 +392,9 @@ class Calibrator(ABC):
         self.gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.pending_epoch_end = state.get("pending_epoch_end")
+        # A checkpoint from before the flag: the last epoch's end work was the registration.
+        finished = self.step >= self.cfg.total_steps and self.pending_epoch_end is None
+        self.frozen_registered = bool(state.get("frozen_registered", finished))
         self.draws = {cid: DrawSpread(**d) for cid, d in state.get("draws", {}).items()}
         if self.step > 0:
             # The schedules as the last step left them: a finished run resumed for its
@@ -403,88 +415,39 @@ class Calibrator(ABC):
             message,
         )
 
-    def run(
-        self,
-        progress: ProgressCallback | None = None,
-        should_stop: StopCallback | None = None,
-        checkpoint_dir: Path | None = None,
-        resume: bool = False,
-    ) -> dict[str, SensorPose]:
-        start = time.perf_counter()
-        note = ""
-        if resume and checkpoint_dir is not None:
-            try:
-                state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
-            except ckpt.CheckpointError as exc:
-                # A damaged checkpoint costs the work it held, not the run: start over (the
-                # next epoch's checkpoint replaces it).
-                state, note = None, f"; {exc}: starting from the first step"
-            if state is not None:
-                self.load_state(state)
-
-        def emit(phase: str, message: str = "") -> None:
-            if progress is not None:
-                progress(self.progress_event(phase, time.perf_counter() - start, message))
-
-        emit(
-            "setup",
-            f"{self.method} on {self.device}; images downscaled {self.downscale}x; "
-            f"delays {self.delays}{note}",
-        )
-        self.background = self.make_background()
+    def resume_from(self, checkpoint_dir: Path) -> str:
+        """Load the checkpoint in ``checkpoint_dir`` where it belongs to this run; returns a
+        note for the setup event (empty: nothing to say). A damaged checkpoint costs the
+        work it held, not the run: it is reported and the run starts over (the next epoch's
+        checkpoint replaces it)."""
         try:
-            self._loop(emit, should_stop, checkpoint_dir)
-        finally:
-            self.stop_background()
-        # The evidence and previews that follow render with every level.
-        self.set_coarse_to_fine(None)
-        emit("trained")
-        return self.calib.estimate()
+            state = ckpt.load_checkpoint(checkpoint_dir, self.run_key())
+        except ckpt.CheckpointError as exc:
+            return f"; {exc}: starting from the first step"
+        if state is not None:
+            self.load_state(state)
+        return ""
 
-    def _loop(
-        self,
-        emit: Callable[..., None],
-        should_stop: StopCallback | None,
-        checkpoint_dir: Path | None,
-    ) -> None:
-        cfg = self.cfg
-        total = cfg.total_steps
-        last = time.perf_counter()
-        while True:
-            if should_stop is not None and should_stop():
-                if checkpoint_dir is not None:
-                    ckpt.save_checkpoint(checkpoint_dir, self.state())
-                raise CalibrationStopped(self.step)
-            if self.pending_epoch_end is not None:
-                # The schedules are as the epoch's last step left them (load_state sets
-                # them so after a resume).
-                work = self.epoch_end_work(self.pending_epoch_end)
-                if work:
-                    emit("train", work)
-                if not self.after_epoch(self.pending_epoch_end, should_stop):
-                    continue  # interrupted: the stop check above saves and raises
-                self.pending_epoch_end = None
-                if self.step >= total and checkpoint_dir is not None:
-                    # The last epoch's end (SOAC's polish) runs once; its checkpoint says so.
-                    ckpt.save_checkpoint(checkpoint_dir, self.state())
-            if self.step >= total:
-                break
-            if self.background is not None:
-                self.background.tick()
-            self.prepare_step(self.step)
-            with self.trajectory.deferred_coverage():
-                self.losses = self.train_step(self.step)
-            self.step += 1
-            if self.step % cfg.steps_per_epoch == 0:
-                # A pose asked for outside the trajectory fails the run here, before the
-                # epoch's checkpoint, rather than at the step (which would wait on the device).
-                self.trajectory.check_deferred()
-                self.pending_epoch_end = self.epoch_of(self.step) - 1
-                self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]
-                if checkpoint_dir is not None:
-                    ckpt.save_checkpoint(checkpoint_dir, self.state())
-                emit("checkpoint" if checkpoint_dir is not None else "train")
-                last = time.perf_counter()
-            elif time.perf_counter() - last >= PROGRESS_EVERY_S:
-                emit("train")
-                last = time.perf_counter()
+    def setup_message(self, note: str = "") -> str:
+        return (
+            f"{self.method} on {self.device}; images downscaled {self.downscale}x; "
+            f"delays {self.delays}{note}"
+        )
+
+    @contextmanager
+    def draws_beside(self) -> Iterator[None]:
+        """Inside, the work :meth:`start_draw_process` starts runs beside the stages;
+        ended on the way out, whether they finished or not."""
+        self.draw_process = self.start_draw_process()
+        try:
+            yield
+        finally:
+            self.stop_draw_process()
+
+    def end_epoch(self) -> None:
+        """What the step that ends an epoch leaves for its end work and checkpoint."""
+        # A pose asked for outside the trajectory fails the run here, before the epoch's
+        # checkpoint, rather than at the step (which would wait on the device).
+        self.trajectory.check_deferred()
+        self.pending_epoch_end = self.epoch_of(self.step) - 1
+        self.epoch_estimates = [*self.epoch_estimates[-1:], self.estimates_json()]

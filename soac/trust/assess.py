@@ -129,7 +129,7 @@ def _reference_draws(cal: Calibrator, sid: str, learn_time: bool) -> ReferenceDr
 
 def _run_end(cal: Calibrator, sid: str) -> torch.Tensor | None:
     """``(7,)`` draw 0's end relative to the drawn estimate
-    (:attr:`soac.calib.draws.DrawSpread.run_end_delta`), where one was kept."""
+    (:attr:`soac.calib.reference_draws.DrawSpread.run_end_delta`), where one was kept."""
     d = cal.draws.get(sid)
     if d is None or d.run_end_delta is None:
         return None
@@ -149,7 +149,7 @@ def _optimum_offset(cal: Calibrator, sid: str, ev: Evidence, learn_time: bool) -
 
     Where the estimate is the mean of the polish's ends over reference NeRF draws and the
     polish kept the optimum of the quality probe summed over the kept draws' NeRFs
-    (:mod:`soac.calib.drawn_probe`), that step's size. A probe through one NeRF measures how far
+    (:mod:`soac.calib.reference_draws`), that step's size. A probe through one NeRF measures how far
     that draw's end lies from what its probe prefers, about that draw's deviation from the
     mean, which the draws' standard error already counts at the mean's size.
 
@@ -253,7 +253,7 @@ def assess(
         None,
     )
     estimate = cal.calib.estimate()
-    hops = {h.camera: h for h in cal.hops}
+    hops = {h.camera: h for h in cal.multistart_moves}
     out: dict[str, dict[str, Any]] = {
         cal.reference: {
             "verdict": "ok",

@@ -3,7 +3,7 @@
 The probe's curvature (:mod:`soac.calib.probes`) describes the minimum the estimate sits in,
 not whether it is the right one: cameras metres off can report a small σ. So, once trained,
 each non-reference camera is registered again, the NeRFs frozen, from the basin hop's starts
-around its estimate (:func:`soac.calib.hop.starts`), its learning rates falling from the run's
+around its estimate (:func:`soac.calib.descent.starts`), its learning rates falling from the run's
 first to its last, and each end's loss is compared with the estimate's on the same fixed probe
 patches.
 
@@ -30,10 +30,10 @@ from typing import TYPE_CHECKING
 import torch
 
 from soac.calib.dataset import sample_patches
-from soac.calib.hop import (
+from soac.calib.descent import (
     MIN_RAY_SHARE,
     Descent,
-    HopStopped,
+    RegistrationStopped,
     descend_from,
     frozen_and_unseen,
     probe_loss,
@@ -158,7 +158,7 @@ def restart_spread(
                     rivals += 1
                     far_rivals += dist == distances[-1]
                     far = [max(far[0], rot), max(far[1], 100 * tr), max(far[2], 1e3 * dt)]
-    except HopStopped:
+    except RegistrationStopped:
         raise CalibrationStopped(cal.step) from None
     finally:
         cal.calib.load_state_dict(calib_state)

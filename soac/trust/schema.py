@@ -57,7 +57,7 @@ class ReferenceDraws(_Model):
     ``run-nerf``, ``optimum_offset`` is measured from that end."""
     optimum_over: Literal["draws", "run-nerf"] = "run-nerf"
     """``draws``: ``optimum_offset`` is the step from the mean to the optimum of the
-    quality probe summed over the kept draws' NeRFs (:mod:`soac.calib.drawn_probe`);
+    quality probe summed over the kept draws' NeRFs (:mod:`soac.calib.reference_draws`);
     ``run-nerf``: through the run's own NeRF alone, from draw 0's end (a LiDAR, or a
     checkpoint written before the summed step was kept)."""
     centre: int | None = None

@@ -41,7 +41,7 @@ TINY_OVERRIDES: dict[str, object] = {
     # does, not how narrow its spread gets, and would pay for them on every tiny run.
     "quality_patches": 96,
     "quality_lidar_rays": 2048,
-    # Nor a polish: tests/calib/test_polish.py asks for it.
+    # Nor a polish: tests/calib/test_frozen_registration.py asks for it.
     "polish_steps": 0,
 }
 

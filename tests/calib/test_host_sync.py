@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from soac.calib.dataset import sample_patches
-from soac.calib.draws import DrawInputs, field_step
+from soac.calib.reference_draws import DrawInputs, field_step
 from soac.calib.soac_method import SoacCalibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.log import DriveLog
+from soac.pipeline import run_stages
 from tests.calib.conftest import tiny_config
 from tests.host_sync import HostSyncError, host_syncs, no_host_sync, sites
 
@@ -61,17 +62,17 @@ def _nerf_steps(log: DriveLog, device: str, check: Callable[[], Any]) -> None:
     trained: the weights moved and the grid marked what the camera saw."""
     cal = SoacCalibrator(log, tiny_config(quality=False, device=device))
     inputs = DrawInputs.of(cal)
-    recipe, camera = inputs.recipe, inputs.camera
-    renderer = recipe.make_renderer()
+    field_setup, camera = inputs.field_setup, inputs.camera
+    renderer = field_setup.make_renderer()
     before = [p.detach().clone() for p in renderer.parameters()]
-    opt = recipe.optimizer([renderer])
-    grid = VisibilityGrid(recipe.cfg.visibility_resolution, recipe.device)
+    opt = field_setup.optimizer([renderer])
+    grid = VisibilityGrid(field_setup.cfg.visibility_resolution, field_setup.device)
     gen = torch.Generator().manual_seed(0)
     for step in range(3):
-        patches = sample_patches(camera, recipe.cfg.patches_per_camera, 4, gen)
+        patches = sample_patches(camera, field_setup.cfg.patches_per_camera, 4, gen)
         # The first step is the steady state's too: nothing is read on first use.
         with check():
-            field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
+            field_step(field_setup, renderer, opt, grid, inputs.poses, camera, patches, step)
     assert any(not torch.equal(a, p) for a, p in zip(before, renderer.parameters(), strict=True))
     assert 0.0 < grid.filled < 1.0
 
@@ -123,7 +124,7 @@ LIDAR_BY_SURFACE_AND_SCANS = {
 def test_a_soac_step_makes_no_host_sync_but_the_known_ones(small_log: DriveLog, lidar: str) -> None:
     overrides = LIDAR_BY_SURFACE_AND_SCANS if lidar == "surface-and-scans" else {}
     cal = SoacCalibrator(small_log, tiny_config(quality=False, **overrides))
-    cal.run()
+    run_stages(cal, assessment=False)
     step = cal.step - 1  # the last epoch's: every sensor past its delay, calibrating
     assert all(d <= cal.epoch_of(step) for d in cal.delays.values()), cal.delays
     cal.prepare_step(step)

@@ -15,9 +15,10 @@ from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.moisst import MoisstCalibrator
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog, read_log
-from soac.pipeline import calibrate
+from soac.pipeline import calibrate, run_stages
 from tests.calib.conftest import tiny_config
 
 
@@ -177,7 +178,7 @@ def test_coarse_to_fine_levels_join_on_schedule_and_are_all_on_after(
         return step_of(step)
 
     cal.train_step = watch  # type: ignore[method-assign]
-    cal.run()
+    run_stages(cal, assessment=False)
     per_epoch = cfg.steps_per_epoch
     assert seen[0] == seen[per_epoch] == [1.0, 0.0]
     assert 0.0 < seen[2 * per_epoch][1] < 1.0
@@ -240,7 +241,7 @@ def _fields_after(
     # and only the scene step can tell the two LiDAR priors apart.
     cfg = tiny_config(lidar_depth_delay_epochs=depth_delay, warmup_epochs=2, **overrides)
     cal = SoacCalibrator(log, cfg, priors)
-    cal.run()
+    run_stages(cal, assessment=False)
     return _nerfs(cal)
 
 
@@ -273,7 +274,7 @@ def test_line_of_sight_weight_reaches_the_nerfs(small_log: DriveLog) -> None:
     states = []
     for w in (0.0, 1.0):
         cal = SoacCalibrator(small_log, tiny_config(warmup_epochs=2, w_line_of_sight=w))
-        cal.run()
+        run_stages(cal, assessment=False)
         states.append(_nerfs(cal))
     assert _differ(*states)
 
@@ -284,7 +285,7 @@ def test_a_finished_run_resumed_renders_as_it_ended(small_log: DriveLog, tmp_pat
     renders = []
     for _ in range(2):
         cal = SoacCalibrator(small_log, cfg)
-        cal.run(checkpoint_dir=tmp_path, resume=True)
+        run_stages(cal, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
         torch.manual_seed(0)
         o = torch.zeros(16, 3)
         d = torch.nn.functional.normalize(torch.randn(16, 3), dim=-1)
@@ -302,7 +303,7 @@ def test_distortion_weight_reaches_the_nerfs_and_not_the_registration(
     for w in (0.0, 0.5):
         # Warm-up only: the calibration stays at the priors, so only the fields can differ.
         cal = cls(small_log, tiny_config(warmup_epochs=2, w_distortion=w))
-        cal.run()
+        run_stages(cal, assessment=False)
         states.append(_nerfs(cal) if cls is SoacCalibrator else {"nerf": cal.renderer.state_dict()})
         calib.append({k: v.detach().clone() for k, v in cal.calib.named_parameters()})
     assert _differ(*states)
@@ -335,13 +336,13 @@ def test_an_unshared_lidar_keeps_to_nerfs_no_camera_registers_against(
     }
     assert cal.reference in shared
     assert set(cal.lidar_nerfs) == set(cal.cameras) - shared
-    cal.run()
+    run_stages(cal, assessment=False)
     assert cal.through["teach"] == set(cal.lidar_nerfs)
     assert cal.through["register"] <= set(cal.lidar_nerfs) and cal.through["register"]
     assert {t.name for t in cal.registration_targets("lidar_top")} == set(cal.lidar_nerfs)
     # The paper's schedule sends it through every NeRF.
     every = _LidarPathRecorder(small_log, tiny_config())
-    every.run()
+    run_stages(every, assessment=False)
     assert every.through["teach"] == set(every.cameras)
 
 
@@ -351,7 +352,7 @@ def test_a_registering_only_lidar_is_fitted_by_surface_through_every_nerf(
     cfg = tiny_config(lidar_teaches=False, lidar_registration_loss="surface", lidar_seen_only=True)
     cal = _LidarPathRecorder(small_log, cfg)
     before = cal.calib.estimate()["lidar_top"]
-    cal.run()
+    run_stages(cal, assessment=False)
     assert cal.through["teach"] == set()
     assert cal.through["register"] == set(cal.cameras)
     after = cal.calib.estimate()["lidar_top"]
@@ -396,7 +397,7 @@ def test_a_lidar_kept_to_the_reference_nerf_is_registered_through_it_alone(
     )
     cal = _LidarPathRecorder(small_log, cfg)
     assert cal.lidar_nerfs == [cal.reference]
-    cal.run()
+    run_stages(cal, assessment=False)
     assert cal.through == {"teach": set(), "register": {cal.reference}}
     assert [t.name for t in cal.registration_targets("lidar_top")] == [cal.reference]
 
@@ -411,7 +412,7 @@ def test_idle_nerfs_are_left_untrained_where_asked(small_log: DriveLog) -> None:
     # The front diagonals share no view: only the reference's NeRF is registered against.
     assert idle and cal.trained_nerfs == [cal.reference]
     before = {k: [p.detach().clone() for p in r.parameters()] for k, r in cal.renderers.items()}
-    cal.run()
+    run_stages(cal, assessment=False)
     for k, r in cal.renderers.items():
         same = all(torch.equal(a, b) for a, b in zip(before[k], r.parameters(), strict=True))
         assert same == (k in idle), k

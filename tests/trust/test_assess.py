@@ -8,11 +8,11 @@ import math
 
 import pytest
 
-from soac.calib.hop import Hop
+from soac.calib.multistart import Move
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
 from soac.log.schema import CalibrationResult
-from soac.pipeline import calibrate
+from soac.pipeline import calibrate, run_stages
 from soac.trust.assess import assess
 from soac.trust.schema import SensorQuality
 from tests.calib.conftest import tiny_config
@@ -147,8 +147,8 @@ def test_a_lidar_fitted_to_its_scans_reports_their_agreement(curve_log: DriveLog
 
 def test_a_camera_that_hopped_says_so_among_its_reasons(curve_log: DriveLog) -> None:
     cal = SoacCalibrator(curve_log, tiny_config(epochs=3))
-    cal.run()
-    cal.hops = [Hop("cam_front_left", 1, (-1.0, 0.0), 0.03, 0.02, 104.0)]
+    run_stages(cal, assessment=False)
+    cal.multistart_moves = [Move("cam_front_left", 1, (-1.0, 0.0), 0.03, 0.02, 104.0)]
     quality, _ = assess(cal)
     assert any(
         "clearly better registration minimum" in r for r in quality["cam_front_left"]["reasons"]
@@ -197,7 +197,7 @@ def _assessed_with(cal: SoacCalibrator, sid: str, spread: object) -> SensorQuali
 def drawn_run(curve_log: DriveLog) -> SoacCalibrator:
     """A finished tiny run whose cameras were polished against two reference NeRF draws."""
     cal = SoacCalibrator(curve_log, tiny_config(polish_steps=2, polish_reference_draws=2))
-    cal.run()
+    run_stages(cal, assessment=False)
     return cal
 
 

@@ -11,6 +11,7 @@ import torch
 from soac.calib.progress import CalibrationStopped
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
+from soac.pipeline import run_stages
 from soac.trust.assess import _better_minimum, assess
 from soac.trust.restarts import Restarts, is_rival, restart_spread
 from soac.trust.schema import SensorQuality, Spread
@@ -23,7 +24,7 @@ RESTARTS = {"quality_restart_distances_m": (0.25, 0.5), "quality_restart_steps":
 @pytest.fixture(scope="module")
 def run_once(curve_log: DriveLog) -> SoacCalibrator:
     cal = SoacCalibrator(curve_log, tiny_config(epochs=3, **RESTARTS))
-    cal.run()
+    run_stages(cal, assessment=False)
     return cal
 
 

@@ -8,11 +8,13 @@ from collections.abc import Iterator
 import pytest
 import torch
 
-from soac.calib.background import BackgroundDraws
-from soac.calib.draws import DrawInputs, draw_seeds, train_reference_draw
-from soac.calib.hop import HopStopped
+from soac.calib.descent import RegistrationStopped
+from soac.calib.draw_process import DrawProcess
+from soac.calib.reference_draws import DrawInputs, draw_seeds, train_reference_draw
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog
+from soac.pipeline import run_stages
 from tests.calib.conftest import tiny_config
 
 
@@ -45,7 +47,7 @@ def test_the_process_trains_the_draws_the_run_would_train(small_log: DriveLog) -
     cal = _cal(small_log)
     inputs = DrawInputs.of(cal)
     seeds = [draw_seeds(cal.cfg.seed, k) for k in (1, 2)]
-    draws = BackgroundDraws(inputs, seeds)
+    draws = DrawProcess(inputs, seeds)
     try:
         # One thread lent to the process while it runs.
         assert torch.get_num_threads() == 1
@@ -68,13 +70,13 @@ def test_the_process_trains_the_draws_the_run_would_train(small_log: DriveLog) -
 
 def test_a_stop_while_waiting_is_raised_and_close_ends_the_process(small_log: DriveLog) -> None:
     cal = _cal(small_log, epochs=200)  # long enough to be still training when asked
-    draws = BackgroundDraws(DrawInputs.of(cal), [draw_seeds(0, 1)])
+    draws = DrawProcess(DrawInputs.of(cal), [draw_seeds(0, 1)])
     process = draws.process
     try:
         try:
             draws.get(1, should_stop=lambda: True)
             raise AssertionError("the stop was not raised")
-        except HopStopped:
+        except RegistrationStopped:
             pass
     finally:
         draws.close()
@@ -85,7 +87,7 @@ def test_a_stop_while_waiting_is_raised_and_close_ends_the_process(small_log: Dr
 def test_a_failed_process_leaves_the_draw_to_the_caller(small_log: DriveLog) -> None:
     # Patches larger than the images: sampling fails in the process.
     cal = _cal(small_log, patch_size=64)
-    draws = BackgroundDraws(DrawInputs.of(cal), [draw_seeds(0, 1)])
+    draws = DrawProcess(DrawInputs.of(cal), [draw_seeds(0, 1)])
     try:
         assert draws.get(1) is None
         assert draws.failed is not None and "Error" in draws.failed
@@ -102,16 +104,16 @@ def test_the_run_trains_its_draws_beside_it_on_a_cpu_with_two_threads(
 
     def progress(event: object) -> None:
         messages.append(event.message)  # type: ignore[attr-defined]
-        if cal.background is not None and cal.background.process is not None:
+        if cal.draw_process is not None and cal.draw_process.process is not None:
             seen.append(torch.get_num_threads())
 
-    cal.run(progress)
+    run_stages(cal, RunControl(progress), assessment=False)
     assert seen and set(seen) == {1}
     assert any("(2 trained beside the run)" in m for m in messages)
-    assert cal.background is None and torch.get_num_threads() == 2
+    assert cal.draw_process is None and torch.get_num_threads() == 2
     assert {d.draws for d in cal.draws.values()} == {3}
 
     # Off, or with one thread, the polish trains them itself.
-    assert _cal(small_log, polish_draws_beside=False).make_background() is None
+    assert _cal(small_log, polish_draws_beside=False).start_draw_process() is None
     torch.set_num_threads(1)
-    assert _cal(small_log).make_background() is None
+    assert _cal(small_log).start_draw_process() is None

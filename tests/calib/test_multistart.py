@@ -8,14 +8,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from soac.calib import CalibrationStopped
-from soac.calib import hop as hop_module
+from soac.calib import CalibrationStopped, descent
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
-from soac.calib.hop import basin_hop
+from soac.calib.multistart import multistart
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.calibration import calibration_from
 from soac.log import DriveLog
+from soac.pipeline import run_stages
 from soac.synth import SynthConfig
 from tests.calib.conftest import tiny_config
 from tests.helpers import perturbed_synthetic_log
@@ -50,7 +51,7 @@ def _trained_at_truth(log: DriveLog, **overrides: object) -> SoacCalibrator:
     cfg = tiny_config(**{**settings, **overrides})
     _, truth = calibration_from("ground-truth", log)
     cal = SoacCalibrator(log, cfg, truth)
-    cal.run()
+    run_stages(cal, assessment=False)
     return cal
 
 
@@ -61,7 +62,7 @@ def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(
     # Along x only: this small log's NeRFs hardly tell the camera's forward (z) position,
     # and on one machine a start 45° off, ending 0.6 m off in z with a lower loss, won;
     # along x the landscape has one minimum, the truth.
-    monkeypatch.setattr(hop_module, "DIRECTIONS", ((1.0, 0.0), (-1.0, 0.0)))
+    monkeypatch.setattr(descent, "DIRECTIONS", ((1.0, 0.0), (-1.0, 0.0)))
     # On this small log the loss rises by about 14% 1 m off along x: a gain of 5% decides.
     cal = _trained_at_truth(
         street, steps_per_epoch=120, hop_distances_m=(1.0,), hop_steps=10, hop_min_gain=0.05
@@ -72,7 +73,7 @@ def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(
     cal.calib.set_translation(CAM, off)
     before = {k: v.detach().clone() for k, v in cal.calib.corrections[CAM].named_parameters()}
     right = cal.calib.extrinsic("cam_front_right").detach().clone()
-    hops = basin_hop(cal, epoch=2)
+    hops = multistart(cal, epoch=2)
     assert [h.camera for h in hops] == [CAM]
     hop = hops[0]
     assert hop.offset_m == pytest.approx((-1.0, 0.0))
@@ -92,7 +93,7 @@ def test_a_camera_put_1_m_off_along_x_hops_back_to_the_truth(
 def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) -> None:
     base = dict(epochs=3, quality=False)
     plain = SoacCalibrator(small_log, tiny_config(**base))
-    plain.run()
+    run_stages(plain, assessment=False)
     # No start can beat the estimate by 99.9%: every start is tried and refused.
     hopper = SoacCalibrator(
         small_log, tiny_config(**base, hop_fraction=0.5, hop_min_gain=0.999, hop_steps=2)
@@ -105,11 +106,11 @@ def test_a_hop_that_finds_nothing_better_changes_nothing(small_log: DriveLog) ->
         return register(*args, **kwargs)
 
     hopper.camera_registration = counted  # type: ignore[method-assign]
-    hopper.run()
+    run_stages(hopper, assessment=False)
     hop_step = 2 * hopper.cfg.steps_per_epoch
     # Two cameras, eight starts each, two steps and a probe per start, one probe each.
     assert calls.count(hop_step) >= 2 * (8 * 2 * 3 + 1)
-    assert hopper.hops == []
+    assert hopper.multistart_moves == []
     for sid, pose in plain.calib.estimate().items():
         assert hopper.calib.estimate()[sid] == pose, sid
 
@@ -134,7 +135,7 @@ def test_a_stop_during_the_hop_is_honoured_and_resume_redoes_it(
 ) -> None:
     cfg = tiny_config(epochs=3, quality=False, hop_fraction=0.5, hop_min_gain=0.0, hop_steps=3)
     whole = SoacCalibrator(small_log, cfg)
-    whole.run()
+    run_stages(whole, assessment=False)
     hop_step = 2 * cfg.steps_per_epoch
     asked = []
 
@@ -145,12 +146,16 @@ def test_a_stop_during_the_hop_is_honoured_and_resume_redoes_it(
 
     first = SoacCalibrator(small_log, cfg)
     with pytest.raises(CalibrationStopped):
-        first.run(should_stop=stop_inside_the_hop, checkpoint_dir=tmp_path)
+        run_stages(
+            first,
+            RunControl(should_stop=stop_inside_the_hop, checkpoint_dir=tmp_path),
+            assessment=False,
+        )
     assert first.step == hop_step and first.pending_epoch_end == 1
     state = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
     assert state["step"] == hop_step and state["pending_epoch_end"] == 1
     resumed = SoacCalibrator(small_log, cfg)
-    resumed.run(checkpoint_dir=tmp_path, resume=True)
-    assert resumed.hops == whole.hops
+    run_stages(resumed, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
+    assert resumed.multistart_moves == whole.multistart_moves
     for sid, pose in whole.calib.estimate().items():
         assert resumed.calib.estimate()[sid] == pose, sid

@@ -11,8 +11,15 @@ the draw of the NeRF leaves uncertain.
 Far from the others means far from the medoid only while most draws find the right minimum.
 Where the training ends in a second minimum, most polishes can stay in it and one leave it; so
 where the medoid leaves an end out, the centre is the end whose registration loss, averaged
-over every draw's NeRF, is lowest (:func:`soac.calib.polish.centre_by_loss`). Evidence:
+over every draw's NeRF, is lowest (:func:`soac.calib.frozen_registration.centre_by_loss`). Evidence:
 docs/optimizer.md ("Cameras").
+
+A probe through one draw, the run's own, measures how far that draw's end lies from what that
+NeRF prefers, not how far the mean lies from what the draws prefer together (the draws'
+standard error already counts the first). So the quality probe's offset is measured as the
+estimate was made (:func:`summed_probe_step`): the Gauss-Newton step of the probe's residuals
+summed over the kept draws' NeRFs, from the mean, computed at the end of the registration
+against the frozen fields, the one time every draw's NeRF is at hand.
 """
 
 from __future__ import annotations
@@ -25,9 +32,10 @@ import roma
 import torch
 
 from soac.calib.dataset import CameraData, PatchBatch, camera_rays, sample_patches
-from soac.calib.hop import HopStopped
+from soac.calib.descent import RegistrationStopped
+from soac.calib.field_setup import FieldSetup
+from soac.calib.probes import Probe, camera_probe, optimum_step
 from soac.calib.progress import StopCallback
-from soac.calib.recipe import FieldRecipe
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import rotation_angle_deg
 
@@ -86,7 +94,7 @@ class DrawSpread:
     summed_probe_step: list[float] | None = None
     """A camera's ``Δ`` (as ``run_end_delta``; six entries where its time offset is not
     estimated) from the mean to the optimum of the quality probe summed over the kept
-    draws' NeRFs (:mod:`soac.calib.drawn_probe`): how far the estimate lies from what the draws
+    draws' NeRFs (:func:`summed_probe_step`): how far the estimate lies from what the draws
     prefer together. ``None`` for a LiDAR, where ``quality`` is off, or in a checkpoint from
     before this was kept."""
 
@@ -127,9 +135,9 @@ def draw_seeds(seed: int, k: int) -> tuple[int, int]:
 @dataclass(frozen=True)
 class DrawInputs:
     """What training a reference NeRF draw reads from the run; picklable, so that a process
-    of its own can train the draws while the run trains (:mod:`soac.calib.background`)."""
+    of its own can train the draws while the run trains (:mod:`soac.calib.draw_process`)."""
 
-    recipe: FieldRecipe
+    field_setup: FieldSetup
     camera: CameraData
     """The reference camera's images, masks and ray directions."""
     poses: torch.Tensor
@@ -141,11 +149,11 @@ class DrawInputs:
         camera = cal.cameras[cal.reference]
         with torch.no_grad():
             poses = cal.calib.poses(cal.reference, camera.t_rel, detach=True).detach().clone()
-        return cls(cal.recipe, camera, poses)
+        return cls(cal.field_setup, camera, poses)
 
 
 def field_step(
-    recipe: FieldRecipe,
+    field_setup: FieldSetup,
     renderer: VolumeRenderer,
     opt: torch.optim.Optimizer,
     grid: VisibilityGrid,
@@ -159,16 +167,16 @@ def field_step(
     smoothness and proposal losses, one optimiser step, the visibility grid marked. It
     reads nothing back to the host (tests/calib/test_host_sync.py), so a GPU runs it
     without waiting."""
-    cfg = recipe.cfg
+    cfg = field_setup.cfg
     for group in opt.param_groups:
-        group["lr"] = recipe.lr(step)
-    recipe.set_coarse_to_fine(step, [renderer])
+        group["lr"] = field_setup.lr(step)
+    field_setup.set_coarse_to_fine(step, [renderer])
     renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
     opt.zero_grad(set_to_none=True)
     o, d = camera_rays(poses, camera, patches)
     out = renderer(o, d, train=True, interlevel=True)
-    loss, _ = recipe.patch_loss(out, patches)
-    (loss + recipe.regularizer(out)).backward()
+    loss, _ = field_setup.patch_loss(out, patches)
+    (loss + field_setup.regularizer(out)).backward()
     opt.step()
     grid.mark(out.points, out.transmittance)
 
@@ -184,24 +192,24 @@ def train_reference_draw(
     warm-up and grid rebuilds) on the reference images alone: its initial weights and
     sampling jitter from ``torch_seed``, its patches from ``patch_seed``. Changes torch's
     global generator: call it where that is restored afterwards. Raises
-    :class:`HopStopped` when ``should_stop`` asks."""
-    recipe, camera = inputs.recipe, inputs.camera
-    cfg = recipe.cfg
+    :class:`RegistrationStopped` when ``should_stop`` asks."""
+    field_setup, camera = inputs.field_setup, inputs.camera
+    cfg = field_setup.cfg
     torch.manual_seed(torch_seed)
-    renderer = recipe.make_renderer()
-    opt = recipe.optimizer([renderer])
-    grid = VisibilityGrid(cfg.visibility_resolution, recipe.device)
+    renderer = field_setup.make_renderer()
+    opt = field_setup.optimizer([renderer])
+    grid = VisibilityGrid(cfg.visibility_resolution, field_setup.device)
     gen = torch.Generator().manual_seed(patch_seed)
     total = cfg.total_steps
     rebuild = cfg.steps_per_epoch * cfg.visibility_rebuild_epochs
     for step in range(total):
         if should_stop is not None and should_stop():
-            raise HopStopped
+            raise RegistrationStopped
         if step > 0 and step % rebuild == 0:
             grid.reset()
         patches = sample_patches(camera, cfg.patches_per_camera, cfg.patch_size, gen)
-        field_step(recipe, renderer, opt, grid, inputs.poses, camera, patches, step)
-    recipe.set_coarse_to_fine(None, [renderer])
+        field_step(field_setup, renderer, opt, grid, inputs.poses, camera, patches, step)
+    field_setup.set_coarse_to_fine(None, [renderer])
     renderer.requires_grad_(False)
     return renderer, grid
 
@@ -233,7 +241,7 @@ def combine_ends(
     """The kept ends' mean and their spread. An end more than ``outlier_deg`` in rotation
     or ``outlier_cm`` in translation from the central end is left out. The central end is
     the medoid, or ``centre_by_loss`` where the caller chose it by registration loss
-    (:func:`soac.calib.polish.polish`, where the ends disagree)."""
+    (:func:`soac.calib.frozen_registration.polish`, where the ends disagree)."""
     if not ends:
         raise ValueError("no ends to combine")
     if centre_by_loss is not None and not 0 <= centre_by_loss < len(ends):
@@ -286,3 +294,37 @@ def delta_between(start: End, end: End) -> list[float]:
         *(end.translation - start.translation).tolist(),
         end.time_offset_s - start.time_offset_s,
     ]
+
+
+SUMMED_PROBE_SEED_OFFSET = 7_654_323
+"""The summed probe's patches, apart from the assessment's and the training's."""
+
+
+def summed_probe_step(
+    cal: SoacCalibrator,
+    cid: str,
+    nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
+    kept: list[int],
+) -> list[float] | None:
+    """The step ``Δ`` (rotation vector rad, translation m, time s; six entries where the
+    camera's time offset is not estimated) from camera ``cid``'s current pose to the
+    optimum of ``cfg.quality_patches`` photometric patches rendered through each of the
+    reference NeRF draws ``nerfs[k]``, ``k`` in ``kept``, in the reference's place, summed;
+    ``None`` where no probe has data. Leaves the reference NeRF at the last draw: the caller
+    restores it; the fields must be frozen."""
+    cfg = cal.cfg
+    ref = cal.reference
+    cam = cal.cameras[cid]
+    gen = torch.Generator().manual_seed(cfg.seed + SUMMED_PROBE_SEED_OFFSET)
+    patches = sample_patches(cam, cfg.quality_patches, cfg.patch_size, gen)
+    probes: list[Probe] = []
+    for k in kept:
+        cal.renderers[ref], cal.grids[ref] = nerfs[k]
+        # Targets hold the renderer they were made with: made after the swap, each probe
+        # renders through its draw.
+        probes += [
+            camera_probe(cal.calib, cam, t, patches, cfg.visibility_min_fraction)
+            for t in cal.registration_targets(cid)
+        ]
+    step = optimum_step(probes, cal.calib.learns_time(cid))
+    return None if step is None else [float(x) for x in step]

@@ -24,9 +24,9 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from soac.calib.draws import DrawInputs, train_reference_draw
-from soac.calib.hop import HopStopped
+from soac.calib.descent import RegistrationStopped
 from soac.calib.progress import StopCallback
+from soac.calib.reference_draws import DrawInputs, train_reference_draw
 from soac.calib.visibility import VisibilityGrid
 
 if TYPE_CHECKING:
@@ -57,7 +57,7 @@ def _train_all(inputs: DrawInputs, seeds: list[tuple[int, int]], folder: str) ->
         raise
 
 
-class BackgroundDraws:
+class DrawProcess:
     """Draws ``1..len(seeds)`` (draw 0 is the run's own NeRF) trained by a spawned process.
 
     Args:
@@ -114,25 +114,25 @@ class BackgroundDraws:
         self, k: int, should_stop: StopCallback | None = None
     ) -> tuple[VolumeRenderer, VisibilityGrid] | None:
         """Draw ``k`` (1-based), frozen, waiting for it; ``None`` when the process failed
-        before writing it (the caller then trains it itself). Raises :class:`HopStopped`
+        before writing it (the caller then trains it itself). Raises :class:`RegistrationStopped`
         when ``should_stop`` asks while waiting."""
         if not 1 <= k <= self.count:
             raise IndexError(f"draw {k}: this process trains draws 1 to {self.count}")
         path = _draw_file(self.folder, k)
         while not path.is_file():
             if should_stop is not None and should_stop():
-                raise HopStopped
+                raise RegistrationStopped
             if self.failed is not None:
                 return None
             time.sleep(POLL_S)
-        recipe = self.inputs.recipe
-        state = torch.load(path, map_location=recipe.device, weights_only=True)
+        field_setup = self.inputs.field_setup
+        state = torch.load(path, map_location=field_setup.device, weights_only=True)
         # The weights are overwritten: the initialisation must not draw on the run's seed.
         with torch.random.fork_rng(devices=[]):
-            renderer = recipe.make_renderer()
+            renderer = field_setup.make_renderer()
         renderer.load_state_dict(state["renderer"])
         renderer.requires_grad_(False)
-        grid = VisibilityGrid(recipe.cfg.visibility_resolution, recipe.device)
+        grid = VisibilityGrid(field_setup.cfg.visibility_resolution, field_setup.device)
         grid.load(state["grid"])
         return renderer, grid
 

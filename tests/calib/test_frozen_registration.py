@@ -16,11 +16,13 @@ from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
 from soac.calib.config import ConfigError, make_config
 from soac.calib.dataset import sample_lidar
-from soac.calib.hop import frozen_and_unseen
+from soac.calib.descent import frozen_and_unseen
+from soac.calib.frozen_registration import register_all
 from soac.calib.lidar_height import PROBE_SEED, grid_minimum, search_height, turn_axis
-from soac.calib.polish import polish
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.log import DriveLog, read_log
+from soac.pipeline import run_stages
 from soac.synth import SynthConfig, generate
 from tests.calib.conftest import tiny_config
 
@@ -37,7 +39,7 @@ def test_polish_moves_the_cameras_alone_and_leaves_the_nerfs_and_the_lidar(
     runs = {}
     for steps in (0, 5):
         cal = SoacCalibrator(small_log, tiny_config(quality=False, polish_steps=steps))
-        cal.run()
+        run_stages(cal, assessment=False)
         runs[steps] = cal
     plain, polished = runs[0], runs[5]
     a, b = plain.calib.estimate(), polished.calib.estimate()
@@ -53,13 +55,13 @@ def test_the_polish_weighs_dssim_by_its_own_weight_where_one_is_set(
 ) -> None:
     cfg = tiny_config(quality=False, polish_steps=0)
     cal = SoacCalibrator(small_log, cfg)
-    cal.run()
+    run_stages(cal, assessment=False)
     trained = copy.deepcopy(cal.state())
 
     def polished(**weights: float | None) -> dict[str, object]:
         cal.load_state(copy.deepcopy(trained))
         cal.cfg = cfg.model_copy(update={"polish_steps": 5, **weights})
-        polish(cal)
+        register_all(cal)
         return dict(cal.calib.estimate())
 
     as_run = polished(polish_w_dssim=None)
@@ -75,7 +77,7 @@ def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
 ) -> None:
     cfg = tiny_config(quality=False, polish_steps=4)
     whole = SoacCalibrator(small_log, cfg)
-    whole.run()
+    run_stages(whole, assessment=False)
     total = cfg.total_steps
     asked = []
 
@@ -85,24 +87,69 @@ def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
 
     first = SoacCalibrator(small_log, cfg)
     with pytest.raises(CalibrationStopped):
-        first.run(should_stop=stop_inside_the_polish, checkpoint_dir=tmp_path)
+        run_stages(
+            first,
+            RunControl(should_stop=stop_inside_the_polish, checkpoint_dir=tmp_path),
+            assessment=False,
+        )
     state = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
-    assert state["step"] == total and state["pending_epoch_end"] == cfg.epochs - 1
+    assert state["step"] == total and not state["frozen_registered"]
     resumed = SoacCalibrator(small_log, cfg)
-    resumed.run(checkpoint_dir=tmp_path, resume=True)
+    run_stages(resumed, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
     assert resumed.calib.estimate() == whole.calib.estimate()
     state = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
-    assert state["pending_epoch_end"] is None
+    assert state["frozen_registered"]
     # A finished run resumed (as --reassess does) does not polish again.
     again = SoacCalibrator(small_log, cfg)
-    again.run(checkpoint_dir=tmp_path, resume=True)
+    run_stages(again, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
     assert again.calib.estimate() == whole.calib.estimate()
+
+
+def test_a_checkpoint_from_before_the_stage_flag_registers_where_its_epoch_end_was_pending(
+    small_log: DriveLog, tmp_path: Path
+) -> None:
+    # Such a checkpoint marked the registration to come by the last epoch's end left
+    # pending, and one that had passed it by none.
+    cfg = tiny_config(quality=False, polish_steps=4)
+    whole = SoacCalibrator(small_log, cfg)
+    run_stages(whole, assessment=False)
+    total = cfg.total_steps
+    asked = []
+
+    def stop_after_training() -> bool:
+        asked.append(1)
+        return len(asked) > total + 2
+
+    first = SoacCalibrator(small_log, cfg)
+    with pytest.raises(CalibrationStopped):
+        run_stages(
+            first,
+            RunControl(should_stop=stop_after_training, checkpoint_dir=tmp_path),
+            assessment=False,
+        )
+    path = tmp_path / CHECKPOINT_NAME
+    state = torch.load(path, weights_only=True)
+    del state["frozen_registered"]
+    state["pending_epoch_end"] = cfg.epochs - 1
+    torch.save(state, path)
+    resumed = SoacCalibrator(small_log, cfg)
+    run_stages(resumed, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
+    assert resumed.frozen_registered
+    assert resumed.calib.estimate() == whole.calib.estimate()
+    registered = resumed.calib.estimate()
+    state = torch.load(path, weights_only=True)
+    del state["frozen_registered"]
+    torch.save(state, path)
+    again = SoacCalibrator(small_log, cfg)
+    again.load_state(state)
+    assert again.frozen_registered
+    assert again.calib.estimate() == registered
 
 
 def test_the_height_search_moves_the_lidar_along_the_turn_axis_alone(small_log: DriveLog) -> None:
     cfg = tiny_config(quality=False, polish_steps=0)
     cal = SoacCalibrator(small_log, cfg)
-    cal.run()
+    run_stages(cal, assessment=False)
     fields = _fields(cal)
     axis = turn_axis(cal).double()
     assert abs(float(axis[1])) > 0.95  # a level drive turns about the camera's y
@@ -161,10 +208,10 @@ def test_a_straight_drive_has_no_turn_axis_and_the_cameras_y_stands_in(
 def test_a_run_searches_its_lidars_height_where_asked_and_says_so(small_log: DriveLog) -> None:
     cal = SoacCalibrator(small_log, tiny_config(quality=False, polish_lidar_height_m=0.3))
     messages: list[str] = []
-    cal.run(lambda ev: messages.append(ev.message))
-    assert any("polish: each LiDAR's height registered" in m for m in messages)
+    run_stages(cal, RunControl(lambda ev: messages.append(ev.message)), assessment=False)
+    assert any("registration against the frozen NeRFs: each LiDAR's height" in m for m in messages)
     plain = SoacCalibrator(small_log, tiny_config(quality=False))
-    plain.run()
+    run_stages(plain, assessment=False)
     a, b = plain.calib.estimate(), cal.calib.estimate()
     assert all(a[c] == b[c] for c in cal.cameras)
     assert a[LIDAR].rotation == b[LIDAR].rotation

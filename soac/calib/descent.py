@@ -1,21 +1,13 @@
-"""Basin hopping for cameras: is there a clearly better registration minimum a metre away?
+"""One sensor registered alone against frozen NeRFs: what the multi-start, the registration
+against the final fields and the assessment's restarts share.
 
-A camera registered photometrically against another camera's NeRF (Eq. 4, 5) descends into
-the minimum nearest its prior. Where the view they share has little parallax or repeats
-itself, a second minimum sits about a metre away behind a barrier, and a prior 0.5 m off per
-axis can fall on its side. Once the NeRFs are trained, each camera is registered again from
-starts a set distance from its estimate along the reference camera's horizontal axes, the
-fields frozen; a start that ends with a clearly lower loss on fixed probe patches replaces the
-estimate, and training continues from there.
-
-Its patches come from its own generator and the torch generators' states (CPU, and CUDA where
-the run is on it) are restored after it, so a hop that finds nothing leaves the run exactly as
-it would have been without it.
+A descent is Adam on one camera's corrections, its patches from a generator of its own and its
+learning rates falling exponentially; inside :func:`frozen_and_unseen` the fields are frozen and
+the torch generators are put back afterwards, so that a descent leaves the run's draws alone.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -31,7 +23,6 @@ if TYPE_CHECKING:
     from soac.calib.config import CalibConfig
     from soac.calib.soac_method import SoacCalibrator
 
-HOP_SEED_OFFSET = 7919
 MIN_RAY_SHARE = 0.5
 """A start's end counts only if at least this share of the estimate's probe rays still fall
 in seen space: a pose that sees less can fit what it sees better."""
@@ -44,28 +35,6 @@ DIRECTIONS = tuple(
 for part of it); y is height, which the ground fixes."""
 
 
-@dataclass(frozen=True)
-class Hop:
-    camera: str
-    epoch: int
-    offset_m: tuple[float, float]
-    """Where the start that won lay from the estimate, along the reference camera's x and
-    z (metres)."""
-    loss_before: float
-    loss_after: float
-    moved_cm: float
-    """How far the camera's translation moved, start's descent included."""
-
-    def describe(self) -> str:
-        return (
-            f"moved {self.moved_cm:.0f} cm after epoch {self.epoch + 1} to a clearly better "
-            f"registration minimum (loss {self.loss_before:.4g} → {self.loss_after:.4g}), "
-            f"found from a start {self.offset_m[0]:+.2f} m / {self.offset_m[1]:+.2f} m along "
-            "the reference camera's x / z: the first minimum it settled in was not the best "
-            "nearby"
-        )
-
-
 def probe_loss(
     cal: SoacCalibrator, cid: str, probe: PatchBatch, usable: list[str]
 ) -> tuple[float, int]:
@@ -74,7 +43,7 @@ def probe_loss(
     return (float("inf"), 0) if reg is None else (float(reg.loss), reg.rays)
 
 
-class HopStopped(Exception):
+class RegistrationStopped(Exception):
     """``should_stop`` asked to stop in the middle of a descent."""
 
 
@@ -140,7 +109,7 @@ def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
     decay = torch.optim.lr_scheduler.ExponentialLR(opt, how.decay_to ** (1 / max(how.steps, 1)))
     for _ in range(how.steps):
         if how.should_stop is not None and how.should_stop():
-            raise HopStopped
+            raise RegistrationStopped
         patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen)
         opt.zero_grad(set_to_none=True)
         reg = cal.camera_registration(cid, patches, how.usable, how.w_dssim)
@@ -173,45 +142,6 @@ def descend_from(
     descend(cal, cid, how)
 
 
-def _hop_camera(
-    cal: SoacCalibrator,
-    cid: str,
-    epoch: int,
-    lr: dict[str, float],
-    usable: list[str],
-    gen: torch.Generator,
-    should_stop: StopCallback | None,
-) -> Hop | None:
-    cfg = cal.cfg
-    corr = cal.calib.corrections[cid]
-    start = snapshot(corr)
-    probe = sample_patches(cal.cameras[cid], cfg.hop_probe_patches, cfg.patch_size, gen)
-    base, base_rays = probe_loss(cal, cid, probe, usable)
-    if base_rays == 0:
-        return None
-    t_start = cal.calib.extrinsic(cid)[:3, 3].detach().clone()
-    # load_state_dict copies in place: the calibration optimizer keeps its parameters.
-    restore = corr.load_state_dict
-
-    best: tuple[float, tuple[float, float], dict[str, torch.Tensor]] | None = None
-    how = Descent(lr, usable, gen, should_stop, cfg.hop_steps, 1.0)
-    for offset in starts(cfg.hop_distances_m):
-        restore(start)
-        descend_from(cal, cid, t_start, offset, how)
-        loss, rays = probe_loss(cal, cid, probe, usable)
-        if rays >= MIN_RAY_SHARE * base_rays and (best is None or loss < best[0]):
-            best = (loss, offset, snapshot(corr))
-    if best is None or best[0] >= (1.0 - cfg.hop_min_gain) * base:
-        restore(start)
-        return None
-    restore(best[2])
-    # The optimizer's moments belong to the old minimum's slope.
-    for p in corr.parameters():
-        cal.calib_opt.state.pop(p, None)
-    moved = cal.calib.extrinsic(cid)[:3, 3].detach() - t_start
-    return Hop(cid, epoch, best[1], base, best[0], 100 * float(moved.norm()))
-
-
 @contextmanager
 def frozen_and_unseen(cal: SoacCalibrator) -> Iterator[None]:
     """The fields frozen inside, and the torch generators (CPU, and CUDA where the run is
@@ -226,29 +156,3 @@ def frozen_and_unseen(cal: SoacCalibrator) -> Iterator[None]:
         if cuda_state is not None:
             torch.cuda.set_rng_state_all(cuda_state)
         cal._set_fields_trainable(True)
-
-
-def basin_hop(
-    cal: SoacCalibrator, epoch: int, should_stop: StopCallback | None = None
-) -> list[Hop] | None:
-    """Hop every non-reference camera that has a NeRF to register against; returns the
-    hops taken (the others leave the camera, and the run, as they were), or ``None`` when
-    ``should_stop`` interrupted it, with the calibration and its optimizer as they were
-    before it began (a resume runs it again, the same way)."""
-    usable = cal.usable_nerfs(epoch)
-    gen = torch.Generator().manual_seed(cal.cfg.seed + HOP_SEED_OFFSET + epoch)
-    calib_state = copy.deepcopy(cal.calib.state_dict())
-    opt_state = copy.deepcopy(cal.calib_opt.state_dict())
-    lr = {g["kind"]: g["lr"] for g in cal.calib_opt.param_groups}
-    hops: list[Hop] = []
-    try:
-        with frozen_and_unseen(cal):
-            for cid in registered_cameras(cal, usable):
-                hop = _hop_camera(cal, cid, epoch, lr, usable, gen, should_stop)
-                if hop is not None:
-                    hops.append(hop)
-    except HopStopped:
-        cal.calib.load_state_dict(calib_state)
-        cal.calib_opt.load_state_dict(opt_state)
-        return None
-    return hops

@@ -1,4 +1,5 @@
-"""Polishing: the cameras registered once more against the final, frozen NeRFs.
+"""Stage 2, registration against the frozen fields: every sensor registered once more against
+the final NeRFs, which no longer change (the config's ``polish_*`` settings).
 
 During training every registration step aims at NeRFs that the next step changes, and by the
 last epochs the calibration's learning rate is a tenth of its start: along directions where
@@ -7,10 +8,10 @@ NeRFs, starting again at the run's first learning rate, a camera settles in thei
 can leave a second one. DSSIM weighs more here (``polish_w_dssim``): structure, not the NeRFs'
 blurred colour, places a camera.
 
-What the polish is left with is then mostly the draw of the reference NeRF:
+What this registration is left with is then mostly the draw of the reference NeRF:
 ``polish_reference_draws`` repeats it against fresh ones and combines the ends
-(:mod:`soac.calib.draws`). Each LiDAR's height, which its scans cannot see, is then searched
-against the same NeRFs (:mod:`soac.calib.lidar_height`). Evidence: docs/optimizer.md.
+(:mod:`soac.calib.reference_draws`). Each LiDAR's height, which its scans cannot see, is then
+searched against the same NeRFs (:mod:`soac.calib.lidar_height`). Evidence: docs/optimizer.md.
 """
 
 from __future__ import annotations
@@ -19,13 +20,22 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import torch
 
 from soac.calib.dataset import sample_patches
-from soac.calib.drawn_probe import summed_probe_step
-from soac.calib.draws import (
+from soac.calib.descent import (
+    MIN_RAY_SHARE,
+    Descent,
+    RegistrationStopped,
+    descend,
+    frozen_and_unseen,
+    registered_cameras,
+)
+from soac.calib.lidar_height import search_height, search_height_over
+from soac.calib.progress import StopCallback
+from soac.calib.reference_draws import (
     DrawInputs,
     DrawSpread,
     End,
@@ -33,25 +43,64 @@ from soac.calib.draws import (
     delta_between,
     draw_seeds,
     end_of,
+    summed_probe_step,
     train_reference_draw,
 )
-from soac.calib.hop import (
-    MIN_RAY_SHARE,
-    Descent,
-    HopStopped,
-    descend,
-    frozen_and_unseen,
-    registered_cameras,
-)
-from soac.calib.lidar_height import search_height, search_height_over
-from soac.calib.progress import StopCallback
+from soac.calib.run_control import RunControl
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
+    from soac.calib.trainer import Calibrator
     from soac.calib.visibility import VisibilityGrid
     from soac.nerf.renderer import VolumeRenderer
 
 POLISH_SEED_OFFSET = 104729
+
+
+@dataclass(frozen=True)
+class FrozenRegistration:
+    """What the registration against the frozen fields left."""
+
+    sensors: list[str]
+    """The sensors it registered (none where the method or the config has no such stage)."""
+    draws: dict[str, DrawSpread]
+    """Per sensor registered against several reference NeRF draws, what they left uncertain."""
+
+
+def register_frozen(cal: Calibrator, control: RunControl) -> FrozenRegistration:
+    """Run the stage once, after scene training: a resumed run that has passed it keeps
+    what it found; a stop asked inside it restores the calibration, saves the checkpoint
+    and raises :class:`soac.calib.progress.CalibrationStopped` (a resume registers again,
+    the same way). Afterwards the fields render with every encoding level."""
+    if cal.frozen_registered or not cal.registers_frozen:
+        done = FrozenRegistration([], dict(cal.draws))
+    else:
+        control.emit(cal, "train", describe(cast("SoacCalibrator", cal)))
+        registered = register_all(cast("SoacCalibrator", cal), control.should_stop)
+        if registered is None:
+            control.stop(cal)
+        done = registered
+        cal.frozen_registered = True
+        control.save(cal)
+    # The evidence and previews that follow render with every level.
+    cal.set_coarse_to_fine(None)
+    return done
+
+
+def describe(cal: SoacCalibrator) -> str:
+    """Words for the progress event that opens the stage."""
+    cfg = cal.cfg
+    who = []
+    if cfg.polish_steps:
+        who.append("each camera")
+    if cfg.polish_lidar_height_m and cal.lidars:
+        who.append("each LiDAR's height")
+    words = f"registration against the frozen NeRFs: {' and '.join(who) or 'nothing'}"
+    draws = cfg.polish_reference_draws
+    if draws > 1:
+        where = "beside the run" if cal.draw_process is not None else "now"
+        words += f", over {draws} draws of the reference NeRF ({draws - 1} trained {where})"
+    return words
 
 
 def _polish_once(
@@ -69,7 +118,7 @@ def _polish_once(
     lidar_gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1)
     for lid in sensors.lidars:
         if should_stop is not None and should_stop():
-            raise HopStopped
+            raise RegistrationStopped
         search_height(cal, lid, usable, lidar_gen)
 
 
@@ -109,15 +158,15 @@ def reference_draw(
     cal: SoacCalibrator, k: int, should_stop: StopCallback | None
 ) -> tuple[VolumeRenderer, VisibilityGrid]:
     """Draw ``k`` of the reference NeRF: from the process that trained it beside the run
-    (:mod:`soac.calib.background`) where there is one and it succeeded, else trained now."""
-    if cal.background is not None:
-        drawn = cal.background.get(k, should_stop)
+    (:mod:`soac.calib.draw_process`) where there is one and it succeeded, else trained now."""
+    if cal.draw_process is not None:
+        drawn = cal.draw_process.get(k, should_stop)
         if drawn is not None:
             return drawn
     return train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, k), should_stop)
 
 
-def polish_draws(cal: SoacCalibrator) -> int:
+def draws_needed(cal: SoacCalibrator) -> int:
     """How many reference NeRFs the polish will train (draws 1 and on; 0: none): only
     where it polishes and some sensor it polishes registers against the reference's."""
     cfg = cal.cfg
@@ -129,19 +178,21 @@ def polish_draws(cal: SoacCalibrator) -> int:
     return cfg.polish_reference_draws - 1
 
 
-def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool:
+def register_all(
+    cal: SoacCalibrator, should_stop: StopCallback | None = None
+) -> FrozenRegistration | None:
     """``cfg.polish_steps`` registration steps of every non-reference camera alone, the
     learning rate falling from the run's first to its last, then every LiDAR's height
     searched (:mod:`soac.calib.lidar_height`), the fields frozen; with
     ``cfg.polish_reference_draws`` above 1, repeated from the same start against that many
     reference NeRFs less one drawn afresh, and the ends of the cameras registered against
-    it combined (:mod:`soac.calib.draws`; centred by :func:`centre_by_loss` where their
+    it combined (:mod:`soac.calib.reference_draws`; centred by :func:`centre_by_loss` where their
     medoid leaves one out), the LiDARs registered against it searched once more over the
     loss summed over the draws (:func:`_summed_height`); the other sensors keep their end
     against the run's NeRFs. Where ``cfg.quality``, each combined camera's spread also keeps
     the quality probe's optimum over its kept draws (:func:`_probed`), which needs them all.
-    Returns ``False`` when ``should_stop`` interrupted it, with the calibration and the
-    NeRFs as they were before (a resume polishes again, the same way)."""
+    Returns what it did, or ``None`` when ``should_stop`` interrupted it, with the
+    calibration and the NeRFs as they were before."""
     cfg = cal.cfg
     usable = cal.usable_nerfs(cfg.epochs - 1)
     ref = cal.reference
@@ -180,21 +231,21 @@ def polish(cal: SoacCalibrator, should_stop: StopCallback | None = None) -> bool
                     gen = torch.Generator().manual_seed(cfg.seed + POLISH_SEED_OFFSET + 1)
                     for lid in redrawn.lidars:
                         if should_stop is not None and should_stop():
-                            raise HopStopped
+                            raise RegistrationStopped
                         _set(cal, lid, starts[lid])
                         combined[lid] = _summed_height(cal, lid, usable, nerfs, gen, first[lid])
             finally:
                 # Inside the frozen block, so that leaving it makes the run's NeRF trainable.
                 cal.renderers[ref], cal.grids[ref] = run_nerf
-    except HopStopped:
+    except RegistrationStopped:
         cal.calib.load_state_dict(calib_state)
-        return False
+        return None
     for sid, end in first.items():
         _set(cal, sid, end)
     for sid, (end, _) in combined.items():
         _set(cal, sid, end)
     cal.draws = {sid: spread for sid, (_, spread) in combined.items()}
-    return True
+    return FrozenRegistration(sensors.ids, dict(cal.draws))
 
 
 def _set(cal: SoacCalibrator, sid: str, end: End) -> None:
@@ -211,7 +262,7 @@ def _probed(
     nerfs: list[tuple[VolumeRenderer, VisibilityGrid]],
 ) -> tuple[End, DrawSpread]:
     """``spread`` with the quality probe's optimum over the kept draws, measured from the
-    combined ``end`` (:mod:`soac.calib.drawn_probe`), where the assessment will need it."""
+    combined ``end`` (:mod:`soac.calib.reference_draws`), where the assessment will need it."""
     _set(cal, cid, end)
     kept = [k for k in range(len(nerfs)) if k not in spread.left_out]
     step = summed_probe_step(cal, cid, nerfs, kept)

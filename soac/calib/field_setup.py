@@ -1,9 +1,9 @@
-"""How a run builds and trains its NeRFs, read from the config and the scene box alone.
+"""How a run builds its NeRFs, schedules their training and scores a render of them, read from
+the config and the scene box alone.
 
-Kept apart from the calibrator (which holds the data, the calibration and the loop) so that
-a NeRF can be trained where the calibrator is not: the polish's reference NeRF draws train
-in a process of their own (:mod:`soac.calib.background`) with exactly the recipe the run's
-NeRFs follow. Picklable for that reason.
+Kept apart from the calibrator (which holds the data and the calibration) so that a NeRF can
+be trained where the calibrator is not: the reference NeRF draws train in a process of their
+own (:mod:`soac.calib.draw_process`) exactly as the run's NeRFs do. Picklable for that reason.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def decayed_lr(start: float, end: float, step: int, total: int) -> float:
 
 
 @dataclass(frozen=True)
-class FieldRecipe:
+class FieldSetup:
     cfg: CalibConfig
     box: SceneBox
     """The fields' inner box (around the trajectory)."""

@@ -11,21 +11,23 @@ import roma
 import torch
 
 from soac.calib.config import ConfigError, make_config
-from soac.calib.drawn_probe import summed_probe_step
-from soac.calib.draws import (
+from soac.calib.descent import frozen_and_unseen, registered_cameras
+from soac.calib.frozen_registration import POLISH_SEED_OFFSET, centre_by_loss, register_all
+from soac.calib.lidar_height import _loss_along, turn_axis
+from soac.calib.reference_draws import (
     DrawInputs,
     End,
     combine_ends,
     draw_seeds,
     end_of,
+    summed_probe_step,
     train_reference_draw,
 )
-from soac.calib.hop import frozen_and_unseen, registered_cameras
-from soac.calib.lidar_height import _loss_along, turn_axis
-from soac.calib.polish import POLISH_SEED_OFFSET, centre_by_loss, polish
+from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
+from soac.pipeline import run_stages
 from tests.calib.conftest import tiny_config
 
 LIDAR = "lidar_top"
@@ -132,7 +134,7 @@ def _weights(cal: SoacCalibrator) -> dict[str, dict[str, torch.Tensor]]:
 def trained(small_log: DriveLog) -> dict[str, object]:
     """A tiny run stopped before its polish: the state the polishes below start from."""
     cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_steps=0)))
-    cal.run()
+    run_stages(cal, assessment=False)
     return cal.state()
 
 
@@ -149,7 +151,7 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
     ref = cal.reference
     before = _weights(cal)
     run_nerf, lidar = cal.renderers[ref], cal.calib.extrinsic(LIDAR).detach().clone()
-    assert polish(cal)
+    assert register_all(cal)
     assert cal.renderers[ref] is run_nerf
     after = _weights(cal)
     assert all(torch.equal(before[k][n], after[k][n]) for k in before for n in before[k])
@@ -166,7 +168,7 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
             # As in the polish, its descent goes on from the torch state the training left.
             drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
             one.renderers[ref], one.grids[ref] = drawn
-        assert polish(one)
+        assert register_all(one)
         for c in cameras:
             ends[c].append(end_of(one, c))
     assert len({float(ends[cameras[0]][k].translation[0]) for k in range(3)}) == 3
@@ -193,7 +195,7 @@ def _ends_and_nerfs(
             drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
             one.renderers[ref], one.grids[ref] = drawn
         nerfs.append((one.renderers[ref], one.grids[ref]))
-        assert polish(one)
+        assert register_all(one)
         for c in registered_cameras(one, one.usable_nerfs(one.cfg.epochs - 1)):
             ends.setdefault(c, []).append(end_of(one, c))
     return ends, nerfs
@@ -205,7 +207,7 @@ def test_where_the_ends_disagree_the_centre_is_the_end_of_lowest_loss(
     # Thresholds no two ends meet: every camera's ends disagree.
     tight = {"polish_outlier_deg": 1e-6, "polish_outlier_cm": 1e-6}
     cal = _at(small_log, trained, polish_reference_draws=3, **tight)
-    assert polish(cal)
+    assert register_all(cal)
     ends, nerfs = _ends_and_nerfs(small_log, trained, 3, polish_reference_draws=1, **tight)
     probe = _at(small_log, trained, **tight)
     usable = probe.usable_nerfs(probe.cfg.epochs - 1)
@@ -223,7 +225,7 @@ def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
     small_log: DriveLog, trained: dict[str, object]
 ) -> None:
     cal = _at(small_log, trained, polish_reference_draws=1, polish_steps=60)
-    assert polish(cal)
+    assert register_all(cal)
     usable = cal.usable_nerfs(cal.cfg.epochs - 1)
     ref = cal.reference
     nerfs = [(cal.renderers[ref], cal.grids[ref])]
@@ -246,7 +248,7 @@ SHARPER = {"steps_per_epoch": 20, "patches_per_camera": 16, "lr_field": 3e-2, "l
 def sharper(small_log: DriveLog) -> dict[str, object]:
     """``trained``, with NeRFs trained long enough that a probe's optimum step is not zero."""
     cal = SoacCalibrator(small_log, tiny_config(**_polish_config(polish_steps=0, **SHARPER)))
-    cal.run()
+    run_stages(cal, assessment=False)
     return cal.state()
 
 
@@ -256,7 +258,7 @@ def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draw
     # What the assessment reports as the distance to the probe's optimum: measured from
     # the mean of the ends, through every kept draw's NeRF at once (soac/calib/drawn_probe.py).
     cal = _at(small_log, sharper, polish_reference_draws=2, quality=True, **SHARPER)
-    assert polish(cal)
+    assert register_all(cal)
     _, nerfs = _ends_and_nerfs(small_log, sharper, 2, polish_reference_draws=1, **SHARPER)
     cameras = [c for c in cal.draws if c in cal.cameras]
     assert cameras
@@ -278,7 +280,7 @@ def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draw
         for one in alone:
             assert one is not None and one != pytest.approx(want, rel=1e-3, abs=1e-6)
     off = _at(small_log, sharper, polish_reference_draws=2, **SHARPER)
-    assert polish(off)
+    assert register_all(off)
     assert all(off.draws[c].summed_probe_step is None for c in cameras)
 
 
@@ -294,7 +296,7 @@ def test_sensors_no_draw_moves_keep_their_polish_against_the_run_nerf(
         cal = _at(small_log, trained, polish_reference_draws=draws, **search)
         cal.lidar_nerfs = ["cam_front_left"]
         before = end_of(cal, LIDAR)
-        assert polish(cal)
+        assert register_all(cal)
         assert LIDAR not in cal.draws and (draws == 1 or cal.draws)
         states.append(end_of(cal, LIDAR))
     assert not torch.equal(states[0].translation, before.translation)
@@ -309,7 +311,7 @@ def test_a_polished_lidars_height_is_the_minimum_of_its_loss_summed_over_the_dra
     search = {"polish_steps": 0, "polish_lidar_height_m": 0.3, "lidar_nerfs": "reference"}
     cal = _at(small_log, trained, **search, polish_reference_draws=2)
     start = end_of(cal, LIDAR)
-    assert polish(cal)
+    assert register_all(cal)
     assert set(cal.draws) == {LIDAR}
     spread = cal.draws[LIDAR]
     assert spread.centred_by == "summed" and spread.draws == 2 and spread.left_out == []
@@ -323,7 +325,7 @@ def test_a_polished_lidars_height_is_the_minimum_of_its_loss_summed_over_the_dra
     for renderer, grid in nerfs:
         one = _at(small_log, trained, **search)
         one.renderers[ref], one.grids[ref] = renderer, grid
-        assert polish(one)
+        assert register_all(one)
         own.append(end_of(one, LIDAR))
     axis = turn_axis(cal).double()
     offset = float((got.translation - start.translation) @ axis)
@@ -356,14 +358,14 @@ def test_a_polished_lidars_height_is_the_minimum_of_its_loss_summed_over_the_dra
 
 def test_one_draw_is_the_plain_polish(small_log: DriveLog, trained: dict[str, object]) -> None:
     cal = _at(small_log, trained, polish_reference_draws=1)
-    assert polish(cal) and cal.draws == {}
+    assert register_all(cal) and cal.draws == {}
 
 
 def test_the_draws_are_kept_in_the_checkpoint(
     small_log: DriveLog, trained: dict[str, object]
 ) -> None:
     cal = _at(small_log, trained, polish_reference_draws=2)
-    assert polish(cal)
+    assert register_all(cal)
     again = _at(small_log, cal.state(), polish_reference_draws=2)
     assert again.draws == cal.draws and again.draws
 
@@ -382,7 +384,7 @@ def test_a_stop_while_a_draw_trains_leaves_the_run_as_it_was(
         asked.append(1)
         return len(asked) > steps + 2  # past the run's NeRF's polish, inside the training
 
-    assert not polish(cal, stop_in_the_first_draw)
+    assert not register_all(cal, stop_in_the_first_draw)
     assert cal.renderers[ref] is run_nerf and cal.draws == {}
     assert all(torch.equal(calib[k], v) for k, v in cal.calib.state_dict().items())
     assert all(p.requires_grad for r in cal.renderers.values() for p in r.parameters())
@@ -405,6 +407,6 @@ def test_the_run_says_when_its_polish_trains_draws(small_log: DriveLog) -> None:
     overrides = _polish_config(polish_reference_draws=2, polish_draws_beside=False)
     cal = SoacCalibrator(small_log, tiny_config(**overrides))
     messages: list[str] = []
-    cal.run(lambda ev: messages.append(ev.message))
+    run_stages(cal, RunControl(lambda ev: messages.append(ev.message)), assessment=False)
     assert any("2 draws of the reference NeRF (1 trained now)" in m for m in messages)
     assert set(cal.draws)
