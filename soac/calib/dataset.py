@@ -129,9 +129,11 @@ class PatchBatch:
 def sample_patches(cam: CameraData, n: int, size: int, gen: torch.Generator) -> PatchBatch:
     nf, h, w = cam.images.shape[:3]
     dev = cam.images.device
-    frame = torch.randint(nf, (n,), generator=gen).to(dev)
-    v0 = torch.randint(h - size + 1, (n,), generator=gen).to(dev)
-    u0 = torch.randint(w - size + 1, (n,), generator=gen).to(dev)
+    # Drawn where ``gen`` lives: a generator on the device draws there, with no copy.
+    g = gen.device
+    frame = torch.randint(nf, (n,), generator=gen, device=g).to(dev)
+    v0 = torch.randint(h - size + 1, (n,), generator=gen, device=g).to(dev)
+    u0 = torch.randint(w - size + 1, (n,), generator=gen, device=g).to(dev)
     off = torch.arange(size, device=dev)
     v = v0[:, None, None] + off[None, :, None]
     u = u0[:, None, None] + off[None, None, :]
@@ -149,7 +151,8 @@ class LidarBatch:
 
 
 def sample_lidar(lidar: LidarData, n: int, gen: torch.Generator) -> LidarBatch:
-    idx = torch.randint(lidar.points.shape[0], (n,), generator=gen).to(lidar.points.device)
+    n_points = lidar.points.shape[0]
+    idx = torch.randint(n_points, (n,), generator=gen, device=gen.device).to(lidar.points.device)
     return LidarBatch(lidar.frame[idx], lidar.points[idx])
 
 

@@ -40,7 +40,7 @@ def probe_loss(
 ) -> tuple[float, int]:
     with torch.no_grad():
         reg = cal.camera_registration(cid, probe, usable)
-    return (float("inf"), 0) if reg is None else (float(reg.loss), reg.rays)
+    return (float("inf"), 0) if reg is None else (float(reg.loss), int(reg.rays))
 
 
 class RegistrationStopped(Exception):
@@ -107,17 +107,22 @@ def descend(cal: SoacCalibrator, cid: str, how: Descent) -> None:
         ]
     )
     decay = torch.optim.lr_scheduler.ExponentialLR(opt, how.decay_to ** (1 / max(how.steps, 1)))
-    for _ in range(how.steps):
-        if how.should_stop is not None and how.should_stop():
-            raise RegistrationStopped
-        patches = sample_patches(cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen)
-        opt.zero_grad(set_to_none=True)
-        reg = cal.camera_registration(cid, patches, how.usable, how.w_dssim)
-        if reg is None:
-            return
-        reg.loss.backward()
-        opt.step()
-        decay.step()
+    # As in training, a pose outside the trajectory is refused once, after the steps.
+    with cal.trajectory.deferred_coverage():
+        for _ in range(how.steps):
+            if how.should_stop is not None and how.should_stop():
+                raise RegistrationStopped
+            patches = sample_patches(
+                cal.cameras[cid], cfg.patches_per_camera, cfg.patch_size, how.gen
+            )
+            opt.zero_grad(set_to_none=True)
+            reg = cal.camera_registration(cid, patches, how.usable, how.w_dssim)
+            if reg is None:
+                break
+            reg.loss.backward()
+            opt.step()
+            decay.step()
+    cal.trajectory.check_deferred()
 
 
 def starts(distances_m: tuple[float, ...]) -> list[tuple[float, float]]:

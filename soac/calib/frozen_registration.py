@@ -349,7 +349,7 @@ def centre_by_loss(
             with torch.no_grad():
                 reg = cal.camera_registration(cid, probe, usable, cfg.polish_w_dssim)
             if reg is not None:
-                total, rays = total + float(reg.loss), rays + reg.rays
+                total, rays = total + float(reg.loss), rays + int(reg.rays)
         scores.append((total / len(nerfs) if rays else math.inf, rays))
     most = max(rays for _, rays in scores)
     seen = [i for i, (_, rays) in enumerate(scores) if rays and rays >= MIN_RAY_SHARE * most]

@@ -76,7 +76,8 @@ def _loss_along(
         torch.manual_seed(PROBE_SEED)
         with torch.no_grad():
             reg = cal.lidar_registration(lid, batch, usable, gen, with_scans=False)
-        return float("inf") if reg is None else float(reg[0])
+        # No ray ended in seen space: no evidence at this offset (a zero loss is none).
+        return float("inf") if reg is None or int(reg.rays) == 0 else float(reg.loss)
 
     return loss_at, move
 

@@ -82,8 +82,9 @@ def partner_frames(
     """``(R,)`` for each source frame ``(R,)``, another frame 1 to ``gap`` away (either
     side, flipped where one side runs out of scans)."""
     dev = frame.device
-    k = torch.randint(1, gap + 1, frame.shape, generator=gen).to(dev)
-    sign = torch.where(torch.rand(frame.shape, generator=gen).to(dev) < 0.5, -1, 1)
+    g = gen.device
+    k = torch.randint(1, gap + 1, frame.shape, generator=gen, device=g).to(dev)
+    sign = torch.where(torch.rand(frame.shape, generator=gen, device=g).to(dev) < 0.5, -1, 1)
     j = frame + sign * k
     j = torch.where((j < 0) | (j >= frames), frame - sign * k, j)
     return j.clamp(0, frames - 1)
@@ -146,6 +147,15 @@ def matched_distances(
     return point_to_plane(q, partner, keep, best, targets), keep
 
 
+def plane_distances(
+    q: torch.Tensor, partner: torch.Tensor, best: torch.Tensor, targets: ScanTargets
+) -> torch.Tensor:
+    """``(R,)`` signed distances (m) of every point to its target's plane, matched or not:
+    the fixed-shape form of :func:`point_to_plane`, which the caller masks."""
+    n = targets.normals[partner, best].to(q.dtype)
+    return ((q - targets.points[partner, best].to(q.dtype)) * n).sum(-1)
+
+
 def scan_consistency(
     poses: torch.Tensor,
     batch: LidarBatch,
@@ -153,10 +163,14 @@ def scan_consistency(
     targets: ScanTargets,
     gate_m: float,
     scale_m: float,
-) -> tuple[torch.Tensor, int]:
-    """Mean Cauchy loss of :func:`matched_distances`, and how many points had a target
-    within ``gate_m``."""
-    r, keep = matched_distances(poses, batch, partner, targets, gate_m)
-    if r.numel() == 0:
-        return poses.sum() * 0.0, 0
-    return cauchy(r, scale_m).mean(), int(keep.sum())
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean Cauchy loss of the point-to-plane distances of the points matched within
+    ``gate_m`` (:func:`matched_distances`; 0 where none is), and how many were matched, a
+    0-d tensor. Computed over every point and masked, so that nothing is read back to the
+    host within a step."""
+    q = in_partner_frame(poses, batch, partner)
+    keep, best = associate(q, batch, partner, targets, gate_m)
+    m = keep.to(q.dtype)
+    used = m.sum()
+    loss = (cauchy(plane_distances(q, partner, best, targets), scale_m) * m).sum()
+    return loss / used.clamp_min(1.0), used

@@ -35,6 +35,10 @@ from soac.calib.visibility import VisibilityGrid
 from soac.nerf import losses
 from soac.nerf.renderer import VolumeRenderer, guide_half_width, surface_width
 
+MIN_LIDAR_RAYS = 8
+"""A LiDAR's term through a NeRF counts only where at least this many of its rays end in
+the NeRF's seen space."""
+
 
 @dataclass(frozen=True)
 class Registration:
@@ -42,8 +46,20 @@ class Registration:
     """Scalar loss summed over the NeRFs registered against."""
     per_nerf: dict[str, torch.Tensor]
     """``reg/{camera}@{nerf}`` photometric L2 of each, detached on the device."""
-    rays: int
-    """Rays that crossed seen space, over all those NeRFs."""
+    rays: torch.Tensor | int
+    """Rays that crossed seen space, over all those NeRFs: a 0-d tensor on the device
+    (reading it is the caller's host sync)."""
+
+
+@dataclass(frozen=True)
+class LidarRegistration:
+    loss: torch.Tensor
+    """Scalar loss summed over the NeRFs registered against, and the scans' term."""
+    terms: dict[str, torch.Tensor]
+    """Each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``), detached on
+    the device."""
+    rays: torch.Tensor | int
+    """The rays the NeRF terms counted (0-d on the device; 0: no NeRF term has data)."""
 
 
 class SoacCalibrator(Calibrator):
@@ -144,35 +160,39 @@ class SoacCalibrator(Calibrator):
         depth_weight: float,
         los_weight: float = 0.0,
         register: bool = False,
-    ) -> torch.Tensor | None:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The LiDAR's loss through one NeRF: teaching it (Eq. 5) by depth or, with
-        ``register``, registering against it (Eq. 7) as :meth:`lidar_check` says."""
+        ``register``, registering against it (Eq. 7) as :meth:`lidar_check` says; over the
+        rays that end in its seen space, and zero where fewer than :data:`MIN_LIDAR_RAYS`
+        do; and how many rays it counted (0-d, 0 where it is zero). Every ray is rendered
+        and those outside masked, so that nothing is read back to the host."""
         kind, seen_only = self.lidar_check() if register else ("depth", False)
         poses = self.calib.poses(lid, self.lidars[lid].t_rel, detach=detach_pose)
         o, d, rng, end = lidar_rays(poses, batch)
         keep = grid.query(self.box.contract(end.detach()))
-        if int(keep.sum()) < 8:
-            return None
         out = renderer(
-            o[keep],
-            d[keep],
+            o,
+            d,
             train=True,
             interlevel=not register,
-            guide_m=rng[keep],
+            guide_m=rng,
             seen=grid.query if seen_only else None,
+            ray_mask=keep,
         )
         if kind == "depth":
-            fit = losses.depth_l1(out.depth, rng[keep])
+            fit = losses.depth_l1(out.depth, rng, mask=keep)
         else:
-            width = surface_width(rng[keep])
-            fit = losses.surface_miss(out.weights, out.distances, rng[keep], width)
+            width = surface_width(rng)
+            fit = losses.surface_miss(out.weights, out.distances, rng, width, mask=keep)
         # Without ``interlevel`` (registration) the renderer's proposal loss is zero.
         loss = depth_weight * fit + self.cfg.w_interlevel * out.interlevel
         if los_weight > 0:
-            margin = guide_half_width(rng[keep])
-            los = losses.line_of_sight(out.weights, out.distances, rng[keep], margin)
+            margin = guide_half_width(rng)
+            los = losses.line_of_sight(out.weights, out.distances, rng, margin, mask=keep)
             loss = loss + los_weight * los
-        return loss
+        counted = keep.sum()
+        enough = counted >= MIN_LIDAR_RAYS
+        return loss * enough.to(loss.dtype), counted * enough
 
     def lidar_registration(
         self,
@@ -181,17 +201,18 @@ class SoacCalibrator(Calibrator):
         usable: list[str],
         gen: torch.Generator,
         with_scans: bool = True,
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]] | None:
+    ) -> LidarRegistration | None:
         """LiDAR ``lid``'s registration loss (Eq. 7) on ``batch`` through each of its NeRFs
         among ``usable``, plus (``with_scans``) its scans' consistency (partners drawn from
-        ``gen``), and each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``);
-        the gradient reaches only its calibration while the fields are frozen."""
+        ``gen``); the gradient reaches only its calibration while the fields are frozen.
+        ``None`` where it has no term at all."""
         total: torch.Tensor | None = None
         terms: dict[str, torch.Tensor] = {}
+        rays: torch.Tensor | int = 0
         for nid in self.lidar_nerfs:
             if nid not in usable:
                 continue
-            ld = self._lidar_through(
+            ld, counted = self._lidar_through(
                 self.renderers[nid],
                 self.grids[nid],
                 lid,
@@ -200,14 +221,14 @@ class SoacCalibrator(Calibrator):
                 depth_weight=self.cfg.w_depth,
                 register=True,
             )
-            if ld is not None:
-                total = ld if total is None else total + ld
-                terms[f"reg/{lid}@{nid}"] = ld.detach()
+            total = ld if total is None else total + ld
+            terms[f"reg/{lid}@{nid}"] = ld.detach()
+            rays = rays + counted
         scan = self.lidar_scan_term(lid, batch, gen) if with_scans else None
         if scan is not None:
             total = scan if total is None else total + scan
             terms[f"scan/{lid}"] = scan.detach()
-        return None if total is None else (total, terms)
+        return None if total is None else LidarRegistration(total, terms, rays)
 
     def usable_nerfs(self, epoch: int) -> list[str]:
         """The NeRFs past their delay at ``epoch``: those registration may use."""
@@ -223,7 +244,7 @@ class SoacCalibrator(Calibrator):
         cfg = self.cfg
         total: torch.Tensor | None = None
         per_nerf: dict[str, torch.Tensor] = {}
-        rays = 0
+        rays: torch.Tensor | int = 0
         for nid in self.camera_nerfs[cid]:
             if nid not in usable:
                 continue
@@ -232,13 +253,13 @@ class SoacCalibrator(Calibrator):
             )
             seen = self.grids[nid].weight_fraction(out.points, out.weights)
             valid = patches.valid & (seen >= cfg.visibility_min_fraction).view_as(patches.valid)
-            n = int(valid.sum())
-            if n == 0:
-                continue
+            n = valid.sum()
             loss, l2 = self.field_setup.patch_loss(out, patches, valid, w_dssim)
+            # A NeRF no ray crossed in seen space adds nothing (its smoothness term would).
+            loss = loss * (n > 0).to(loss.dtype)
             total = loss if total is None else total + loss
             per_nerf[f"reg/{cid}@{nid}"] = l2
-            rays += n
+            rays = rays + n
         if total is None:
             return None
         return Registration(total, per_nerf, rays)
@@ -309,7 +330,7 @@ class SoacCalibrator(Calibrator):
             self.grids[cid].mark(out.points, out.transmittance)
             log[f"nerf/{cid}"] = l2
             for lid in depth_teachers if cid in self.lidar_nerfs else ():
-                ld = self._lidar_through(
+                taught, _ = self._lidar_through(
                     renderer,
                     self.grids[cid],
                     lid,
@@ -318,8 +339,7 @@ class SoacCalibrator(Calibrator):
                     depth_weight=cfg.depth_weight_scene,
                     los_weight=cfg.w_line_of_sight,
                 )
-                if ld is not None:
-                    total = total + ld
+                total = total + taught
         total.backward()
         self.field_opt.step()
         if calibrating:
@@ -346,9 +366,9 @@ class SoacCalibrator(Calibrator):
                 continue
             lidar_reg = self.lidar_registration(lid, batch, usable, self.gen)
             if lidar_reg is not None:
-                total = total + lidar_reg[0]
+                total = total + lidar_reg.loss
                 any_term = True
-                log.update(lidar_reg[1])
+                log.update(lidar_reg.terms)
         if any_term:
             total.backward()
             self.calib_opt.step()

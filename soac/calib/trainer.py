@@ -81,7 +81,8 @@ class Calibrator(ABC):
         self._log_digest: str | None = None
         self.device = resolve_device(config.device)
         torch.manual_seed(config.seed)
-        self.gen = torch.Generator().manual_seed(config.seed)
+        # On the run's device, so that a step's patches and rays are drawn there.
+        self.gen = torch.Generator(device=self.device).manual_seed(config.seed)
         self.priors = dict(priors or log.priors())
         s = log.trajectory_samples
         self.trajectory = Trajectory(
@@ -230,7 +231,7 @@ class Calibrator(ABC):
     ) -> torch.Tensor | None:
         """The weighted scan-to-scan consistency of ``batch`` (moving the LiDAR's
         calibration), its partner scans drawn from ``gen`` (the run's by default); ``None``
-        when the term is off or no point found a partner target."""
+        when the term is off, zero where no point found a partner target."""
         cfg = self.cfg
         if lid not in self.scan_targets:
             return None
@@ -239,7 +240,7 @@ class Calibrator(ABC):
             batch.frame, len(lidar.t_rel), cfg.lidar_scan_gap_frames, gen or self.gen
         )
         poses = self.calib.poses(lid, lidar.t_rel)
-        loss, used = scan_consistency(
+        loss, _ = scan_consistency(
             poses,
             batch,
             partner,
@@ -247,7 +248,8 @@ class Calibrator(ABC):
             cfg.lidar_scan_gate_m,
             cfg.lidar_scan_scale_m,
         )
-        return cfg.w_lidar_scan * loss if used else None
+        # No point matched: the loss is zero, and so is its gradient.
+        return cfg.w_lidar_scan * loss
 
     # --- the loop -------------------------------------------------------------------------
 

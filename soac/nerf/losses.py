@@ -48,11 +48,24 @@ def dssim(
     return (per_patch * keep).sum() / keep.sum().clamp_min(1.0)
 
 
-def depth_l1(pred: torch.Tensor, target: torch.Tensor, scale_m: float = 1.0) -> torch.Tensor:
-    """Mean absolute depth error in units of ``scale_m``."""
-    if pred.numel() == 0:
-        return pred.sum()
-    return (pred - target).abs().mean() / scale_m
+def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``(R,)`` ``values`` over the rays ``mask`` ``(R,)`` keeps (all where
+    ``None``; 0 where it keeps none). A mask, not a selection: the shapes stay those of the
+    batch, so nothing is read back to the host."""
+    if mask is None:
+        return values.mean() if values.numel() else values.sum()
+    m = mask.to(values.dtype)
+    return (values * m).sum() / m.sum().clamp_min(1.0)
+
+
+def depth_l1(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    scale_m: float = 1.0,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Mean absolute depth error in units of ``scale_m`` over the rays ``mask`` keeps."""
+    return masked_mean((pred - target).abs(), mask) / scale_m
 
 
 def depth_smoothness(depth: torch.Tensor) -> torch.Tensor:
@@ -63,21 +76,24 @@ def depth_smoothness(depth: torch.Tensor) -> torch.Tensor:
 
 
 def line_of_sight(
-    weights: torch.Tensor, distances: torch.Tensor, target: torch.Tensor, margin: torch.Tensor
+    weights: torch.Tensor,
+    distances: torch.Tensor,
+    target: torch.Tensor,
+    margin: torch.Tensor,
+    mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Urban Radiance Fields' line-of-sight loss on ``(R, S)`` LiDAR-ray weights.
 
     The expected depth alone is satisfied by a fog whose mean lies at the measured range;
     this asks for no weight in the free space before ``target - margin`` (``(R,)`` metres)
-    and for all of it within ``margin`` of the range: a surface.
+    and for all of it within ``margin`` of the range: a surface. Averaged over the rays
+    ``mask`` keeps.
     """
-    if weights.numel() == 0:
-        return weights.sum()
     t = target[:, None]
     m = margin[:, None]
     empty = (weights * (distances < t - m)).pow(2).sum(-1)
     near = (weights * ((distances - t).abs() <= m)).sum(-1)
-    return (empty + (1.0 - near).pow(2)).mean()
+    return masked_mean(empty + (1.0 - near).pow(2), mask)
 
 
 def surface_hit(
@@ -91,9 +107,13 @@ def surface_hit(
 
 
 def surface_miss(
-    weights: torch.Tensor, distances: torch.Tensor, target: torch.Tensor, width: torch.Tensor
+    weights: torch.Tensor,
+    distances: torch.Tensor,
+    target: torch.Tensor,
+    width: torch.Tensor,
+    mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Mean over rays of one minus :func:`surface_hit`.
+    """Mean over the rays ``mask`` keeps of one minus :func:`surface_hit`.
 
     For registering a LiDAR against a NeRF it did not teach: a NeRF fitted to images alone
     has half-transparent surfaces with density behind them, so its expected depth is metres
@@ -101,9 +121,7 @@ def surface_miss(
     point falls on a surface the NeRF holds does: on the bench log every 1 to 3 degree or
     10 to 30 cm (across the street and in height) move away from the truth lowered it.
     """
-    if weights.numel() == 0:
-        return weights.sum()
-    return (1.0 - surface_hit(weights, distances, target, width)).mean()
+    return masked_mean(1.0 - surface_hit(weights, distances, target, width), mask)
 
 
 def distortion(edges: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:

@@ -100,6 +100,7 @@ class VolumeRenderer(nn.Module):
         guide_m: torch.Tensor | None = None,
         guide_samples: int = 8,
         seen: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        ray_mask: torch.Tensor | None = None,
     ) -> RenderOutput:
         """``train`` jitters the samples; ``interlevel`` computes the proposal loss.
 
@@ -112,6 +113,10 @@ class VolumeRenderer(nn.Module):
         is False. A ray from another sensor crosses space its camera never saw (behind and
         above it) where the density is whatever the initialisation left, enough to hide
         the surface the ray measured.
+
+        ``ray_mask`` (``(R,)`` bool) keeps the proposal loss to the rays a caller's loss
+        uses: a mask rather than a selection of rays keeps every shape fixed, so nothing is
+        read back to the host.
         """
         if origins.shape != dirs.shape or origins.shape[-1] != 3 or origins.dim() != 2:
             raise ValueError(
@@ -155,7 +160,7 @@ class VolumeRenderer(nn.Module):
         loss = torch.zeros((), device=dev)
         if train and interlevel:
             for s_p, w_p in history:
-                loss = loss + interlevel_loss(s_fine, w, s_p, w_p)
+                loss = loss + interlevel_loss(s_fine, w, s_p, w_p, ray_mask)
         return RenderOutput(
             color, depth, acc, w, x.detach(), trans.detach(), loss, mid.detach(), s_fine.detach()
         )

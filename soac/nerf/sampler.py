@@ -110,9 +110,18 @@ def outer_weights(t0: torch.Tensor, t1: torch.Tensor, w1: torch.Tensor) -> torch
 
 
 def interlevel_loss(
-    s_fine: torch.Tensor, w_fine: torch.Tensor, s_prop: torch.Tensor, w_prop: torch.Tensor
+    s_fine: torch.Tensor,
+    w_fine: torch.Tensor,
+    s_prop: torch.Tensor,
+    w_prop: torch.Tensor,
+    mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """mip-NeRF 360's proposal loss: the proposal must bound the fine weights from above."""
+    """mip-NeRF 360's proposal loss: the proposal must bound the fine weights from above;
+    averaged over the rays ``mask`` ``(R,)`` keeps (all where ``None``)."""
     bound = outer_weights(s_fine, s_prop, w_prop)
     w = w_fine.detach()
-    return ((w - bound).clamp_min(0) ** 2 / (w + 1e-7)).sum(-1).mean()
+    per_ray = ((w - bound).clamp_min(0) ** 2 / (w + 1e-7)).sum(-1)
+    if mask is None:
+        return per_ray.mean()
+    m = mask.to(per_ray.dtype)
+    return (per_ray * m).sum() / m.sum().clamp_min(1.0)

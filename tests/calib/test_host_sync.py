@@ -1,4 +1,5 @@
-"""A NeRF's training step reads nothing back to the host, so a GPU runs it without waiting."""
+"""Training and registration steps read nothing back to the host, so a GPU runs them without
+waiting."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from typing import Any
 import pytest
 import torch
 
-from soac.calib.dataset import sample_patches
+from soac.calib.dataset import sample_lidar, sample_patches
+from soac.calib.descent import Descent, descend, frozen_and_unseen, registered_cameras
 from soac.calib.reference_draws import DrawInputs, field_step
 from soac.calib.soac_method import SoacCalibrator
+from soac.calib.trainer import Calibrator
 from soac.calib.visibility import VisibilityGrid
 from soac.log import DriveLog
-from soac.pipeline import run_stages
+from soac.pipeline import calibrator_for, run_stages
 from tests.calib.conftest import tiny_config
 from tests.host_sync import HostSyncError, host_syncs, no_host_sync, sites
 
@@ -97,19 +100,6 @@ def test_on_cuda_a_nerf_training_step_makes_no_host_sync(small_log: DriveLog) ->
     _nerf_steps(small_log, "cuda", _cuda_sync_errors)
 
 
-#: What a SOAC training step still reads back to the host, each with why; the list may only
-#: shrink (docs/optimizer.md, "Host synchronisation").
-SOAC_STEP_SYNCS = {
-    # A LiDAR's rays outside its NeRF's seen space are dropped, and too few skip it.
-    "__int__ in soac_method.py (_lidar_through)",
-    "boolean mask in __getitem__ in soac_method.py (_lidar_through)",
-    # A NeRF no patch ray of the camera crossed in seen space adds no term.
-    "__int__ in soac_method.py (camera_registration)",
-    # Scan points without a target within the gate are dropped, and counted.
-    "boolean mask in __getitem__ in scan_match.py (point_to_plane)",
-    "__int__ in scan_match.py (scan_consistency)",
-}
-
 LIDAR_BY_SURFACE_AND_SCANS = {
     "lidar_teaches": False,
     "lidar_nerfs": "reference",
@@ -120,19 +110,86 @@ LIDAR_BY_SURFACE_AND_SCANS = {
 }
 
 
-@pytest.mark.parametrize("lidar", ["teaching", "surface-and-scans"])
-def test_a_soac_step_makes_no_host_sync_but_the_known_ones(small_log: DriveLog, lidar: str) -> None:
+def _trained(log: DriveLog, method: str, lidar: str) -> Calibrator:
+    """A tiny run trained to its end, every sensor past its delay and calibrating."""
     overrides = LIDAR_BY_SURFACE_AND_SCANS if lidar == "surface-and-scans" else {}
-    cal = SoacCalibrator(small_log, tiny_config(quality=False, **overrides))
+    cfg = tiny_config(quality=False, method=method, **overrides)
+    cal = calibrator_for(log, cfg)
     run_stages(cal, assessment=False)
-    step = cal.step - 1  # the last epoch's: every sensor past its delay, calibrating
-    assert all(d <= cal.epoch_of(step) for d in cal.delays.values()), cal.delays
+    assert all(d <= cal.epoch_of(cal.step - 1) for d in cal.delays.values()), cal.delays
+    return cal
+
+
+@pytest.mark.parametrize(
+    ("method", "lidar"),
+    [("soac", "teaching"), ("soac", "surface-and-scans"), ("moisst", "surface-and-scans")],
+)
+def test_a_training_step_makes_no_host_sync(small_log: DriveLog, method: str, lidar: str) -> None:
+    cal = _trained(small_log, method, lidar)
+    step = cal.step - 1  # the last epoch's
     cal.prepare_step(step)
-    with host_syncs() as calls, cal.trajectory.deferred_coverage():
+    # Drawing the batches is part of the step: the run's generator draws them.
+    with no_host_sync("soac") as seen, cal.trajectory.deferred_coverage():
         losses = cal.train_step(step)
-    assert any(k.startswith("reg/lidar_top") for k in losses), losses
-    found = sites(calls)
-    assert found <= SOAC_STEP_SYNCS, sorted(found - SOAC_STEP_SYNCS)
+    assert seen == []
+    if method == "soac":
+        assert any(k.startswith("reg/lidar_top") for k in losses), losses
     if lidar == "surface-and-scans":
-        # Every path runs here: a sync removed is struck off the list.
-        assert found == SOAC_STEP_SYNCS, sorted(SOAC_STEP_SYNCS - found)
+        assert "scan/lidar_top" in losses, losses
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_on_cuda_a_soac_training_step_makes_no_host_sync(small_log: DriveLog) -> None:
+    overrides = {**LIDAR_BY_SURFACE_AND_SCANS, "device": "cuda"}
+    cal = calibrator_for(small_log, tiny_config(quality=False, **overrides))
+    run_stages(cal, assessment=False)
+    step = cal.step - 1
+    cal.prepare_step(step)
+    with _cuda_sync_errors(), cal.trajectory.deferred_coverage():
+        cal.train_step(step)
+
+
+def test_a_registration_step_against_the_frozen_fields_makes_no_host_sync(
+    small_log: DriveLog,
+) -> None:
+    cal = _trained(small_log, "soac", "surface-and-scans")
+    assert isinstance(cal, SoacCalibrator)
+    usable = cal.usable_nerfs(cal.cfg.epochs - 1)
+    cid = registered_cameras(cal, usable)[0]
+    before = cal.calib.estimate()[cid]
+    gen = torch.Generator().manual_seed(0)
+    for steps in (2, 5):
+        how = Descent.over_the_run(cal.cfg, usable, gen, None, steps=steps)
+        with frozen_and_unseen(cal), host_syncs() as calls:
+            descend(cal, cid, how)
+        # One read per descent, however many steps: the trajectory's coverage, after them.
+        assert len(calls) == 1 and sites(calls) == {"__bool__ in trajectory.py (check_deferred)"}
+    assert cal.calib.estimate()[cid] != before
+
+
+def test_a_term_with_no_ray_in_seen_space_is_zero_not_skipped(small_log: DriveLog) -> None:
+    cal = _trained(small_log, "soac", "surface-and-scans")
+    assert isinstance(cal, SoacCalibrator)
+    usable = cal.usable_nerfs(cal.cfg.epochs - 1)
+    cid = registered_cameras(cal, usable)[0]
+    patches = sample_patches(cal.cameras[cid], 4, 4, torch.Generator().manual_seed(0))
+    lidar = next(iter(cal.lidars))
+    batch = sample_lidar(cal.lidars[lidar], 64, torch.Generator().manual_seed(0))
+    seen_before = {k: g.state() for k, g in cal.grids.items()}
+    with torch.no_grad():
+        reg = cal.camera_registration(cid, patches, usable)
+        ld = cal.lidar_registration(lidar, batch, usable, torch.Generator().manual_seed(1))
+    assert reg is not None and float(reg.loss) > 0 and int(reg.rays) > 0
+    assert (
+        ld is not None and float(ld.terms[f"reg/{lidar}@{cal.reference}"]) > 0 and int(ld.rays) >= 8
+    )
+    for g in cal.grids.values():
+        g.reset()  # nothing seen: every ray falls outside seen space
+    with torch.no_grad():
+        reg = cal.camera_registration(cid, patches, usable)
+        ld = cal.lidar_registration(lidar, batch, usable, torch.Generator().manual_seed(1))
+    assert reg is not None and float(reg.loss) == 0.0 and int(reg.rays) == 0
+    assert ld is not None and float(ld.terms[f"reg/{lidar}@{cal.reference}"]) == 0.0
+    assert int(ld.rays) == 0
+    for k, g in cal.grids.items():
+        g.load(seen_before[k])
