@@ -165,7 +165,7 @@ def test_the_height_search_moves_the_lidar_along_the_turn_axis_alone(small_log: 
         with torch.no_grad():
             reg = cal.lidar_registration(LIDAR, batch, usable, gen, with_scans=False)
         assert reg is not None
-        return float(reg[0])
+        return float(reg.loss)
 
     start_loss = loss()
     cal.cfg = cfg.model_copy(update={"polish_lidar_height_m": 0.3})
