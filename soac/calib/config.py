@@ -224,8 +224,10 @@ class CalibConfig(BaseModel):
     polish_draws_beside: bool = True
     """Train the polish's fresh reference NeRF draws from the run's start, in a process of
     their own beside it, where the run is on a CPU with two threads or more (it lends that
-    process one: ``soac/calib/draw_process.py``). Off, the polish trains them in turn. The
-    draws are the same either way but for how one thread's float sums differ from two's."""
+    process one: ``soac/calib/draw_process.py``). Off, or where there is no such process (a
+    GPU, one thread), the registration against the frozen fields trains them all at once
+    as one ensemble (``soac/nerf/ensemble.py``), which draws their sampling jitter together:
+    then they are other draws of the same NeRFs."""
     hop_fraction: float | None = Field(None, gt=0, lt=1)
     """SOAC only. After this share of the epochs (rounded; at least one, and never the
     last) each non-reference camera is also registered, fields frozen, from starts

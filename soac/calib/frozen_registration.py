@@ -44,7 +44,7 @@ from soac.calib.reference_draws import (
     draw_seeds,
     end_of,
     summed_probe_step,
-    train_reference_draw,
+    train_reference_draws,
 )
 from soac.calib.run_control import RunControl
 
@@ -154,16 +154,42 @@ class Polished:
         return [*self.cameras, *self.lidars]
 
 
-def reference_draw(
-    cal: SoacCalibrator, k: int, should_stop: StopCallback | None
-) -> tuple[VolumeRenderer, VisibilityGrid]:
-    """Draw ``k`` of the reference NeRF: from the process that trained it beside the run
-    (:mod:`soac.calib.draw_process`) where there is one and it succeeded, else trained now."""
-    if cal.draw_process is not None:
-        drawn = cal.draw_process.get(k, should_stop)
-        if drawn is not None:
-            return drawn
-    return train_reference_draw(DrawInputs.of(cal), *draw_seeds(cal.cfg.seed, k), should_stop)
+class DrawSource:
+    """Draws ``1..count`` of the reference NeRF, as stage 2 asks for them in turn: from the
+    process that trained them beside the run (:mod:`soac.calib.draw_process`) where there
+    is one and it succeeded, else trained now, every draw still missing at once as one
+    ensemble (:func:`soac.calib.reference_draws.train_reference_draws`). Each draw trained
+    here is handed out with torch's generators as that training left them, so that the
+    registration against it draws the same jitter whichever draw it is."""
+
+    def __init__(self, cal: SoacCalibrator, count: int) -> None:
+        self.cal = cal
+        self.count = count
+        self._trained: dict[int, tuple[VolumeRenderer, VisibilityGrid]] = {}
+        self._rng: tuple[torch.Tensor, list[torch.Tensor] | None] | None = None
+
+    def get(
+        self, k: int, should_stop: StopCallback | None
+    ) -> tuple[VolumeRenderer, VisibilityGrid]:
+        """Draw ``k``, frozen; raises :class:`RegistrationStopped` when ``should_stop``
+        asks while it waits or trains."""
+        cal = self.cal
+        if k not in self._trained:
+            if cal.draw_process is not None:
+                drawn = cal.draw_process.get(k, should_stop)
+                if drawn is not None:
+                    return drawn
+            missing = list(range(k, self.count + 1))
+            seeds = [draw_seeds(cal.cfg.seed, j) for j in missing]
+            drawn_all = train_reference_draws(DrawInputs.of(cal), seeds, should_stop)
+            self._trained.update(zip(missing, drawn_all, strict=True))
+            cuda = torch.cuda.get_rng_state_all() if cal.device.type == "cuda" else None
+            self._rng = (torch.get_rng_state(), cuda)
+        assert self._rng is not None
+        torch.set_rng_state(self._rng[0])
+        if self._rng[1] is not None:
+            torch.cuda.set_rng_state_all(self._rng[1])
+        return self._trained.pop(k)
 
 
 def draws_needed(cal: SoacCalibrator) -> int:
@@ -213,9 +239,10 @@ def register_all(
         with frozen_and_unseen(cal):
             try:
                 rounds = cfg.polish_reference_draws if redrawn.ids else 1
+                source = DrawSource(cal, rounds - 1)
                 for k in range(rounds):
                     if k > 0:
-                        cal.renderers[ref], cal.grids[ref] = reference_draw(cal, k, should_stop)
+                        cal.renderers[ref], cal.grids[ref] = source.get(k, should_stop)
                         cal.calib.load_state_dict(calib_state)
                     nerfs.append((cal.renderers[ref], cal.grids[ref]))
                     _polish_once(cal, sensors if k == 0 else each_draw, usable, should_stop)

@@ -38,11 +38,12 @@ from soac.calib.probes import Probe, camera_probe, optimum_step
 from soac.calib.progress import StopCallback
 from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import rotation_angle_deg
+from soac.nerf.ensemble import EnsembleRenderer, stack_renderers, stackable
+from soac.nerf.renderer import RenderOutput, VolumeRenderer
 
 if TYPE_CHECKING:
     from soac.calib.soac_method import SoacCalibrator
     from soac.calib.trainer import Calibrator
-    from soac.nerf.renderer import VolumeRenderer
 
 DRAW_TORCH_SEED_OFFSET = 6151
 DRAW_PATCH_SEED_OFFSET = 4242
@@ -212,6 +213,98 @@ def train_reference_draw(
     field_setup.set_coarse_to_fine(None, [renderer])
     renderer.requires_grad_(False)
     return renderer, grid
+
+
+def _rows(out: RenderOutput, start: int, stop: int) -> RenderOutput:
+    """The rays ``start`` to ``stop - 1`` of a render (its proposal loss left whole)."""
+    return RenderOutput(
+        out.rgb[start:stop],
+        out.depth[start:stop],
+        out.acc[start:stop],
+        out.weights[start:stop],
+        out.points[start:stop],
+        out.transmittance[start:stop],
+        out.interlevel,
+        out.distances[start:stop],
+        out.edges[start:stop],
+    )
+
+
+def ensemble_step(
+    field_setup: FieldSetup,
+    ensemble: EnsembleRenderer,
+    opt: torch.optim.Optimizer,
+    grids: list[VisibilityGrid],
+    poses: torch.Tensor,
+    camera: CameraData,
+    patches: list[PatchBatch],
+    step: int,
+) -> None:
+    """:func:`field_step` for every member of ``ensemble`` at once, member ``k`` on
+    ``patches[k]`` (each the same size), its visibility grid ``grids[k]``: one render of
+    every member's rays, each member's loss its own (the proposal and distortion losses,
+    means over every ray, counted once per member)."""
+    cfg = field_setup.cfg
+    for group in opt.param_groups:
+        group["lr"] = field_setup.lr(step)
+    field_setup.set_coarse_to_fine(step, [ensemble])
+    ensemble.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
+    opt.zero_grad(set_to_none=True)
+    rays = [camera_rays(poses, camera, p) for p in patches]
+    o = torch.cat([r[0] for r in rays])
+    d = torch.cat([r[1] for r in rays])
+    out = ensemble(o, d, train=True, interlevel=True)
+    per = rays[0][0].shape[0]
+    total = len(patches) * field_setup.regularizer(out)
+    for k, batch in enumerate(patches):
+        loss, _ = field_setup.patch_loss(_rows(out, k * per, (k + 1) * per), batch)
+        total = total + loss
+    total.backward()
+    opt.step()
+    for k, grid in enumerate(grids):
+        grid.mark(out.points[k * per : (k + 1) * per], out.transmittance[k * per : (k + 1) * per])
+
+
+def train_reference_draws(
+    inputs: DrawInputs,
+    seeds: list[tuple[int, int]],
+    should_stop: StopCallback | None = None,
+) -> list[tuple[VolumeRenderer, VisibilityGrid]]:
+    """The draws of :func:`train_reference_draw` for every ``(torch seed, patch seed)`` of
+    ``seeds``, trained at once as one ensemble (:mod:`soac.nerf.ensemble`): each member
+    starts from the weights its own seed gives and draws its own patches, so the members
+    are the draws trained alone but for their sampling jitter, drawn for all together.
+    Falls back to one after another where the fields do not stack (a hash grid)."""
+    field_setup, camera = inputs.field_setup, inputs.camera
+    cfg = field_setup.cfg
+    members = []
+    for torch_seed, _ in seeds:
+        torch.manual_seed(torch_seed)
+        members.append(field_setup.make_renderer())
+    if len(seeds) < 2 or not stackable(members):
+        return [train_reference_draw(inputs, *s, should_stop) for s in seeds]
+    # The jitter follows the members' initial weights in torch's stream.
+    ensemble = stack_renderers(members)
+    opt = field_setup.optimizer([ensemble])
+    grids = [VisibilityGrid(cfg.visibility_resolution, field_setup.device) for _ in seeds]
+    gens = [torch.Generator().manual_seed(patch_seed) for _, patch_seed in seeds]
+    rebuild = cfg.steps_per_epoch * cfg.visibility_rebuild_epochs
+    for step in range(cfg.total_steps):
+        if should_stop is not None and should_stop():
+            raise RegistrationStopped
+        if step > 0 and step % rebuild == 0:
+            for grid in grids:
+                grid.reset()
+        patches = [sample_patches(camera, cfg.patches_per_camera, cfg.patch_size, g) for g in gens]
+        ensemble_step(field_setup, ensemble, opt, grids, inputs.poses, camera, patches, step)
+    field_setup.set_coarse_to_fine(None, [ensemble])
+    out = []
+    for k, grid in enumerate(grids):
+        renderer = ensemble.member(k)
+        field_setup.set_coarse_to_fine(None, [renderer])
+        renderer.requires_grad_(False)
+        out.append((renderer, grid))
+    return out
 
 
 def end_of(cal: SoacCalibrator, cid: str) -> End:

@@ -22,11 +22,14 @@ from soac.calib.reference_draws import (
     end_of,
     summed_probe_step,
     train_reference_draw,
+    train_reference_draws,
 )
 from soac.calib.run_control import RunControl
 from soac.calib.soac_method import SoacCalibrator
+from soac.calib.visibility import VisibilityGrid
 from soac.geometry.se3 import euler_xyz_to_rotmat, rotation_angle_deg
 from soac.log import DriveLog
+from soac.nerf.renderer import VolumeRenderer
 from soac.pipeline import run_stages
 from tests.calib.conftest import tiny_config
 
@@ -166,8 +169,7 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
         one = _at(small_log, trained, polish_reference_draws=1)
         if k > 0:
             # As in the polish, its descent goes on from the torch state the training left.
-            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
-            one.renderers[ref], one.grids[ref] = drawn
+            one.renderers[ref], one.grids[ref] = _draw(one, k, 2)
         assert register_all(one)
         for c in cameras:
             ends[c].append(end_of(one, c))
@@ -181,6 +183,12 @@ def test_each_end_is_the_polish_against_that_draw_and_the_estimate_their_mean(
         assert got.time_offset_s == pytest.approx(mean.time_offset_s, abs=1e-6)
 
 
+def _draw(cal: SoacCalibrator, k: int, count: int) -> tuple[VolumeRenderer, VisibilityGrid]:
+    """Draw ``k`` of ``count`` as stage 2 trains them where no process did: all at once."""
+    seeds = [draw_seeds(cal.cfg.seed, j) for j in range(1, count + 1)]
+    return train_reference_draws(DrawInputs.of(cal), seeds)[k - 1]
+
+
 def _ends_and_nerfs(
     log: DriveLog, state: dict[str, object], draws: int, **overrides: object
 ) -> tuple[dict[str, list[End]], list[tuple[object, object]]]:
@@ -192,8 +200,7 @@ def _ends_and_nerfs(
         one = _at(log, state, **overrides)
         ref = one.reference
         if k > 0:
-            drawn = train_reference_draw(DrawInputs.of(one), *draw_seeds(one.cfg.seed, k))
-            one.renderers[ref], one.grids[ref] = drawn
+            one.renderers[ref], one.grids[ref] = _draw(one, k, draws - 1)
         nerfs.append((one.renderers[ref], one.grids[ref]))
         assert register_all(one)
         for c in registered_cameras(one, one.usable_nerfs(one.cfg.epochs - 1)):
@@ -239,9 +246,10 @@ def test_the_end_of_lowest_loss_is_the_polished_one_not_one_a_metre_off(
 
 #: Overrides under which the tiny run's NeRFs are sharp enough that a probe's Gauss-Newton
 #: step lowers its loss (at the tiny config's six steps of four patches none does, and every
-#: step is zero); time known, as a six-frame drive cannot place a time step inside its
+#: step is zero; 20 steps of 16 patches were on the edge, zero under another draw of the
+#: sampling jitter); time known, as a six-frame drive cannot place a time step inside its
 #: trajectory.
-SHARPER = {"steps_per_epoch": 20, "patches_per_camera": 16, "lr_field": 3e-2, "learn_time": False}
+SHARPER = {"steps_per_epoch": 30, "patches_per_camera": 24, "lr_field": 3e-2, "learn_time": False}
 
 
 @pytest.fixture(scope="module")
@@ -410,3 +418,50 @@ def test_the_run_says_when_its_polish_trains_draws(small_log: DriveLog) -> None:
     run_stages(cal, RunControl(lambda ev: messages.append(ev.message)), assessment=False)
     assert any("2 draws of the reference NeRF (1 trained now)" in m for m in messages)
     assert set(cal.draws)
+
+
+def test_draws_trained_as_one_ensemble_are_the_draws_trained_alone(
+    small_log: DriveLog, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # With the sampling jitter fixed (the one thing an ensemble draws for all its members at
+    # once), each member's training is its draw's alone: same start, patches and steps.
+    def no_jitter(*size: object, **kw: object) -> torch.Tensor:
+        shape = size[0] if len(size) == 1 and not isinstance(size[0], int) else size
+        return torch.full(tuple(shape), 0.5, device=kw.get("device"))  # type: ignore[arg-type]
+
+    monkeypatch.setattr(torch, "rand", no_jitter)
+    cal = SoacCalibrator(small_log, tiny_config(quality=False, epochs=2, steps_per_epoch=3))
+    inputs = DrawInputs.of(cal)
+    seeds = [draw_seeds(cal.cfg.seed, k) for k in (1, 2)]
+    together = train_reference_draws(inputs, seeds)
+    for (torch_seed, patch_seed), (renderer, grid) in zip(seeds, together, strict=True):
+        alone, alone_grid = train_reference_draw(inputs, torch_seed, patch_seed)
+        mine = dict(renderer.named_parameters())
+        for name, p in alone.named_parameters():
+            assert torch.allclose(mine[name], p, atol=1e-5, rtol=1e-4), name
+        assert torch.equal(grid.state(), alone_grid.state())
+        assert not any(p.requires_grad for p in renderer.parameters())
+    first, second = (dict(r.named_parameters()) for r, _ in together)
+    assert not torch.allclose(
+        first["field.density_net.0.weight"], second["field.density_net.0.weight"]
+    )
+
+
+def test_stage_2_without_a_draw_process_trains_its_draws_at_once(
+    small_log: DriveLog, trained: dict[str, object], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import soac.calib.frozen_registration as stage
+
+    calls: list[int] = []
+    real = stage.train_reference_draws
+
+    def counted(inputs: DrawInputs, seeds: list[tuple[int, int]], *a: object) -> object:
+        calls.append(len(seeds))
+        return real(inputs, seeds, *a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(stage, "train_reference_draws", counted)
+    cal = _at(small_log, trained, polish_reference_draws=3)
+    assert cal.draw_process is None
+    assert register_all(cal)
+    assert calls == [2]  # draws 1 and 2, in one ensemble
+    assert cal.draws and all(d.draws == 3 for d in cal.draws.values())
