@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from soac.calib.config import PRESETS, CalibConfig, load_config_file, make_config
+from benchmarks.config_args import add_config_args, config_from
+from soac.calib.config import CalibConfig
 from soac.calib.progress import ProgressEvent
 from soac.calibration import calibration_from
 from soac.evaluate import calibration_errors, errors_json
@@ -102,18 +103,12 @@ def _errors(log: DriveLog, sensors: dict[str, Any]) -> dict[str, dict[str, float
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("log", type=Path)
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
-    group.add_argument("--config", type=Path, help="JSON file of config overrides")
+    add_config_args(p, "cpu")
     p.add_argument("--device", default="auto")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     extra = {"device": args.device}
-    cfg = (
-        load_config_file(args.config, args.preset, extra)
-        if args.config is not None
-        else make_config(args.preset, extra)
-    )
+    cfg = config_from(args, extra)
     figures = time_stages(args.log, cfg)
     stages = figures["stages"]
     print(f"{args.config or args.preset} on {figures['device']}: {stages['total_s']:.0f} s")

@@ -24,7 +24,8 @@ from typing import Any
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from soac.calib.config import PRESETS, CalibConfig, load_config_file, make_config
+from benchmarks.config_args import add_config_args, config_from
+from soac.calib.config import CalibConfig
 from soac.calib.trainer import Calibrator
 from soac.log import read_log
 from soac.pipeline import calibrator_for
@@ -114,9 +115,7 @@ def calibrator(log_path: Path, cfg: CalibConfig) -> Calibrator:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("log", type=Path)
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--preset", choices=tuple(PRESETS), default="gpu")
-    group.add_argument("--config", type=Path, help="JSON file of config overrides")
+    add_config_args(p, "gpu")
     p.add_argument("--method", choices=("soac", "moisst"), default="soac")
     p.add_argument("--device", default="auto")
     p.add_argument("--steps", type=int, default=200)
@@ -125,11 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     extra = {"method": args.method, "device": args.device}
-    cfg = (
-        load_config_file(args.config, args.preset, extra)
-        if args.config is not None
-        else make_config(args.preset, extra)
-    )
+    cfg = config_from(args, extra)
     figures = profile_steps(calibrator(args.log, cfg), args.steps, args.warmup, args.profiled)
     print(
         f"{figures['method']} on {figures['device']}, {args.config or args.preset}: "

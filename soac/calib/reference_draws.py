@@ -153,6 +153,18 @@ class DrawInputs:
         return cls(cal.field_setup, camera, poses)
 
 
+def _schedule(
+    field_setup: FieldSetup, renderer: VolumeRenderer, opt: torch.optim.Optimizer, step: int
+) -> None:
+    """What a NeRF's training ``step`` sets before it renders: the learning rate, the
+    encoding levels on, the proposal sampling's warm-up; the gradients cleared."""
+    for group in opt.param_groups:
+        group["lr"] = field_setup.lr(step)
+    field_setup.set_coarse_to_fine(step, [renderer])
+    renderer.anneal = min(1.0, step / max(field_setup.cfg.proposal_warmup_steps, 1))
+    opt.zero_grad(set_to_none=True)
+
+
 def field_step(
     field_setup: FieldSetup,
     renderer: VolumeRenderer,
@@ -168,12 +180,7 @@ def field_step(
     smoothness and proposal losses, one optimiser step, the visibility grid marked. It
     reads nothing back to the host (tests/calib/test_host_sync.py), so a GPU runs it
     without waiting."""
-    cfg = field_setup.cfg
-    for group in opt.param_groups:
-        group["lr"] = field_setup.lr(step)
-    field_setup.set_coarse_to_fine(step, [renderer])
-    renderer.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
-    opt.zero_grad(set_to_none=True)
+    _schedule(field_setup, renderer, opt, step)
     o, d = camera_rays(poses, camera, patches)
     out = renderer(o, d, train=True, interlevel=True)
     loss, _ = field_setup.patch_loss(out, patches)
@@ -244,12 +251,7 @@ def ensemble_step(
     ``patches[k]`` (each the same size), its visibility grid ``grids[k]``: one render of
     every member's rays, each member's loss its own (the proposal and distortion losses,
     means over every ray, counted once per member)."""
-    cfg = field_setup.cfg
-    for group in opt.param_groups:
-        group["lr"] = field_setup.lr(step)
-    field_setup.set_coarse_to_fine(step, [ensemble])
-    ensemble.anneal = min(1.0, step / max(cfg.proposal_warmup_steps, 1))
-    opt.zero_grad(set_to_none=True)
+    _schedule(field_setup, ensemble, opt, step)
     rays = [camera_rays(poses, camera, p) for p in patches]
     o = torch.cat([r[0] for r in rays])
     d = torch.cat([r[1] for r in rays])

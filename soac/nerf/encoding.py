@@ -49,6 +49,7 @@ class _LevelWeighted(nn.Module):
 
     level_weights: torch.Tensor
     levels: int
+    combine: str = "product"
 
     def _init_level_weights(self, levels: int) -> None:
         self.levels = levels
@@ -62,6 +63,35 @@ class _LevelWeighted(nn.Module):
         w = coarse_to_fine_weights(self.levels, alpha)
         self.level_weights.copy_(w.to(self.level_weights.device))
         self.all_levels_on = bool((w == 1).all())
+
+
+def plane_features(
+    planes: list[torch.Tensor], grids: list[torch.Tensor], encoding: _LevelWeighted
+) -> torch.Tensor:
+    """``(B, levels * F, M, 1)`` tri-plane features: the points of ``grids`` (one ``(B, M, 1,
+    2)`` per axis pair of :data:`_PAIRS`) looked up bilinearly in ``planes`` (``(B, F, H,
+    W)``, three per level, the pairs' order), combined per level as ``encoding.combine``
+    says and weighted by its level weights."""
+    outs = []
+    for level in range(encoding.levels):
+        feat = None
+        for k, grid in enumerate(grids):
+            f = F.grid_sample(
+                planes[level * 3 + k],
+                grid,
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=True,
+            )  # (B, F, M, 1)
+            if feat is None:
+                feat = f
+            else:
+                feat = feat * f if encoding.combine == "product" else feat + f
+        assert feat is not None
+        if not encoding.all_levels_on:
+            feat = feat * encoding.level_weights[level].to(feat.dtype)
+        outs.append(feat)
+    return torch.cat(outs, dim=1)
 
 
 class TriPlaneEncoding(_LevelWeighted):
@@ -120,27 +150,9 @@ class TriPlaneEncoding(_LevelWeighted):
             torch.stack([x[:, a], x[:, b]], dim=-1).view(chunks, m // chunks, 1, 2)
             for a, b in _PAIRS
         ]
-        outs = []
-        for level in range(len(self.resolutions)):
-            feat = None
-            for k, grid in enumerate(grids):
-                plane = self.planes[level * 3 + k]
-                f = F.grid_sample(
-                    plane if chunks == 1 else plane.expand(chunks, -1, -1, -1),
-                    grid,
-                    mode="bilinear",
-                    padding_mode="border",
-                    align_corners=True,
-                )  # (chunks, F, m / chunks, 1)
-                if feat is None:
-                    feat = f
-                else:
-                    feat = feat * f if self.combine == "product" else feat + f
-            assert feat is not None
-            if not self.all_levels_on:
-                feat = feat * self.level_weights[level].to(feat.dtype)
-            outs.append(feat)
-        out = torch.cat(outs, dim=1).view(chunks, self.out_dim, m // chunks)
+        planes = [p if chunks == 1 else p.expand(chunks, -1, -1, -1) for p in self.planes]
+        feats = plane_features(planes, grids, self)
+        out = feats.view(chunks, self.out_dim, m // chunks)
         return out.permute(0, 2, 1).reshape(m, self.out_dim)[:n]
 
 

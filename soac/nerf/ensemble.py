@@ -19,10 +19,9 @@ import copy
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from soac.nerf.encoding import _PAIRS, TriPlaneEncoding, _LevelWeighted
+from soac.nerf.encoding import _PAIRS, TriPlaneEncoding, _LevelWeighted, plane_features
 from soac.nerf.field import DensityField, RadianceField, density_activation
 from soac.nerf.renderer import RenderOutput, VolumeRenderer
 
@@ -103,26 +102,8 @@ class StackedTriPlane(_LevelWeighted):
         grids = [
             torch.stack([pts[..., a], pts[..., b]], dim=-1).view(k, m, 1, 2) for a, b in _PAIRS
         ]
-        outs = []
-        for level in range(len(self.resolutions)):
-            feat = None
-            for j, grid in enumerate(grids):
-                f = F.grid_sample(
-                    self.planes[level * 3 + j],
-                    grid,
-                    mode="bilinear",
-                    padding_mode="border",
-                    align_corners=True,
-                )  # (K, F, M, 1)
-                if feat is None:
-                    feat = f
-                else:
-                    feat = feat * f if self.combine == "product" else feat + f
-            assert feat is not None
-            if not self.all_levels_on:
-                feat = feat * self.level_weights[level].to(feat.dtype)
-            outs.append(feat)
-        return torch.cat(outs, dim=1)[..., 0].transpose(1, 2)  # (K, M, out_dim)
+        feats = plane_features(list(self.planes), grids, self)  # (K, out_dim, M, 1)
+        return feats[..., 0].transpose(1, 2)
 
 
 class StackedRadianceField(nn.Module):

@@ -14,7 +14,7 @@ import torch
 
 from soac.calib import CalibrationStopped
 from soac.calib.checkpoint import CHECKPOINT_NAME
-from soac.calib.config import ConfigError, make_config
+from soac.calib.config import CalibConfig, ConfigError, make_config
 from soac.calib.dataset import sample_lidar
 from soac.calib.descent import frozen_and_unseen
 from soac.calib.frozen_registration import register_all
@@ -72,28 +72,32 @@ def test_the_polish_weighs_dssim_by_its_own_weight_where_one_is_set(
     assert heavier[LIDAR] == as_run[LIDAR]
 
 
+def _stopped_in_stage_2(log: DriveLog, tmp_path: Path) -> tuple[CalibConfig, SoacCalibrator]:
+    """A run stopped inside the registration against the frozen fields, its checkpoint in
+    ``tmp_path``, and the same run done whole."""
+    cfg = tiny_config(quality=False, polish_steps=4)
+    whole = SoacCalibrator(log, cfg)
+    run_stages(whole, assessment=False)
+    asked = []
+
+    def stop_inside_stage_2() -> bool:
+        asked.append(1)
+        # Scene training asks once per step, stage 2's descent once per its steps.
+        return len(asked) > cfg.total_steps + 2
+
+    first = SoacCalibrator(log, cfg)
+    with pytest.raises(CalibrationStopped):
+        control = RunControl(should_stop=stop_inside_stage_2, checkpoint_dir=tmp_path)
+        run_stages(first, control, assessment=False)
+    return cfg, whole
+
+
 def test_a_stop_during_the_polish_is_honoured_and_resume_polishes_once(
     small_log: DriveLog, tmp_path: Path
 ) -> None:
-    cfg = tiny_config(quality=False, polish_steps=4)
-    whole = SoacCalibrator(small_log, cfg)
-    run_stages(whole, assessment=False)
-    total = cfg.total_steps
-    asked = []
-
-    def stop_inside_the_polish() -> bool:
-        asked.append(1)
-        return len(asked) > total + 2  # the loop asks once per step, the polish per step
-
-    first = SoacCalibrator(small_log, cfg)
-    with pytest.raises(CalibrationStopped):
-        run_stages(
-            first,
-            RunControl(should_stop=stop_inside_the_polish, checkpoint_dir=tmp_path),
-            assessment=False,
-        )
+    cfg, whole = _stopped_in_stage_2(small_log, tmp_path)
     state = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
-    assert state["step"] == total and not state["frozen_registered"]
+    assert state["step"] == cfg.total_steps and not state["frozen_registered"]
     resumed = SoacCalibrator(small_log, cfg)
     run_stages(resumed, RunControl(checkpoint_dir=tmp_path), resume=True, assessment=False)
     assert resumed.calib.estimate() == whole.calib.estimate()
@@ -110,23 +114,7 @@ def test_a_checkpoint_from_before_the_stage_flag_registers_where_its_epoch_end_w
 ) -> None:
     # Such a checkpoint marked the registration to come by the last epoch's end left
     # pending, and one that had passed it by none.
-    cfg = tiny_config(quality=False, polish_steps=4)
-    whole = SoacCalibrator(small_log, cfg)
-    run_stages(whole, assessment=False)
-    total = cfg.total_steps
-    asked = []
-
-    def stop_after_training() -> bool:
-        asked.append(1)
-        return len(asked) > total + 2
-
-    first = SoacCalibrator(small_log, cfg)
-    with pytest.raises(CalibrationStopped):
-        run_stages(
-            first,
-            RunControl(should_stop=stop_after_training, checkpoint_dir=tmp_path),
-            assessment=False,
-        )
+    cfg, whole = _stopped_in_stage_2(small_log, tmp_path)
     path = tmp_path / CHECKPOINT_NAME
     state = torch.load(path, weights_only=True)
     del state["frozen_registered"]
