@@ -7,7 +7,7 @@ and a second thread hardly speeds them up (a draw on the bench log, AMD EPYC, 2 
 on one thread, 110 s on two) while a second process runs beside the first at nearly its
 full speed. So where the run has at least two threads, one is lent to a spawned process
 that trains every draw in turn and writes each, as a plain tensor file, into a folder of
-its own; the run keeps the others until the process is done. The polish then loads the
+its own; the run keeps the others until its scene training ends. The polish then loads the
 draws instead of training them. If the process fails, the polish trains what is missing
 itself, as it would without one.
 """
@@ -77,6 +77,7 @@ class DrawProcess:
         )
         self.process.start()
         torch.set_num_threads(max(1, self._threads - 1))
+        self._lent = True
 
     @staticmethod
     def wanted(device: torch.device) -> bool:
@@ -99,16 +100,19 @@ class DrawProcess:
             return f"draw process ended with exit code {p.exitcode}"
         return None
 
-    def tick(self) -> None:
-        """Give the lent thread back once the process has ended (cheap; call every step)."""
-        if self.process is not None and not self.process.is_alive():
-            self._reap()
+    def give_thread_back(self) -> None:
+        """The lent thread back to the run, at the end of scene training whether or not the
+        process has ended: a run's float sums depend on its thread count, so the count
+        changes at the same step of every run however fast the process is, and the same run
+        ends in the same place on a loaded machine as on an idle one."""
+        if self._lent:
+            torch.set_num_threads(self._threads)
+            self._lent = False
 
     def _reap(self) -> None:
         assert self.process is not None
         self.process.join()
         self.process = None
-        torch.set_num_threads(self._threads)
 
     def get(
         self, k: int, should_stop: StopCallback | None = None
@@ -142,4 +146,5 @@ class DrawProcess:
             if self.process.is_alive():
                 self.process.terminate()
             self._reap()
+        self.give_thread_back()
         shutil.rmtree(self.folder, ignore_errors=True)

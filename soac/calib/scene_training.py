@@ -54,9 +54,10 @@ def train_scene(cal: Calibrator, control: RunControl) -> SceneTraining:
                 # The last epoch's end work ran once; its checkpoint says so.
                 control.save(cal)
         if cal.step >= total:
+            if cal.draw_process is not None:
+                # At this step whatever the process's speed: see DrawProcess.give_thread_back.
+                cal.draw_process.give_thread_back()
             return SceneTraining(cal.step, list(cal.multistart_moves))
-        if cal.draw_process is not None:
-            cal.draw_process.tick()
         _step(cal)
         if cal.step % cal.cfg.steps_per_epoch == 0:
             cal.end_epoch()

@@ -61,8 +61,12 @@ def test_the_process_trains_the_draws_the_run_would_train(small_log: DriveLog) -
             assert have.keys() == want.keys()
             assert all(torch.equal(have[n], want[n]) for n in want), k
         draws.process.join(timeout=30) if draws.process is not None else None
-        draws.tick()
-        assert draws.process is None and torch.get_num_threads() == 2
+        # The process's end gives nothing back by itself: the run asks, at a set step.
+        assert torch.get_num_threads() == 1
+        draws.give_thread_back()
+        assert torch.get_num_threads() == 2
+        draws.give_thread_back()
+        assert torch.get_num_threads() == 2
     finally:
         draws.close()
     assert not draws.folder.exists() and torch.get_num_threads() == 2
@@ -100,15 +104,22 @@ def test_the_run_trains_its_draws_beside_it_on_a_cpu_with_two_threads(
 ) -> None:
     cal = _cal(small_log)
     messages: list[str] = []
-    seen: list[int] = []
+    training: list[int] = []
+    stage_2: list[int] = []
 
     def progress(event: object) -> None:
-        messages.append(event.message)  # type: ignore[attr-defined]
-        if cal.draw_process is not None and cal.draw_process.process is not None:
-            seen.append(torch.get_num_threads())
+        message = event.message  # type: ignore[attr-defined]
+        messages.append(message)
+        if message.startswith("registration against the frozen NeRFs"):
+            stage_2.append(torch.get_num_threads())
+        elif event.phase in ("train", "checkpoint"):  # type: ignore[attr-defined]
+            training.append(torch.get_num_threads())
 
     run_stages(cal, RunControl(progress), assessment=False)
-    assert seen and set(seen) == {1}
+    # One thread lent through the whole of scene training, however soon the process ended
+    # (a run's sums depend on its thread count), and given back for stage 2.
+    assert training and set(training) == {1}
+    assert stage_2 == [2]
     assert any("(2 trained beside the run)" in m for m in messages)
     assert cal.draw_process is None and torch.get_num_threads() == 2
     assert {d.draws for d in cal.draws.values()} == {3}
