@@ -264,7 +264,7 @@ def test_with_quality_on_each_drawn_camera_keeps_the_probe_optimum_over_its_draw
     small_log: DriveLog, sharper: dict[str, object]
 ) -> None:
     # What the assessment reports as the distance to the probe's optimum: measured from
-    # the mean of the ends, through every kept draw's NeRF at once (soac/calib/drawn_probe.py).
+    # the mean of the ends, through every kept draw's NeRF at once (summed_probe_step).
     cal = _at(small_log, sharper, polish_reference_draws=2, quality=True, **SHARPER)
     assert register_all(cal)
     _, nerfs = _ends_and_nerfs(small_log, sharper, 2, polish_reference_draws=1, **SHARPER)
