@@ -42,24 +42,16 @@ the NeRF's seen space."""
 
 @dataclass(frozen=True)
 class Registration:
-    loss: torch.Tensor
-    """Scalar loss summed over the NeRFs registered against."""
-    per_nerf: dict[str, torch.Tensor]
-    """``reg/{camera}@{nerf}`` photometric L2 of each, detached on the device."""
-    rays: torch.Tensor | int
-    """Rays that crossed seen space, over all those NeRFs: a 0-d tensor on the device
-    (reading it is the caller's host sync)."""
+    """One sensor's registration loss on a batch, a camera's or a LiDAR's."""
 
-
-@dataclass(frozen=True)
-class LidarRegistration:
     loss: torch.Tensor
-    """Scalar loss summed over the NeRFs registered against, and the scans' term."""
+    """Scalar loss summed over the NeRFs registered against (and a LiDAR's scans' term)."""
     terms: dict[str, torch.Tensor]
-    """Each term's value by name (``reg/{lidar}@{nerf}``, ``scan/{lidar}``), detached on
-    the device."""
+    """Each term's value by name (``reg/{sensor}@{nerf}``: a camera's photometric L2, a
+    LiDAR's NeRF term; ``scan/{lidar}``), detached on the device."""
     rays: torch.Tensor | int
-    """The rays the NeRF terms counted (0-d on the device; 0: no NeRF term has data)."""
+    """Rays the NeRF terms counted, those that crossed seen space: a 0-d tensor on the
+    device (reading it is the caller's host sync); 0: no NeRF term has data."""
 
 
 class SoacCalibrator(Calibrator):
@@ -201,7 +193,7 @@ class SoacCalibrator(Calibrator):
         usable: list[str],
         gen: torch.Generator,
         with_scans: bool = True,
-    ) -> LidarRegistration | None:
+    ) -> Registration | None:
         """LiDAR ``lid``'s registration loss (Eq. 7) on ``batch`` through each of its NeRFs
         among ``usable``, plus (``with_scans``) its scans' consistency (partners drawn from
         ``gen``); the gradient reaches only its calibration while the fields are frozen.
@@ -228,7 +220,7 @@ class SoacCalibrator(Calibrator):
         if scan is not None:
             total = scan if total is None else total + scan
             terms[f"scan/{lid}"] = scan.detach()
-        return None if total is None else LidarRegistration(total, terms, rays)
+        return None if total is None else Registration(total, terms, rays)
 
     def usable_nerfs(self, epoch: int) -> list[str]:
         """The NeRFs past their delay at ``epoch``: those registration may use."""
@@ -243,7 +235,7 @@ class SoacCalibrator(Calibrator):
         replaces the config's DSSIM weight."""
         cfg = self.cfg
         total: torch.Tensor | None = None
-        per_nerf: dict[str, torch.Tensor] = {}
+        terms: dict[str, torch.Tensor] = {}
         rays: torch.Tensor | int = 0
         for nid in self.camera_nerfs[cid]:
             if nid not in usable:
@@ -258,11 +250,11 @@ class SoacCalibrator(Calibrator):
             # A NeRF no ray crossed in seen space adds nothing (its smoothness term would).
             loss = loss * (n > 0).to(loss.dtype)
             total = loss if total is None else total + loss
-            per_nerf[f"reg/{cid}@{nid}"] = l2
+            terms[f"reg/{cid}@{nid}"] = l2
             rays = rays + n
         if total is None:
             return None
-        return Registration(total, per_nerf, rays)
+        return Registration(total, terms, rays)
 
     def start_draw_process(self) -> DrawProcess | None:
         cfg = self.cfg
@@ -360,7 +352,7 @@ class SoacCalibrator(Calibrator):
             if reg is not None:
                 total = total + reg.loss
                 any_term = True
-                log.update(reg.per_nerf)
+                log.update(reg.terms)
         for lid, batch in lidar_batches.items():
             if lid not in moving_lidars:
                 continue
